@@ -1,0 +1,28 @@
+# Two commands: `make demo` runs the main job, `make test` runs every test. Both install what they need.
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+AMPS   := $(VENV)/bin/amps
+STAMP  := $(VENV)/.installed
+
+.PHONY: demo test bench paper system-deps clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[test]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(AMPS) experiment --schedule two-sessions --algorithms amps,ps,q --runs 100 --episodes 100 --seed 0 \
+		--json results/two-sessions.json --plot docs/two-sessions.png
+
+paper: $(STAMP)
+	$(AMPS) experiment --paper --runs 100 --episodes 100 --seed 0 --out results/paper
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+bench: $(STAMP)
+	$(PY) bench/bench_experiment.py
+
+clean:
+	rm -rf $(VENV) results .pytest_cache

@@ -1,0 +1,97 @@
+"""The cup-pushing table of SPEC section 2: a small pure grid, vectorised over lanes."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+ACTIONS = ("north", "south", "east", "west", "end")
+N_ACTIONS = len(ACTIONS)
+END = ACTIONS.index("end")
+# Displacement (dx, dy) of each action; `end` does not move the cup.
+MOVES = np.array([(0, 1), (0, -1), (1, 0), (-1, 0), (0, 0)], dtype=np.int64)
+
+GOAL_REWARD = 100.0
+LEAVE_GOAL_REWARD = -100.0
+FALL_REWARD = -125.0
+STEP_REWARD = -1.0
+END_REWARD = 0.0
+
+
+@dataclass(frozen=True)
+class Table:
+    """The table, its start and goal cells and the push cap of an episode."""
+
+    width: int = 6
+    """Cells along x (x = 0 .. width-1)."""
+    depth: int = 8
+    """Cells along y (y = 0 .. depth-1)."""
+    start: tuple[int, int] = (2, 1)
+    """Cell where every new cup appears."""
+    goal: tuple[int, int] = (5, 3)
+    """Goal cell; pushing the cup onto it pays +100."""
+    max_pushes: int = 20
+    """Steps after which an episode is truncated (not terminated)."""
+
+    def __post_init__(self) -> None:
+        if self.width < 1 or self.depth < 1:
+            raise ValueError(f"table must be at least 1x1, got {self.width}x{self.depth}")
+        for name, (x, y) in (("start", self.start), ("goal", self.goal)):
+            if not (0 <= x < self.width and 0 <= y < self.depth):
+                raise ValueError(f"{name} cell {(x, y)} is off the {self.width}x{self.depth} table")
+        if self.max_pushes < 1:
+            raise ValueError(f"max_pushes must be >= 1, got {self.max_pushes}")
+
+    @property
+    def n_states(self) -> int:
+        """Number of cells, i.e. tabular states."""
+        return self.width * self.depth
+
+    def state(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """State index y * width + x, clipped onto the table (a fallen cup keeps its last edge cell)."""
+        x = np.clip(x, 0, self.width - 1)
+        y = np.clip(y, 0, self.depth - 1)
+        return y * self.width + x
+
+    def distance(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Manhattan distance to the goal."""
+        return np.abs(x - self.goal[0]) + np.abs(y - self.goal[1])
+
+
+@dataclass(frozen=True)
+class Push:
+    """Outcome of one step for every lane."""
+
+    x: np.ndarray
+    """Cup x after the step (off the table if it fell)."""
+    y: np.ndarray
+    """Cup y after the step (off the table if it fell)."""
+    reward: np.ndarray
+    """Reward of the step (float64)."""
+    terminated: np.ndarray
+    """True if the episode ended by `end` or by a fall."""
+    fell: np.ndarray
+    """True if the cup was pushed off the table."""
+
+
+def push(table: Table, x: np.ndarray, y: np.ndarray, action: np.ndarray) -> Push:
+    """Apply `action` to the cup at (x, y) with the exact reward rules of SPEC section 2."""
+    x = np.asarray(x, dtype=np.int64)
+    y = np.asarray(y, dtype=np.int64)
+    action = np.asarray(action, dtype=np.int64)
+    if np.any((action < 0) | (action >= N_ACTIONS)):
+        raise ValueError(f"action out of range 0..{N_ACTIONS - 1}: {action}")
+    nx = x + MOVES[action, 0]
+    ny = y + MOVES[action, 1]
+    is_end = action == END
+    fell = (nx < 0) | (nx >= table.width) | (ny < 0) | (ny >= table.depth)
+    gx, gy = table.goal
+    at_goal = (x == gx) & (y == gy)
+    onto_goal = (nx == gx) & (ny == gy) & ~is_end
+    reward = np.full(x.shape, STEP_REWARD)
+    reward = np.where(onto_goal, GOAL_REWARD, reward)
+    reward = np.where(at_goal & ~onto_goal & ~fell & ~is_end, LEAVE_GOAL_REWARD, reward)
+    reward = np.where(fell, FALL_REWARD, reward)
+    reward = np.where(is_end, END_REWARD, reward)
+    return Push(x=nx, y=ny, reward=reward, terminated=is_end | fell, fell=fell)

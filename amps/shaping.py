@@ -1,0 +1,72 @@
+"""Action selection: Boltzmann Q, policy shaping (PS) and attention-modified PS (AMPS)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+ALGORITHMS = ("q", "ps", "amps")
+"""Plain Q-learning, policy shaping, attention-modified policy shaping; index = algorithm code."""
+Q, PS, AMPS = range(3)
+
+
+def algorithm_code(name: str) -> int:
+    """Code of an algorithm name; ValueError naming the choices otherwise."""
+    try:
+        return ALGORITHMS.index(name)
+    except ValueError:
+        raise ValueError(f"unknown algorithm {name!r}; choose from {', '.join(ALGORITHMS)}") from None
+
+
+def log_confidence(delta: np.ndarray, confidence: float) -> np.ndarray:
+    """log Pr_c = log(C^d / (C^d + (1-C)^d)) = -log(1 + ((1-C)/C)^d), without overflow."""
+    k = np.log(confidence / (1.0 - confidence))
+    return -np.logaddexp(0.0, -np.asarray(delta, dtype=np.float64) * k)
+
+
+def feedback_confidence(delta: np.ndarray, confidence: float) -> np.ndarray:
+    """Pr_c(a): probability that action a is right given its feedback balance delta."""
+    return np.exp(log_confidence(delta, confidence))
+
+
+def candidate_sets(
+    algorithm: np.ndarray, attended: np.ndarray, seen: np.ndarray, good: np.ndarray,
+    u_coin: np.ndarray, unseen_prob: float = 0.5,
+) -> np.ndarray:
+    """Candidate actions per lane (bool, shape (lanes, actions)) by the rules of SPEC 3.2.
+
+    Q and PS lanes always get every action. AMPS lanes: attended -> with probability
+    `unseen_prob` the unseen actions, else the approved ones; unattended -> the approved ones;
+    an empty choice falls back to every action.
+    """
+    algorithm = np.asarray(algorithm)
+    attended = np.asarray(attended, dtype=bool)
+    explore = attended & (np.asarray(u_coin) < unseen_prob)
+    chosen = np.where(explore[:, None], ~seen, good)
+    empty = ~chosen.any(axis=1)
+    use_all = (algorithm != AMPS) | empty
+    return np.where(use_all[:, None], True, chosen)
+
+
+def action_probs(
+    algorithm: np.ndarray, q: np.ndarray, delta: np.ndarray, tau: np.ndarray,
+    candidates: np.ndarray, confidence: float,
+) -> np.ndarray:
+    """Pr(a) proportional to Pr_q(a) * Pr_c(a) over the candidates (Pr_q alone for plain Q).
+
+    Computed in log space with the maximum subtracted, so large Q / tau and large |delta| are safe.
+    """
+    algorithm = np.asarray(algorithm)
+    logits = q / np.asarray(tau)[:, None]
+    shaped = algorithm != Q
+    logits = np.where(shaped[:, None], logits + log_confidence(delta, confidence), logits)
+    logits = np.where(candidates, logits, -np.inf)
+    w = np.exp(logits - logits.max(axis=1, keepdims=True))
+    return w / w.sum(axis=1, keepdims=True)
+
+
+def sample(probs: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """First index whose cumulative probability exceeds u, per lane (never a zero-probability action)."""
+    cum = np.cumsum(probs, axis=1)
+    idx = (cum <= np.asarray(u)[:, None]).sum(axis=1)
+    last = probs.shape[1] - 1 - np.argmax(probs[:, ::-1] > 0, axis=1)
+    return np.minimum(idx, last)

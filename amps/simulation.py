@@ -1,0 +1,143 @@
+"""In-process runner: many independent lanes (condition x run) stepped together with numpy.
+
+It calls the same cores the services call (cup.push, Learner, teacher.feedback_for), with the
+same counter-based uniforms, so lane (condition, run r) is exactly what a bus session of run r does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from amps.attention import attended_episodes
+from amps.cup import Table, push
+from amps.learner import Learner, LearnerConfig
+from amps.randomness import Uniforms, purpose
+from amps.shaping import algorithm_code
+from amps.teacher import OracleConfig, feedback_for, true_label
+
+
+@dataclass(frozen=True)
+class Condition:
+    """An algorithm under an attention schedule."""
+
+    algorithm: str
+    """One of q, ps, amps."""
+    schedule: str
+    """A schedule name or custom ranges (see amps.attention)."""
+
+    @property
+    def name(self) -> str:
+        return f"{self.algorithm}/{self.schedule}"
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything a simulated run depends on besides its condition and run index."""
+
+    seed: int = 0
+    """Session seed S of SPEC section 8."""
+    episodes: int = 100
+    """Episodes per run."""
+    table: Table = field(default_factory=Table)
+    """The cup table."""
+    oracle: OracleConfig = field(default_factory=OracleConfig)
+    """The simulated teacher."""
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
+    """Learner hyper-parameters."""
+
+
+@dataclass
+class SimResult:
+    """Per-lane outcomes; lanes are ordered condition-major: lane = c * len(runs) + i."""
+
+    conditions: list[Condition]
+    runs: list[int]
+    returns: np.ndarray
+    """Episode returns, (lanes, episodes)."""
+    attended: np.ndarray
+    """True attention per episode, (lanes, episodes)."""
+    dropped: np.ndarray
+    """Whether the cup fell in each episode, (lanes, episodes)."""
+    actions: np.ndarray
+    """Action per step, -1 after the episode ended, (lanes, episodes, max_pushes) int8."""
+    feedback: np.ndarray
+    """Feedback per step (+1, -1, 0), (lanes, episodes, max_pushes) int8."""
+    q: np.ndarray
+    """Final Q-tables, (lanes, states, actions)."""
+    steps: int
+    """Total environment steps taken over all lanes."""
+
+    def lanes_of(self, condition: Condition) -> slice:
+        """Slice of the lanes that belong to `condition`."""
+        c = self.conditions.index(condition)
+        n = len(self.runs)
+        return slice(c * n, (c + 1) * n)
+
+
+def simulate(
+    conditions: Sequence[Condition], runs: Sequence[int], config: SimConfig, progress: bool = False
+) -> SimResult:
+    """Run every condition for every run index, all lanes at once."""
+    conditions = list(conditions)
+    runs = [int(r) for r in runs]
+    table, episodes, steps = config.table, config.episodes, config.table.max_pushes
+    n_runs = len(runs)
+    lanes = len(conditions) * n_runs
+    algorithms = np.repeat([algorithm_code(c.algorithm) for c in conditions], n_runs)
+    truth_by_episode = np.repeat(np.stack([attended_episodes(c.schedule, episodes) for c in conditions]), n_runs, axis=0)
+    row = np.tile(np.arange(n_runs), len(conditions))  # lane -> row of the per-run uniforms
+
+    learner = Learner(algorithms, table.n_states, config.learner)
+    learner_u = Uniforms(config.seed, runs, "learner", steps)
+    teacher_u = Uniforms(config.seed, runs, "teacher", steps)
+    coin, draw = purpose("learner", "amps_coin"), purpose("learner", "action")
+    give, flip = purpose("teacher", "give"), purpose("teacher", "flip")
+
+    returns = np.zeros((lanes, episodes))
+    dropped = np.zeros((lanes, episodes), dtype=bool)
+    actions = np.full((lanes, episodes, steps), -1, dtype=np.int8)
+    feedback = np.zeros((lanes, episodes, steps), dtype=np.int8)
+    total_steps = 0
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=episodes, desc=f"{lanes} lanes", unit="episode", leave=False)
+    for e in range(episodes):
+        ul = learner_u.episode(e)[row]
+        ut = teacher_u.episode(e)[row]
+        truth = truth_by_episode[:, e]
+        x = np.full(lanes, table.start[0], dtype=np.int64)
+        y = np.full(lanes, table.start[1], dtype=np.int64)
+        active = np.ones(lanes, dtype=bool)
+        for t in range(steps):
+            s = table.state(x, y)
+            perceived = truth & active
+            d = learner.decide(s, perceived, ul[:, t, coin], ul[:, t, draw])
+            p = push(table, x, y, d.actions)
+            label = true_label(table, x, y, d.actions, p.x, p.y, p.fell)
+            fb = feedback_for(config.oracle, label, truth & active, ut[:, t, give], ut[:, t, flip])
+            learner.learn(s, d.actions, p.reward, table.state(p.x, p.y), p.terminated, active)
+            learner.hear(s, d.actions, fb)
+            returns[:, e] += np.where(active, p.reward, 0.0)
+            dropped[:, e] |= p.fell & active
+            actions[active, e, t] = d.actions[active]
+            feedback[:, e, t] = fb
+            total_steps += int(active.sum())
+            active &= ~p.terminated
+            x, y = p.x, p.y
+            if not active.any():
+                break
+        learner.end_episode()
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return SimResult(
+        conditions=conditions, runs=runs, returns=returns, attended=truth_by_episode, dropped=dropped,
+        actions=actions, feedback=feedback, q=learner.q, steps=total_steps,
+    )

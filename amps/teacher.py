@@ -1,0 +1,44 @@
+"""The simulated teacher (oracle) of SPEC section 4."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from amps.cup import END, Table
+
+
+@dataclass(frozen=True)
+class OracleConfig:
+    """How the simulated teacher gives feedback."""
+
+    feedback_prob: float = 0.9
+    """Probability of giving feedback on a step while truly attending."""
+    accuracy: float = 1.0
+    """Probability that a given label is right; 1 - accuracy flips it."""
+
+    def __post_init__(self) -> None:
+        for name in ("feedback_prob", "accuracy"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {v}")
+
+
+def true_label(table: Table, x, y, action, nx, ny, fell) -> np.ndarray:
+    """+1 if the step brought the cup closer to the goal (or ended on it), else -1."""
+    x, y, nx, ny = (np.asarray(v, dtype=np.int64) for v in (x, y, nx, ny))
+    action = np.asarray(action)
+    at_goal = (x == table.goal[0]) & (y == table.goal[1])
+    closer = table.distance(nx, ny) < table.distance(x, y)
+    good = np.where(action == END, at_goal, closer & ~np.asarray(fell))
+    return np.where(good, 1, -1).astype(np.int64)
+
+
+def feedback_for(
+    config: OracleConfig, label: np.ndarray, attending: np.ndarray, u_give: np.ndarray, u_flip: np.ndarray
+) -> np.ndarray:
+    """Feedback per lane: the (possibly flipped) label when attending and it chose to give one, else 0."""
+    give = np.asarray(attending, dtype=bool) & (u_give < config.feedback_prob)
+    flip = u_flip < 1.0 - config.accuracy
+    return np.where(give, np.where(flip, -label, label), 0).astype(np.int64)

@@ -1,0 +1,59 @@
+"""Every oracle label and the feedback coin and label flip (SPEC section 4)."""
+
+import numpy as np
+import pytest
+
+from amps.cup import ACTIONS, Table, push
+from amps.teacher import OracleConfig, feedback_for, true_label
+
+T = Table()
+A = {name: i for i, name in enumerate(ACTIONS)}
+
+
+@pytest.mark.parametrize(
+    "cell, action, label",
+    [
+        ((2, 1), "east", 1),  # closer
+        ((2, 1), "north", 1),  # closer
+        ((2, 1), "west", -1),  # away
+        ((2, 1), "south", -1),  # away
+        ((4, 3), "east", 1),  # onto the goal
+        ((5, 3), "west", -1),  # off the goal
+        ((5, 3), "east", -1),  # off the table
+        ((5, 2), "east", -1),  # off the table (distance would have grown anyway)
+        ((5, 3), "end", 1),  # end at the goal
+        ((2, 1), "end", -1),  # end elsewhere
+    ],
+)
+def test_oracle_labels(cell, action, label):
+    x, y, a = np.array([cell[0]]), np.array([cell[1]]), np.array([A[action]])
+    p = push(T, x, y, a)
+    assert true_label(T, x, y, a, p.x, p.y, p.fell)[0] == label
+
+
+def test_feedback_only_when_attending_and_coin_says_so():
+    cfg = OracleConfig(feedback_prob=0.9, accuracy=1.0)
+    label = np.array([1, 1, -1, 1])
+    attending = np.array([True, True, True, False])
+    u_give = np.array([0.5, 0.95, 0.1, 0.0])
+    assert feedback_for(cfg, label, attending, u_give, np.zeros(4)).tolist() == [1, 0, -1, 0]
+
+
+def test_label_flip_with_accuracy():
+    cfg = OracleConfig(feedback_prob=1.0, accuracy=0.8)
+    label = np.array([1, 1, -1])
+    u_flip = np.array([0.1, 0.3, 0.19])  # flip where u < 0.2
+    assert feedback_for(cfg, label, np.ones(3, bool), np.zeros(3), u_flip).tolist() == [-1, 1, 1]
+
+
+def test_flip_rate_matches_accuracy():
+    cfg = OracleConfig(feedback_prob=1.0, accuracy=0.7)
+    u = np.random.default_rng(0).random(20000)
+    fb = feedback_for(cfg, np.ones(20000, np.int64), np.ones(20000, bool), np.zeros(20000), u)
+    assert abs((fb == -1).mean() - 0.3) < 0.015  # 4.6 SD of a binomial(20000, 0.3) proportion
+
+
+@pytest.mark.parametrize("field", ["feedback_prob", "accuracy"])
+def test_bad_probabilities_rejected(field):
+    with pytest.raises(ValueError, match=field):
+        OracleConfig(**{field: 1.5})
