@@ -50,8 +50,8 @@ class Table:
 
     def state(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """State index y * width + x, clipped onto the table (a fallen cup keeps its last edge cell)."""
-        x = np.clip(x, 0, self.width - 1)
-        y = np.clip(y, 0, self.depth - 1)
+        x = np.minimum(np.maximum(x, 0), self.width - 1)
+        y = np.minimum(np.maximum(y, 0), self.depth - 1)
         return y * self.width + x
 
     def distance(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -26,6 +26,11 @@ class Welch:
     p: float
 
 
+def _finite(v: float) -> float | None:
+    """JSON has no NaN: an undefined figure (e.g. unattended return under `always`) becomes null."""
+    return None if math.isnan(v) else float(v)
+
+
 def summarise(result: SimResult, condition: Condition) -> dict[str, Any]:
     """Per-condition figures: AUC mean/SD, returns attended/unattended, cups dropped unattended."""
     sl = result.lanes_of(condition)
@@ -34,10 +39,10 @@ def summarise(result: SimResult, condition: Condition) -> dict[str, Any]:
     unattended = ~attended
     return {
         "auc_mean": float(auc.mean()),
-        "auc_sd": float(auc.std(ddof=1)) if len(auc) > 1 else float("nan"),
+        "auc_sd": _finite(float(auc.std(ddof=1))) if len(auc) > 1 else None,
         "auc": auc.tolist(),
-        "return_attended_mean": float(returns[attended].mean()) if attended.any() else float("nan"),
-        "return_unattended_mean": float(returns[unattended].mean()) if unattended.any() else float("nan"),
+        "return_attended_mean": float(returns[attended].mean()) if attended.any() else None,
+        "return_unattended_mean": float(returns[unattended].mean()) if unattended.any() else None,
         "dropped_unattended_mean": float((dropped & unattended).sum(axis=1).mean()),
         "dropped_mean": float(dropped.sum(axis=1).mean()),
         "returns": returns.tolist(),
@@ -83,7 +88,7 @@ def report(result: SimResult, schedule: str, algorithms: Sequence[str], config: 
 
 
 def _fmt(v: float, digits: int = 1) -> str:
-    return "nan" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
 
 
 def table_markdown(doc: dict[str, Any]) -> str:

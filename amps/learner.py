@@ -63,43 +63,55 @@ class Learner:
         self.config = config
         self.algorithms = np.asarray(algorithms, dtype=np.int64)
         lanes = len(self.algorithms)
-        self.q = np.zeros((lanes, n_states, N_ACTIONS))
-        self.positive = np.zeros((lanes, n_states, N_ACTIONS), dtype=np.int64)
-        self.negative = np.zeros((lanes, n_states, N_ACTIONS), dtype=np.int64)
-        self.seen = np.zeros((lanes, n_states, N_ACTIONS), dtype=bool)
+        shape = (lanes, n_states, N_ACTIONS)
+        # Tables are (lanes, states, actions) views of (lanes * states, actions) storage, so one
+        # row index lane * n_states + state gathers a lane's state with a cheap `take`.
+        self.q = np.zeros(shape)
+        self.positive = np.zeros(shape, dtype=np.int64)
+        self.negative = np.zeros(shape, dtype=np.int64)
+        self.seen = np.zeros(shape, dtype=bool)
         self.tau = np.full(lanes, config.tau)
         self.episode = np.zeros(lanes, dtype=np.int64)
-        self._lanes = np.arange(lanes)
+        self._offset = np.arange(lanes) * n_states
+
+    def _flat(self, name: str) -> np.ndarray:
+        a = getattr(self, name)
+        return a.reshape(-1, N_ACTIONS)
 
     def decide(self, states: np.ndarray, attended: np.ndarray, u_coin: np.ndarray, u_action: np.ndarray) -> Decision:
         """Choose an action per lane from the perceived attention and two uniforms.
 
         Marks the chosen action as seen where the teacher is believed to be attending.
         """
-        i, s = self._lanes, np.asarray(states)
-        delta = self.positive[i, s] - self.negative[i, s]
-        cand = candidate_sets(self.algorithms, attended, self.seen[i, s], delta > 0, u_coin, self.config.unseen_prob)
-        probs = action_probs(self.algorithms, self.q[i, s], delta, self.tau, cand, self.config.confidence)
+        rows = self._offset + states
+        seen = self._flat("seen")
+        delta = self._flat("positive")[rows] - self._flat("negative")[rows]
+        cand = candidate_sets(self.algorithms, attended, seen[rows], delta > 0, u_coin, self.config.unseen_prob)
+        probs = action_probs(self.algorithms, self._flat("q")[rows], delta, self.tau, cand, self.config.confidence)
         actions = sample(probs, u_action)
-        self.seen[i, s, actions] |= np.asarray(attended, dtype=bool)
+        watched = np.flatnonzero(attended)
+        seen[rows[watched], actions[watched]] = True
         return Decision(actions=actions, candidates=cand, probs=probs)
 
     def learn(self, states, actions, rewards, next_states, terminated, active) -> None:
         """Q-learning update on the lanes where `active`; a truncated step still bootstraps."""
-        i = self._lanes
         c = self.config
-        bootstrap = np.where(np.asarray(terminated), 0.0, c.gamma * self.q[i, next_states].max(axis=1))
-        target = rewards + bootstrap
-        old = self.q[i, states, actions]
-        self.q[i, states, actions] = np.where(active, old + c.alpha * (target - old), old)
+        q = self._flat("q")
+        live = np.flatnonzero(active)
+        rows, a = self._offset[live] + states[live], actions[live]
+        best_next = q[self._offset[live] + next_states[live]].max(axis=1)
+        target = rewards[live] + np.where(terminated[live], 0.0, c.gamma * best_next)
+        old = q[rows, a]
+        q[rows, a] = old + c.alpha * (target - old)
 
     def hear(self, states, actions, feedback) -> None:
         """Count feedback (+1, -1, 0 for none) on (state, action); feedback also marks it seen."""
-        i = self._lanes
         feedback = np.asarray(feedback)
-        self.positive[i, states, actions] += feedback > 0
-        self.negative[i, states, actions] += feedback < 0
-        self.seen[i, states, actions] |= feedback != 0
+        given = np.flatnonzero(feedback)
+        rows, a, f = self._offset[given] + np.asarray(states)[given], np.asarray(actions)[given], feedback[given]
+        self._flat("positive")[rows, a] += f > 0
+        self._flat("negative")[rows, a] += f < 0
+        self._flat("seen")[rows, a] = True
 
     def end_episode(self) -> None:
         """Decay tau and advance the episode counter of every lane."""
@@ -117,4 +129,4 @@ class Learner:
             v = np.asarray(v, dtype=cur.dtype)
             if v.shape != cur.shape:
                 raise ValueError(f"checkpoint {k} has shape {v.shape}, learner expects {cur.shape}")
-            setattr(self, k, v.copy())
+            cur[...] = v
