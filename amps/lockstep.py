@@ -1,0 +1,303 @@
+"""Pure cores of the bus services: the lockstep step protocol of SPEC section 7.
+
+Each node takes decoded messages and returns the messages to publish; no Zenoh, no clock, no
+files. The services wrap them; replay re-drives the LearnerNode from a recording.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable
+
+import numpy as np
+
+from amps.attention import attended_episodes, validate_schedule
+from amps.cup import Table, push
+from amps.learner import Learner, LearnerConfig
+from amps.randomness import Uniforms, purpose
+from amps.shaping import ALGORITHMS, algorithm_code
+from amps.teacher import OracleConfig, feedback_for, true_label
+from schemas.messages import (
+    Action, Attention, Checkpoint, EpisodeEnd, Feedback, Header, Message, Observation, SessionConfig,
+    SessionEnd, SessionStart, Transition, TrueAttention, validate_session_id,
+)
+
+
+def table_of(cfg: SessionConfig) -> Table:
+    return Table(width=cfg.width, depth=cfg.depth, start=tuple(cfg.start), goal=tuple(cfg.goal), max_pushes=cfg.max_pushes)
+
+
+def learner_config_of(cfg: SessionConfig) -> LearnerConfig:
+    return LearnerConfig(alpha=cfg.alpha, gamma=cfg.gamma, tau=cfg.tau, tau_decay=cfg.tau_decay,
+                         confidence=cfg.confidence, unseen_prob=cfg.unseen_prob)
+
+
+def oracle_of(cfg: SessionConfig) -> OracleConfig:
+    return OracleConfig(feedback_prob=cfg.feedback_prob, accuracy=cfg.accuracy)
+
+
+def validate_config(cfg: SessionConfig) -> SessionConfig:
+    """Check every field (ValueError with one clear sentence) and return the config."""
+    validate_session_id(cfg.session)
+    validate_schedule(cfg.schedule)
+    if cfg.algorithm not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {cfg.algorithm!r}; choose from {', '.join(ALGORITHMS)}")
+    if cfg.seed < 0 or cfg.run < 0 or cfg.episodes < 1:
+        raise ValueError("seed and run must be >= 0 and episodes >= 1")
+    table_of(cfg), learner_config_of(cfg), oracle_of(cfg)
+    return cfg
+
+
+class Node:
+    """A service core: `start()` once, then `handle(msg)` per input; `finished` when done."""
+
+    name = "node"
+    inputs: tuple[type[Message], ...] = ()
+
+    def __init__(self, cfg: SessionConfig):
+        self.cfg = validate_config(cfg)
+        self.finished = False
+        self.dropped = 0
+        """Inputs ignored: stale, duplicate or from another run."""
+
+    def header(self, episode: int, step: int) -> Header:
+        return Header(session=self.cfg.session, run=self.cfg.run, episode=episode, step=step)
+
+    def start(self) -> list[Message]:
+        return []
+
+    def handle(self, msg: Message) -> list[Message]:
+        if isinstance(msg, SessionEnd):
+            self.finished = True
+            return []
+        if msg.header.session != self.cfg.session or msg.header.run != self.cfg.run:
+            self.dropped += 1
+            return []
+        return self.on(msg)
+
+    def on(self, msg: Message) -> list[Message]:
+        raise NotImplementedError
+
+
+class EnvironmentNode(Node):
+    """Owns the table and the episode loop; ends the session after the learner's last checkpoint."""
+
+    name = "environment"
+    inputs = (Action, Checkpoint)
+
+    def __init__(self, cfg: SessionConfig, versions: dict[str, str] | None = None,
+                 parent_recording: str = "", parent_episode: int = -1, first_episode: int = 0):
+        super().__init__(cfg)
+        self.table = table_of(cfg)
+        self.versions = dict(versions or {})
+        self.parent = (parent_recording, parent_episode)
+        self.episode, self.step = first_episode, 0
+        self.x, self.y = self.table.start
+        self.ret, self.total_steps = 0.0, 0
+
+    def start(self) -> list[Message]:
+        return [
+            SessionStart(header=self.header(self.episode, 0), config=self.cfg, versions=self.versions,
+                         parent_recording=self.parent[0], parent_episode=self.parent[1]),
+            Observation(header=self.header(self.episode, 0), x=self.x, y=self.y),
+        ]
+
+    def on(self, msg: Message) -> list[Message]:
+        match msg:
+            case Action(header=h) if (h.episode, h.step) == (self.episode, self.step) and self.episode < self.cfg.episodes:
+                return self._act(msg)
+            case Checkpoint(header=h) if h.episode == self.cfg.episodes - 1:
+                self.finished = True
+                return [SessionEnd(header=self.header(self.cfg.episodes, 0), episodes=self.cfg.episodes, steps=self.total_steps)]
+            case Checkpoint():
+                return []
+        self.dropped += 1
+        return []
+
+    def _act(self, msg: Action) -> list[Message]:
+        p = push(self.table, np.array([self.x]), np.array([self.y]), np.array([msg.action]))
+        nx, ny, r = int(p.x[0]), int(p.y[0]), float(p.reward[0])
+        terminated = bool(p.terminated[0])
+        truncated = not terminated and self.step + 1 >= self.table.max_pushes
+        h = self.header(self.episode, self.step)
+        out: list[Message] = [Transition(header=h, x=self.x, y=self.y, action=msg.action, reward=r, next_x=nx,
+                                         next_y=ny, terminated=terminated, truncated=truncated, fell=bool(p.fell[0]))]
+        self.ret += r
+        self.total_steps += 1
+        if terminated or truncated:
+            out.append(EpisodeEnd(header=h, ret=self.ret, steps=self.step + 1, dropped=bool(p.fell[0]), truncated=truncated))
+            self.episode, self.step, self.ret = self.episode + 1, 0, 0.0
+            self.x, self.y = self.table.start
+            if self.episode < self.cfg.episodes:
+                out.append(Observation(header=self.header(self.episode, 0), x=self.x, y=self.y))
+        else:
+            self.step += 1
+            self.x, self.y = nx, ny
+        return out
+
+
+class AttentionNode(Node):
+    """The scheduled attention tracker: true attention per episode, perceived = true."""
+
+    name = "attention"
+    inputs = (Observation, Transition)
+
+    def __init__(self, cfg: SessionConfig):
+        super().__init__(cfg)
+        self.truth = attended_episodes(cfg.schedule, cfg.episodes)
+
+    def perceive(self, episode: int, step: int, truth: bool) -> bool:
+        return truth
+
+    def _publish(self, episode: int, step: int) -> list[Message]:
+        truth = bool(self.truth[episode])
+        h = self.header(episode, step)
+        return [TrueAttention(header=h, attending=truth), Attention(header=h, attending=self.perceive(episode, step, truth))]
+
+    def on(self, msg: Message) -> list[Message]:
+        match msg:
+            case Observation(header=h) if h.episode < self.cfg.episodes:
+                return self._publish(h.episode, 0)
+            case Transition(header=h, terminated=False, truncated=False):
+                return self._publish(h.episode, h.step + 1)
+            case Transition():
+                return []
+        self.dropped += 1
+        return []
+
+
+class TeacherNode(Node):
+    """The simulated teacher: answers each transition with feedback (0 when none)."""
+
+    name = "teacher"
+    inputs = (TrueAttention, Transition)
+
+    def __init__(self, cfg: SessionConfig):
+        super().__init__(cfg)
+        self.table = table_of(cfg)
+        self.oracle = oracle_of(cfg)
+        self.uniforms = Uniforms(cfg.seed, [cfg.run], "teacher", cfg.max_pushes)
+        self.truth: dict[tuple[int, int], bool] = {}
+        self.transitions: dict[tuple[int, int], Transition] = {}
+
+    def on(self, msg: Message) -> list[Message]:
+        key = (msg.header.episode, msg.header.step)
+        match msg:
+            case TrueAttention():
+                self.truth[key] = msg.attending
+            case Transition():
+                self.transitions[key] = msg
+            case _:
+                self.dropped += 1
+                return []
+        if key not in self.truth or key not in self.transitions:
+            return []
+        truth, t = self.truth.pop(key), self.transitions.pop(key)
+        u = self.uniforms.at(*key)[0]
+        label = true_label(self.table, t.x, t.y, t.action, t.next_x, t.next_y, t.fell)
+        fb = feedback_for(self.oracle, np.array([label]), np.array([truth]),
+                          u[purpose("teacher", "give")], u[purpose("teacher", "flip")])
+        return [Feedback(header=t.header, value=int(fb[0]))]
+
+
+class LearnerNode(Node):
+    """The learner: acts when it has the observation and perceived attention of a step, and learns
+    from the transition and feedback of its last action before acting again."""
+
+    name = "learner"
+    inputs = (Observation, Attention, Transition, Feedback)
+
+    def __init__(self, cfg: SessionConfig, first_episode: int = 0):
+        super().__init__(cfg)
+        self.table = table_of(cfg)
+        self.learner = Learner(np.array([algorithm_code(cfg.algorithm)]), self.table.n_states, learner_config_of(cfg))
+        self.learner.episode[:] = first_episode
+        self.uniforms = Uniforms(cfg.seed, [cfg.run], "learner", cfg.max_pushes)
+        self.cursor = (first_episode, 0)
+        self.outstanding: Action | None = None
+        self.obs: dict[tuple[int, int], tuple[int, int]] = {}
+        self.perceived: dict[tuple[int, int], bool] = {}
+        self.transitions: dict[tuple[int, int], Transition] = {}
+        self.feedback: dict[tuple[int, int], int] = {}
+
+    def on(self, msg: Message) -> list[Message]:
+        key = (msg.header.episode, msg.header.step)
+        if key < self.cursor:
+            self.dropped += 1
+            return []
+        match msg:
+            case Observation():
+                self.obs[key] = (msg.x, msg.y)
+            case Attention():
+                self.perceived[key] = msg.attending
+            case Transition():
+                self.transitions[key] = msg
+            case Feedback():
+                self.feedback[key] = msg.value
+            case _:
+                self.dropped += 1
+                return []
+        return list(self.advance())
+
+    def advance(self) -> Iterable[Message]:
+        """Learn and act as far as the inputs received so far allow."""
+        while True:
+            if self.outstanding is not None:
+                key = self.cursor
+                if key not in self.transitions or key not in self.feedback:
+                    return
+                yield from self._learn(self.transitions.pop(key), self.feedback.pop(key))
+            else:
+                key = self.cursor
+                if key[0] >= self.cfg.episodes or key not in self.obs or key not in self.perceived:
+                    return
+                yield self._act(key, self.obs.pop(key), self.perceived.pop(key))
+
+    def _act(self, key: tuple[int, int], xy: tuple[int, int], attending: bool) -> Action:
+        u = self.uniforms.at(*key)[0]
+        s = self.table.state(np.array([xy[0]]), np.array([xy[1]]))
+        d = self.learner.decide(s, np.array([attending]), u[purpose("learner", "amps_coin")][None],
+                                u[purpose("learner", "action")][None])
+        self.outstanding = Action(
+            header=self.header(*key), x=xy[0], y=xy[1], action=int(d.actions[0]), attending=attending,
+            candidates=np.flatnonzero(d.candidates[0]).tolist(), probs=d.probs[0].tolist(), tau=float(self.learner.tau[0]),
+        )
+        return self.outstanding
+
+    def _learn(self, t: Transition, fb: int) -> Iterable[Message]:
+        a = self.outstanding
+        s = self.table.state(np.array([a.x]), np.array([a.y]))
+        s2 = self.table.state(np.array([t.next_x]), np.array([t.next_y]))
+        act = np.array([a.action])
+        self.learner.learn(s, act, np.array([t.reward]), s2, np.array([t.terminated]), np.array([True]))
+        self.learner.hear(s, act, np.array([fb]))
+        self.outstanding = None
+        e, step = self.cursor
+        if t.terminated or t.truncated:
+            self.learner.end_episode()
+            self.cursor = (e + 1, 0)
+            yield self.checkpoint(e)
+        else:
+            self.cursor = (e, step + 1)
+            self.obs[self.cursor] = (t.next_x, t.next_y)
+
+    def checkpoint(self, episode: int) -> Checkpoint:
+        st = self.learner.state_dict()
+        return Checkpoint(
+            header=self.header(episode, 0), algorithm=self.cfg.algorithm, n_states=self.table.n_states,
+            q=st["q"][0].ravel().tolist(), positive=st["positive"][0].ravel().tolist(),
+            negative=st["negative"][0].ravel().tolist(), seen=st["seen"][0].ravel().tolist(),
+            tau=float(st["tau"][0]), next_episode=int(st["episode"][0]), seed=self.cfg.seed,
+        )
+
+    def restore(self, cp: Checkpoint) -> None:
+        """Continue from a checkpoint: the learner state and the episode it plays next."""
+        shape = (1, cp.n_states, -1)
+        self.learner.load_state_dict({
+            "q": np.array(cp.q).reshape(shape), "positive": np.array(cp.positive).reshape(shape),
+            "negative": np.array(cp.negative).reshape(shape), "seen": np.array(cp.seen).reshape(shape),
+            "tau": np.array([cp.tau]), "episode": np.array([cp.next_episode]),
+        })
+        self.cursor = (cp.next_episode, 0)
+
+
+NODES = {n.name: n for n in (EnvironmentNode, AttentionNode, TeacherNode, LearnerNode)}

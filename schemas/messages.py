@@ -1,0 +1,249 @@
+"""Every message on the AMPS bus, its topic, the one codec, and the generated JSON Schemas.
+
+Key expressions are `amps/<session>/<service>/<topic>`; each message type has exactly one
+(service, topic). Messages travel (and are recorded in MCAP) as JSON with a `type` tag.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import ClassVar, Literal, Union
+
+import msgspec
+
+SESSION_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+class Header(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Where a message belongs in logical time, and who sent it when."""
+
+    session: str
+    run: int
+    episode: int
+    step: int
+    seq: int = 0
+    """Per-publisher sequence number (one counter per service, over all its topics)."""
+    stamp_ns: int = 0
+    """Publish time from the sender's clock (ns since the epoch); not part of any computation."""
+
+
+class SessionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The whole resolved configuration of a session: every service gets the same one."""
+
+    session: str = "demo"
+    """Session id: the second segment of every key expression."""
+    run: int = 0
+    """Run index r: which run of `amps experiment --seed S` this session reproduces."""
+    seed: int = 0
+    """Session seed S."""
+    algorithm: str = "amps"
+    """q, ps or amps."""
+    schedule: str = "two-sessions"
+    """Attention schedule (true attention per episode)."""
+    episodes: int = 100
+    """Episodes in the session."""
+    width: int = 6
+    depth: int = 8
+    start: tuple[int, int] = (2, 1)
+    goal: tuple[int, int] = (5, 3)
+    max_pushes: int = 20
+    alpha: float = 0.1
+    gamma: float = 0.9
+    tau: float = 0.5
+    tau_decay: float = 0.99
+    confidence: float = 0.9
+    unseen_prob: float = 0.5
+    feedback_prob: float = 0.9
+    accuracy: float = 1.0
+    attention: str = "scheduled"
+    """Attention service kind: scheduled (perceived = true)."""
+    teacher: str = "oracle"
+    """Teacher service kind: oracle."""
+    services: tuple[str, ...] = ("environment", "attention", "teacher", "learner", "recorder")
+    """Services the environment waits for before it starts, and whose reports the recorder awaits."""
+
+
+class Message(msgspec.Struct, frozen=True, forbid_unknown_fields=True, tag=True, tag_field="type"):
+    """Base of every bus message: a `type` tag and a header."""
+
+    header: Header
+    topic: ClassVar[tuple[str, str]]
+
+
+class SessionStart(Message, frozen=True):
+    """The session begins: its resolved config, the package versions, and where it came from."""
+
+    topic = ("environment", "session_start")
+    config: SessionConfig
+    versions: dict[str, str] = {}
+    parent_recording: str = ""
+    """For a resumed session: the recording it continues (empty otherwise)."""
+    parent_episode: int = -1
+    """For a resumed session: the first episode taken over from the parent."""
+
+
+class Observation(Message, frozen=True):
+    """A new cup at the start cell: the observation of step 0 of an episode."""
+
+    topic = ("environment", "observation")
+    x: int
+    y: int
+
+
+class Attention(Message, frozen=True):
+    """The attention the learner perceives for (episode, step)."""
+
+    topic = ("attention", "perceived")
+    attending: bool
+
+
+class TrueAttention(Message, frozen=True):
+    """Whether the teacher truly attends (episode, step): for the simulated teacher and analysis."""
+
+    topic = ("attention", "true")
+    attending: bool
+
+
+class Action(Message, frozen=True):
+    """The learner's action and everything it decided from."""
+
+    topic = ("learner", "action")
+    x: int
+    y: int
+    action: int
+    attending: bool
+    """Perceived attention it decided with."""
+    candidates: list[int]
+    """Candidate action indices."""
+    probs: list[float]
+    """Probability of every action (zero outside the candidates)."""
+    tau: float
+
+
+class Transition(Message, frozen=True):
+    """The environment's answer to an action; carries the next observation."""
+
+    topic = ("environment", "transition")
+    x: int
+    y: int
+    action: int
+    reward: float
+    next_x: int
+    next_y: int
+    terminated: bool
+    truncated: bool
+    fell: bool
+
+
+class Feedback(Message, frozen=True):
+    """The teacher's label of a transition: +1 good, -1 bad, 0 none."""
+
+    topic = ("teacher", "feedback")
+    value: Literal[-1, 0, 1]
+    source: str = "oracle"
+
+
+class EpisodeEnd(Message, frozen=True):
+    """An episode finished."""
+
+    topic = ("environment", "episode_end")
+    ret: float
+    """Episode return."""
+    steps: int
+    dropped: bool
+    """The cup fell off the table."""
+    truncated: bool
+
+
+class Checkpoint(Message, frozen=True):
+    """Everything needed to continue the learner after an episode (header.episode just ended)."""
+
+    topic = ("learner", "checkpoint")
+    algorithm: str
+    n_states: int
+    q: list[float]
+    """Q-table, row-major (state, action)."""
+    positive: list[int]
+    negative: list[int]
+    seen: list[bool]
+    tau: float
+    next_episode: int
+    """Episode the learner plays next; with (seed, run) this is the whole generator state."""
+    seed: int
+
+
+class SessionEnd(Message, frozen=True):
+    """The environment finished the session."""
+
+    topic = ("environment", "session_end")
+    episodes: int
+    steps: int
+    reason: str = "done"
+
+
+class ServiceReport(Message, frozen=True):
+    """A service's account at exit: messages it sent per topic, and inputs it dropped."""
+
+    topic = ("*", "report")
+    """Published by every service on its own `amps/<session>/<service>/report`."""
+    service: str
+    sent: dict[str, int]
+    dropped: int = 0
+    recorded: int = -1
+    """Recorder only: messages written to the MCAP file."""
+
+
+MESSAGE_TYPES: tuple[type[Message], ...] = (
+    SessionStart, Observation, Attention, TrueAttention, Action, Transition, Feedback,
+    EpisodeEnd, Checkpoint, SessionEnd, ServiceReport,
+)
+AnyMessage = Union[
+    SessionStart, Observation, Attention, TrueAttention, Action, Transition, Feedback,
+    EpisodeEnd, Checkpoint, SessionEnd, ServiceReport,
+]
+
+ENCODER = msgspec.json.Encoder()
+DECODER = msgspec.json.Decoder(AnyMessage)
+
+
+def encode(msg: Message) -> bytes:
+    """JSON bytes of a message (with its `type` tag)."""
+    return ENCODER.encode(msg)
+
+
+def decode(data: bytes) -> AnyMessage:
+    """A message from JSON bytes; msgspec.ValidationError/DecodeError on anything else."""
+    return DECODER.decode(data)
+
+
+def key_expr(session: str, msg_type: type[Message], service: str | None = None) -> str:
+    """amps/<session>/<service>/<topic> of a message type (ServiceReport: per reporting service)."""
+    svc, topic = msg_type.topic
+    if msg_type is ServiceReport:
+        svc, topic = (service or "unknown"), "report"
+    return f"amps/{session}/{svc}/{topic}"
+
+
+def type_for_key(key: str) -> type[Message] | None:
+    """Message type of a key expression, or None if it is not an AMPS topic."""
+    parts = key.split("/")
+    if len(parts) != 4 or parts[0] != "amps":
+        return None
+    if parts[3] == "report":
+        return ServiceReport
+    return _BY_TOPIC.get((parts[2], parts[3]))
+
+
+_BY_TOPIC = {t.topic: t for t in MESSAGE_TYPES if t is not ServiceReport}
+
+
+def json_schema(msg_type: type[Message]) -> dict:
+    """The JSON Schema of a message type, generated from its Struct."""
+    return msgspec.json.schema(msg_type)
+
+
+def validate_session_id(session: str) -> str:
+    """A session id usable as one key-expression segment, or ValueError."""
+    if not SESSION_ID.match(session):
+        raise ValueError(f"session id {session!r} must be 1-64 characters of letters, digits, '_' or '-'")
+    return session

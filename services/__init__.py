@@ -1,0 +1,1 @@
+"""AMPS services: thin Zenoh processes around the pure cores in `amps`."""

@@ -1,0 +1,54 @@
+"""Shared Zenoh bus flags and session opening (the only place a Config is built)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import zenoh
+
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+
+
+def add_bus_flags(parser: argparse.ArgumentParser) -> None:
+    """--connect/--listen/--mode/--config, as in zenoh-python's examples."""
+    g = parser.add_argument_group("bus")
+    g.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT",
+                   help=f"Zenoh endpoint to connect to, e.g. {DEFAULT_ROUTER} (repeatable)")
+    g.add_argument("--listen", "-l", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:0 (repeatable)")
+    g.add_argument("--mode", "-m", choices=("peer", "client", "router"), default="peer", help="Zenoh mode")
+    g.add_argument("--config", dest="zenoh_config", type=Path, metavar="FILE", help="a Zenoh JSON5 config file")
+
+
+def bus_config(connect: list[str], listen: list[str], mode: str = "peer", config_file: Path | None = None) -> zenoh.Config:
+    """A Zenoh Config; with explicit endpoints, multicast scouting is off."""
+    conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+    if connect or listen:
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+def config_from_args(args: argparse.Namespace) -> zenoh.Config:
+    """The Config of parsed bus flags."""
+    return bus_config(args.connect, args.listen, args.mode, args.zenoh_config)
+
+
+def bus_argv(args: argparse.Namespace) -> list[str]:
+    """The bus flags of parsed args as a command line (to start child services)."""
+    out: list[str] = []
+    for e in args.connect:
+        out += ["--connect", e]
+    for e in args.listen:
+        out += ["--listen", e]
+    if args.mode != "peer":
+        out += ["--mode", args.mode]
+    if args.zenoh_config:
+        out += ["--config", str(args.zenoh_config)]
+    return out
