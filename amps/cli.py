@@ -117,15 +117,53 @@ def cmd_experiment(args) -> int:
     return 0
 
 
+def add_up(sub) -> None:
+    from schemas.messages import SessionConfig
+    from services.bus import DEFAULT_ROUTER
+    from services.session import add_session_flags
+
+    p = sub.add_parser("up", help="run a whole session: embedded Zenoh router and every service as a process")
+    add_session_flags(p, SessionConfig(session="amps"))
+    p.add_argument("--record", type=Path, help="MCAP file (default recordings/<session>.mcap)")
+    p.add_argument("--no-record", action="store_true", help="run without the recorder")
+    p.add_argument("--json", type=Path, help="write the session summary here")
+    p.add_argument("--router", default=DEFAULT_ROUTER, help="tcp endpoint of the embedded router")
+    p.add_argument("--pin", action="store_true",
+                   help="place the step-path services on one CPU and the recorder and router on the other")
+    p.add_argument("--timeout", type=float, default=None, help="give up after this many seconds")
+
+
+def cmd_up(args) -> int:
+    from services.launcher import up
+    from services.session import session_config
+
+    services = tuple(s for s in args.services if not (args.no_record and s == "recorder"))
+    cfg = session_config(args, services=services)
+    record = None if args.no_record else (args.record or Path("recordings") / f"{cfg.session}.mcap")
+    return up(cfg, args.router, record, args.json, args.pin, args.timeout)
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["service"]:
+        from services.cli import SERVICES, run_service
+
+        if len(argv) < 2 or argv[1] in ("-h", "--help"):
+            print(f"usage: amps service {{{','.join(SERVICES)}}} [flags]; `amps service NAME --help` lists them")
+            return 0 if len(argv) >= 2 else 2
+        return run_service(argv[1], argv[2:])
     parser = Parser(prog="amps", description="Attention-modified policy shaping: experiments and services.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
     add_experiment(sub)
+    add_up(sub)
+    sub.add_parser("service", help="run one service: amps service environment|attention|teacher|learner|recorder ...")
     args = parser.parse_args(argv)
     try:
         match args.command:
             case "experiment":
                 return cmd_experiment(args)
+            case "up":
+                return cmd_up(args)
     except KeyboardInterrupt:
         print("amps: interrupted", file=sys.stderr)
         return 130

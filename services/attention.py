@@ -1,0 +1,8 @@
+"""The attention service: `python -m services.attention` or `amps service attention`."""
+
+from services.cli import main_for
+
+main = main_for("attention")
+
+if __name__ == "__main__":
+    raise SystemExit(main())

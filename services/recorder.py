@@ -1,0 +1,150 @@
+"""Recorder service: every message of `amps/<session>/**` into an MCAP file, one channel per key.
+
+JSON message encoding with the JSON Schema generated from each Struct; log time at receipt,
+publish time from the sender's header; the session start also as a metadata record. A chunk is
+flushed at every episode end; SIGINT/SIGTERM finish the file cleanly. At session end it waits
+until every service's report matches what it recorded from that service.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import msgspec
+import zenoh
+from mcap.writer import CompressionType, Writer
+
+from schemas.messages import (
+    MESSAGE_TYPES, EpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart, json_schema,
+)
+from services.runtime import LIVELINESS, Inbox, Outbox, log_for, stop_on_signals
+
+PROFILE = "amps"
+LIBRARY = "amps-recorder"
+
+
+class Recording:
+    """An MCAP file being written: schemas per message type, channels per key expression."""
+
+    def __init__(self, path: Path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = path
+        self._file = open(path, "wb")
+        self.writer = Writer(self._file, chunk_size=256 * 1024, compression=CompressionType.ZSTD)
+        self.writer.start(profile=PROFILE, library=LIBRARY)
+        self.schemas = {
+            t.__name__: self.writer.register_schema(name=f"amps.{t.__name__}", encoding="jsonschema",
+                                                    data=json.dumps(json_schema(t)).encode())
+            for t in MESSAGE_TYPES
+        }
+        self.channels: dict[str, int] = {}
+        self.count = 0
+        self.finished = False
+
+    def write(self, key: str, msg, data: bytes, log_time: int) -> None:
+        name = type(msg).__name__
+        if key not in self.channels:
+            self.channels[key] = self.writer.register_channel(topic=key, message_encoding="json",
+                                                              schema_id=self.schemas[name])
+        self.writer.add_message(channel_id=self.channels[key], log_time=log_time, data=data,
+                                publish_time=msg.header.stamp_ns or log_time, sequence=msg.header.seq & 0xFFFFFFFF)
+        self.count += 1
+
+    def metadata(self, name: str, data: dict[str, str]) -> None:
+        self.writer.add_metadata(name, data)
+
+    def flush(self) -> None:
+        self.writer.flush()
+
+    def finish(self) -> None:
+        if not self.finished:
+            self.writer.finish()
+            self._file.close()
+            self.finished = True
+
+
+def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: float = 10.0) -> int:
+    """Record session `cfg.session` to `path` until its end (or a signal); return an exit code."""
+    log = log_for("recorder")
+    sid = cfg.session
+    done = threading.Event()
+    stop_on_signals(done)
+    rec = Recording(path)
+    lock = threading.Lock()
+    per_service: Counter[str] = Counter()
+    reports: dict[str, ServiceReport] = {}
+    ended = threading.Event()
+    expected = [s for s in cfg.services if s != "recorder"]
+
+    with zenoh.open(conf) as session:
+        inbox, out = Inbox(log), Outbox(session, sid, "recorder")
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            data = sample.payload.to_bytes()
+            now = time.time_ns()
+            msg = inbox.decode(sample)
+            if msg is None:
+                return
+            with lock:
+                if rec.finished:
+                    return
+                rec.write(key, msg, data, now)
+                match msg:
+                    case ServiceReport():
+                        reports[msg.service] = msg
+                    case _:
+                        per_service[key.split("/")[2]] += 1
+                match msg:
+                    case SessionStart():
+                        rec.metadata("session_start", {
+                            "config": msgspec.json.encode(msg.config).decode(),
+                            "versions": json.dumps(msg.versions),
+                            "parent_recording": msg.parent_recording, "parent_episode": str(msg.parent_episode),
+                        })
+                    case EpisodeEnd():
+                        rec.flush()
+                    case SessionEnd():
+                        ended.set()
+                if ended.is_set() and all(
+                    s in reports and sum(reports[s].sent.values()) == per_service[s] for s in expected
+                ):
+                    done.set()
+
+        sub = session.declare_subscriber(f"amps/{sid}/**", on_sample)
+        token = session.liveliness().declare_token(LIVELINESS.format(session=sid, service="recorder"))
+        log.info("recording session %s to %s", sid, path)
+        deadline = None
+        while not done.wait(0.2):
+            if ended.is_set():
+                deadline = deadline or time.monotonic() + report_timeout
+                if time.monotonic() > deadline:
+                    break
+        with lock:
+            missing = {s: (sum(reports[s].sent.values()) if s in reports else None, per_service[s]) for s in expected
+                       if s not in reports or sum(reports[s].sent.values()) != per_service[s]}
+            complete = ended.is_set() and not missing
+            if missing:
+                log.warning("incomplete: (reported, recorded) per service: %s", missing)
+            rec.metadata("recorder", {
+                "messages": str(rec.count), "dropped_inputs": str(inbox.dropped),
+                "complete": "true" if complete else "false",
+                "session_ended": "true" if ended.is_set() else "false",
+            })
+            rec.finish()
+        log.info("wrote %d messages to %s (%s)", rec.count, path, "complete" if complete else "INCOMPLETE")
+        out.report(inbox.dropped, recorded=rec.count)
+        time.sleep(0.1)
+        del sub, token
+    return 0 if complete else 1
+
+
+if __name__ == "__main__":
+    from services.cli import main_for
+
+    sys.exit(main_for("recorder")())

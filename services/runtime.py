@@ -1,0 +1,162 @@
+"""Running a pure node on the bus: decode, call the core, stamp, encode, publish; count and drop bad input."""
+
+from __future__ import annotations
+
+import importlib.metadata
+import itertools
+import logging
+import signal
+import threading
+import time
+from collections import Counter
+
+import msgspec
+import zenoh
+
+from amps.lockstep import Node
+from schemas.messages import Message, ServiceReport, SessionEnd, decode, encode, key_expr, type_for_key
+
+LIVELINESS = "amps/{session}/{service}/alive"
+PACKAGES = ("amps", "eclipse-zenoh", "mcap", "msgspec", "numpy")
+
+
+def versions() -> dict[str, str]:
+    """Installed versions of the packages a session depends on."""
+    out = {}
+    for p in PACKAGES:
+        try:
+            out[p] = importlib.metadata.version(p)
+        except importlib.metadata.PackageNotFoundError:
+            out[p] = "not installed"
+    return out
+
+
+def log_for(name: str) -> logging.Logger:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    return logging.getLogger(f"amps.{name}")
+
+
+def publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """Reliable, blocking (never drops under load), express (no batching delay on the lockstep path)."""
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                     reliability=zenoh.Reliability.RELIABLE, express=True)
+
+
+class Outbox:
+    """Stamps and publishes messages of one service, counting what it sent per topic."""
+
+    def __init__(self, session: zenoh.Session, sid: str, service: str):
+        self.session, self.sid, self.service = session, sid, service
+        self.pubs: dict[type, zenoh.Publisher] = {}
+        self.seq = itertools.count()
+        self.sent: Counter[str] = Counter()
+        self.lock = threading.Lock()
+
+    def publish(self, msg: Message) -> None:
+        with self.lock:
+            t = type(msg)
+            if t not in self.pubs:
+                self.pubs[t] = publisher(self.session, key_expr(self.sid, t, self.service))
+            h = msgspec.structs.replace(msg.header, seq=next(self.seq), stamp_ns=time.time_ns())
+            self.pubs[t].put(encode(msgspec.structs.replace(msg, header=h)))
+            self.sent[key_expr(self.sid, t, self.service)] += 1
+
+    def report(self, dropped: int, recorded: int = -1) -> None:
+        self.publish(ServiceReport(header=_header(self.sid), service=self.service, sent=dict(self.sent),
+                                   dropped=dropped, recorded=recorded))
+
+
+def _header(sid: str):
+    from schemas.messages import Header
+
+    return Header(session=sid, run=0, episode=-1, step=-1)
+
+
+class Inbox:
+    """Decodes samples; malformed or misaddressed input is counted, logged and dropped."""
+
+    def __init__(self, log: logging.Logger):
+        self.log = log
+        self.dropped = 0
+
+    def decode(self, sample: zenoh.Sample) -> Message | None:
+        key = str(sample.key_expr)
+        try:
+            msg = decode(sample.payload.to_bytes())
+        except (msgspec.DecodeError, msgspec.ValidationError) as e:
+            self.dropped += 1
+            self.log.warning("dropped malformed message on %s (%d so far): %s", key, self.dropped, e)
+            return None
+        if type_for_key(key) is not type(msg):
+            self.dropped += 1
+            self.log.warning("dropped %s published on the wrong key %s (%d so far)", type(msg).__name__, key, self.dropped)
+            return None
+        return msg
+
+
+def stop_on_signals(event: threading.Event) -> None:
+    """SIGINT/SIGTERM set `event` so the service finishes cleanly."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: event.set())
+
+
+def wait_for_services(session: zenoh.Session, sid: str, names: list[str], timeout: float, log: logging.Logger) -> None:
+    """Block until every named service has declared its liveliness token."""
+    deadline = time.monotonic() + timeout
+    want = {LIVELINESS.format(session=sid, service=n) for n in names}
+    while True:
+        have = {str(r.ok.key_expr) for r in session.liveliness().get(f"amps/{sid}/*/alive", timeout=1.0) if r.ok}
+        if want <= have:
+            return
+        if time.monotonic() > deadline:
+            missing = sorted(k.split("/")[2] for k in want - have)
+            raise TimeoutError(f"services did not come up within {timeout:.0f} s: {', '.join(missing)}")
+        time.sleep(0.05)
+
+
+def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, ready_timeout: float = 60.0) -> int:
+    """Run `node` on the bus until it finishes or a signal arrives; return an exit code."""
+    log = log_for(node.name)
+    sid = node.cfg.session
+    done = threading.Event()
+    stop_on_signals(done)
+    with zenoh.open(conf) as session:
+        out, inbox = Outbox(session, sid, node.name), Inbox(log)
+        lock = threading.Lock()
+        failed = []
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            msg = inbox.decode(sample)
+            if msg is None:
+                return
+            try:
+                with lock:
+                    for m in node.handle(msg):
+                        out.publish(m)
+            except Exception:  # a bug must not hang the session silently
+                log.exception("failed on %s", type(msg).__name__)
+                failed.append(msg)
+                done.set()
+            if node.finished:
+                done.set()
+
+        subs = [session.declare_subscriber(key_expr(sid, t), on_sample) for t in (*node.inputs, SessionEnd)]
+        token = session.liveliness().declare_token(LIVELINESS.format(session=sid, service=node.name))
+        log.info("up in session %s (run %d)", sid, node.cfg.run)
+        if wait_for is not None:
+            try:
+                wait_for_services(session, sid, wait_for, ready_timeout, log)
+            except TimeoutError as e:
+                log.error("%s", e)
+                return 1
+            with lock:
+                for m in node.start():
+                    out.publish(m)
+        while not done.wait(0.2):
+            pass
+        dropped = node.dropped + inbox.dropped
+        out.report(dropped)
+        log.info("finished: sent %d messages, dropped %d inputs", sum(out.sent.values()), dropped)
+        time.sleep(0.1)  # let the report leave before the session closes
+        del subs, token
+    return 1 if failed else 0

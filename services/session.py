@@ -1,0 +1,63 @@
+"""Session flags shared by every service and `amps up`: one SessionConfig, one set of flags."""
+
+from __future__ import annotations
+
+import argparse
+
+import msgspec
+
+from amps.lockstep import validate_config
+from schemas.messages import SessionConfig
+
+_SKIP: set[str] = set()
+# Flags named as in the issue text; the rest follow the field names.
+_FLAG = {"algorithm": "--algorithm", "schedule": "--schedule", "episodes": "--episodes", "seed": "--seed"}
+
+
+def _flag(name: str) -> str:
+    return _FLAG.get(name, "--" + name.replace("_", "-"))
+
+
+def add_session_flags(parser: argparse.ArgumentParser, defaults: SessionConfig = SessionConfig()) -> None:
+    """One flag per SessionConfig field, defaults from `defaults`."""
+    g = parser.add_argument_group("session")
+    for f in msgspec.structs.fields(SessionConfig):
+        if f.name in _SKIP:
+            continue
+        default = getattr(defaults, f.name)
+        if f.name == "services":
+            g.add_argument("--services", type=lambda t: tuple(x for x in t.split(",") if x), default=default,
+                           help="comma list of the services in the session (the environment waits for them)")
+        elif isinstance(default, tuple):
+            g.add_argument(_flag(f.name), dest=f.name, type=int, nargs=2, default=list(default), metavar=("X", "Y"))
+        else:
+            g.add_argument(_flag(f.name), dest=f.name, type=type(default), default=default)
+
+
+def session_config(args: argparse.Namespace, **overrides) -> SessionConfig:
+    """The validated SessionConfig of parsed flags (ValueError with a clear sentence otherwise)."""
+    values = {f.name: getattr(args, f.name) for f in msgspec.structs.fields(SessionConfig) if f.name not in _SKIP}
+    values.update(overrides)
+    values["services"] = tuple(values["services"])
+    for k in ("start", "goal"):
+        values[k] = tuple(values[k])
+    return validate_config(SessionConfig(**values))
+
+
+def session_argv(cfg: SessionConfig) -> list[str]:
+    """The canonical command-line flags of a config (what `amps up` and docker-compose pass)."""
+    out: list[str] = []
+    default = SessionConfig()
+    for f in msgspec.structs.fields(SessionConfig):
+        if f.name in _SKIP:
+            continue
+        v = getattr(cfg, f.name)
+        if f.name != "session" and v == getattr(default, f.name):
+            continue
+        if f.name == "services":
+            out += ["--services", ",".join(v)]
+        elif isinstance(v, tuple):
+            out += [_flag(f.name), *map(str, v)]
+        else:
+            out += [_flag(f.name), str(v)]
+    return out

@@ -1,0 +1,8 @@
+"""The teacher service: `python -m services.teacher` or `amps service teacher`."""
+
+from services.cli import main_for
+
+main = main_for("teacher")
+
+if __name__ == "__main__":
+    raise SystemExit(main())
