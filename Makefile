@@ -18,7 +18,13 @@ demo: $(STAMP)
 paper: $(STAMP)
 	$(AMPS) experiment --paper --runs 100 --episodes 100 --seed 0 --out results/paper
 
-test: $(STAMP)
+# Debian packages the tests use: docker-compose (to validate docker-compose.yml without an engine).
+system-deps:
+	@command -v docker-compose >/dev/null || { \
+		echo "installing Debian's docker-compose"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq docker-compose >/dev/null; }
+
+test: $(STAMP) system-deps
 	$(PY) -m pytest -q
 
 bench: $(STAMP)

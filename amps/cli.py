@@ -128,6 +128,7 @@ def add_up(sub) -> None:
     p.add_argument("--no-record", action="store_true", help="run without the recorder")
     p.add_argument("--json", type=Path, help="write the session summary here")
     p.add_argument("--router", default=DEFAULT_ROUTER, help="tcp endpoint of the embedded router")
+    p.add_argument("--connect", metavar="ENDPOINT", help="join the router at ENDPOINT instead of embedding one")
     p.add_argument("--pin", action="store_true",
                    help="place the step-path services on one CPU and the recorder and router on the other")
     p.add_argument("--timeout", type=float, default=None, help="give up after this many seconds")
@@ -140,7 +141,16 @@ def cmd_up(args) -> int:
     services = tuple(s for s in args.services if not (args.no_record and s == "recorder"))
     cfg = session_config(args, services=services)
     record = None if args.no_record else (args.record or Path("recordings") / f"{cfg.session}.mcap")
+    if args.connect:
+        return up(cfg, args.connect, record, args.json, args.pin, args.timeout, external=True)
     return up(cfg, args.router, record, args.json, args.pin, args.timeout)
+
+
+def add_router(sub) -> None:
+    from services.bus import DEFAULT_ROUTER
+
+    p = sub.add_parser("router", help="run a standalone Zenoh router for several sessions or hosts")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help=f"default {DEFAULT_ROUTER}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -156,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
     add_experiment(sub)
     add_up(sub)
+    add_router(sub)
     sub.add_parser("service", help="run one service: amps service environment|attention|teacher|learner|recorder ...")
     args = parser.parse_args(argv)
     try:
@@ -164,6 +175,11 @@ def main(argv: list[str] | None = None) -> int:
                 return cmd_experiment(args)
             case "up":
                 return cmd_up(args)
+            case "router":
+                from services.bus import DEFAULT_ROUTER
+                from services.launcher import router
+
+                return router(args.listen or [DEFAULT_ROUTER])
     except KeyboardInterrupt:
         print("amps: interrupted", file=sys.stderr)
         return 130

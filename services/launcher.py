@@ -64,11 +64,26 @@ class Summary:
                 self.recorded = msg.recorded
 
 
+def router(listen: list[str]) -> int:
+    """A standalone Zenoh router (a Python session in router mode) until SIGINT/SIGTERM."""
+    done = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: done.set())
+    with zenoh.open(bus_config([], listen, "router")):
+        print(f"amps router: listening on {', '.join(listen)}", flush=True)
+        while not done.wait(0.2):
+            pass
+    return 0
+
+
 def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | None, pin: bool,
-       timeout: float | None = None) -> int:
-    """Run one whole session; return an exit code (non-zero naming a service that died)."""
+       timeout: float | None = None, external: bool = False) -> int:
+    """Run one whole session; return an exit code (non-zero naming a service that died).
+
+    With `external`, `router` names an existing router to join instead of embedding one.
+    """
     names = list(cfg.services)
-    conf = bus_config([], [router], "router")
+    conf = bus_config([router], [], "peer") if external else bus_config([], [router], "router")
     summary = Summary()
     procs: dict[str, subprocess.Popen] = {}
     cpus = sorted(os.sched_getaffinity(0))

@@ -12,7 +12,7 @@ import json
 import sys
 import threading
 import time
-from collections import Counter
+from collections import defaultdict
 from pathlib import Path
 
 import msgspec
@@ -68,6 +68,20 @@ class Recording:
             self.finished = True
 
 
+def missing_from(expected: list[str], reports: dict[str, ServiceReport], seqs: dict[str, set[int]]) -> dict[str, object]:
+    """Per expected service: 'no report', or how many of the messages it reported sending were not recorded."""
+    out: dict[str, object] = {}
+    for s in expected:
+        if s not in reports:
+            out[s] = "no report"
+            continue
+        sent = sum(reports[s].sent.values())
+        lost = sent - sum(1 for q in seqs[s] if q < sent)
+        if lost:
+            out[s] = lost
+    return out
+
+
 def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: float = 10.0) -> int:
     """Record session `cfg.session` to `path` until its end (or a signal); return an exit code."""
     log = log_for("recorder")
@@ -76,7 +90,9 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
     stop_on_signals(done)
     rec = Recording(path)
     lock = threading.Lock()
-    per_service: Counter[str] = Counter()
+    # Sequence numbers seen per publishing service: a stray message on a service's key (it is still
+    # recorded) cannot make a lost one look delivered unless it also copies a missing seq.
+    seqs: dict[str, set[int]] = defaultdict(set)
     reports: dict[str, ServiceReport] = {}
     ended = threading.Event()
     expected = [s for s in cfg.services if s != "recorder"]
@@ -99,7 +115,7 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
                     case ServiceReport():
                         reports[msg.service] = msg
                     case _:
-                        per_service[key.split("/")[2]] += 1
+                        seqs[key.split("/")[2]].add(msg.header.seq)
                 match msg:
                     case SessionStart():
                         rec.metadata("session_start", {
@@ -111,9 +127,7 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
                         rec.flush()
                     case SessionEnd():
                         ended.set()
-                if ended.is_set() and all(
-                    s in reports and sum(reports[s].sent.values()) == per_service[s] for s in expected
-                ):
+                if ended.is_set() and not missing_from(expected, reports, seqs):
                     done.set()
 
         sub = session.declare_subscriber(f"amps/{sid}/**", on_sample)
@@ -126,11 +140,10 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
                 if time.monotonic() > deadline:
                     break
         with lock:
-            missing = {s: (sum(reports[s].sent.values()) if s in reports else None, per_service[s]) for s in expected
-                       if s not in reports or sum(reports[s].sent.values()) != per_service[s]}
+            missing = missing_from(expected, reports, seqs)
             complete = ended.is_set() and not missing
             if missing:
-                log.warning("incomplete: (reported, recorded) per service: %s", missing)
+                log.warning("incomplete: per service, messages reported sent but not recorded: %s", missing)
             rec.metadata("recorder", {
                 "messages": str(rec.count), "dropped_inputs": str(inbox.dropped),
                 "complete": "true" if complete else "false",
@@ -141,7 +154,8 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
         out.report(inbox.dropped, recorded=rec.count)
         time.sleep(0.1)
         del sub, token
-    return 0 if complete else 1
+    # Stopped by a signal: the file is finished cleanly and says it is incomplete; that is not a failure.
+    return 0 if complete or not ended.is_set() else 1
 
 
 if __name__ == "__main__":

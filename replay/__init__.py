@@ -1,0 +1,1 @@
+"""Reading, verifying, playing and resuming AMPS MCAP recordings."""

@@ -1,0 +1,45 @@
+"""Test helpers: free loopback ports, running `amps` as a subprocess, reading MCAP back."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+from mcap.reader import make_reader
+
+from schemas.messages import decode
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def amps(*args: str, timeout: float = 120, **kw) -> subprocess.CompletedProcess:
+    """Run the `amps` command line in a fresh interpreter."""
+    return subprocess.run([sys.executable, "-m", "amps.cli", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, stdin=subprocess.DEVNULL, **kw)
+
+
+def amps_popen(*args: str, **kw) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "amps.cli", *map(str, args)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL, **kw)
+
+
+def read_messages(path: Path) -> list[tuple[str, object, object]]:
+    """(topic, decoded message, mcap Message) of every message, in file order."""
+    with open(path, "rb") as f:
+        return [(ch.topic, decode(m.data), m) for _, ch, m in make_reader(f).iter_messages(log_time_order=False)]
+
+
+def up(tmp_path: Path, *args: str, session: str = "t", timeout: float = 120) -> tuple[dict, Path, subprocess.CompletedProcess]:
+    """`amps up` on a free port; returns (summary JSON, recording path, process result)."""
+    rec, js = tmp_path / f"{session}.mcap", tmp_path / f"{session}.json"
+    out = amps("up", "--session", session, "--router", f"tcp/127.0.0.1:{free_port()}", "--record", rec,
+               "--json", js, "--timeout", str(timeout - 10), *args, timeout=timeout)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(js.read_text()), rec, out

@@ -1,0 +1,190 @@
+"""Integration: real Zenoh sessions in separate processes on 127.0.0.1, real MCAP files read back."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from amps.simulation import Condition, SimConfig, simulate
+from schemas.messages import Action, Checkpoint, EpisodeEnd, Feedback, ServiceReport, SessionStart
+from helpers import amps, amps_popen, free_port, read_messages, up
+
+EPISODES = 30
+
+
+@pytest.mark.parametrize("algorithm", ["q", "ps", "amps"])
+def test_bus_session_is_run_0_of_the_experiment(tmp_path, algorithm):
+    summary, rec, _ = up(tmp_path, "--algorithm", algorithm, "--episodes", EPISODES, "--seed", 7, session=f"eq{algorithm}")
+    sim = simulate([Condition(algorithm, "two-sessions")], [0], SimConfig(seed=7, episodes=EPISODES))
+    assert summary["returns"] == sim.returns[0].tolist()
+    msgs = read_messages(rec)
+    actions = sorted((m for _, m, _ in msgs if isinstance(m, Action)), key=lambda m: (m.header.episode, m.header.step))
+    feedback = {(m.header.episode, m.header.step): m.value for _, m, _ in msgs if isinstance(m, Feedback)}
+    assert len(actions) == sim.steps
+    for a in actions:
+        e, t = a.header.episode, a.header.step
+        assert a.action == sim.actions[0, e, t] and feedback[(e, t)] == sim.feedback[0, e, t]
+    last = max((m for _, m, _ in msgs if isinstance(m, Checkpoint)), key=lambda m: m.header.episode)
+    assert last.header.episode == EPISODES - 1
+    assert np.array_equal(np.array(last.q).reshape(sim.q[0].shape), sim.q[0])  # bit for bit
+
+
+def test_recording_holds_exactly_what_every_service_sent(tmp_path):
+    summary, rec, out = up(tmp_path, "--episodes", 20, "--seed", 3, session="count")
+    msgs = read_messages(rec)
+    per_key = Counter(topic for topic, m, _ in msgs if not isinstance(m, ServiceReport))
+    reports = {m.service: m for _, m, _ in msgs if isinstance(m, ServiceReport)}
+    assert set(reports) == {"environment", "attention", "teacher", "learner"}
+    sent = Counter()
+    for r in reports.values():
+        sent.update(r.sent)
+        assert r.dropped == 0
+    assert per_key == sent
+    assert summary["messages_recorded"] == len(msgs)
+    with open(rec, "rb") as f:
+        reader = make_reader(f)
+        s = reader.get_summary()
+        assert s.statistics.message_count == len(msgs)
+        assert all(c.message_encoding == "json" for c in s.channels.values())
+        assert all(sc.encoding == "jsonschema" and json.loads(sc.data) for sc in s.schemas.values())
+        assert len({c.topic for c in s.channels.values()}) == len(s.channels)  # one channel per key
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert meta["recorder"]["complete"] == "true"
+    assert json.loads(meta["session_start"]["config"])["seed"] == 3
+    start = next(m for _, m, _ in msgs if isinstance(m, SessionStart))
+    assert start.config.session == "count" and start.versions["eclipse-zenoh"]
+    for _, m, raw in msgs:
+        assert raw.publish_time == m.header.stamp_ns and raw.log_time >= raw.publish_time - 1_000_000_000
+    assert f"{len(msgs)} messages recorded" in out.stdout and "steps/s" in out.stdout
+
+
+def test_same_seed_same_recording_content(tmp_path):
+    a = up(tmp_path / "a", "--episodes", 10, "--seed", 5, session="det")[1]
+    b = up(tmp_path / "b", "--episodes", 10, "--seed", 5, session="det")[1]
+
+    def content(path):
+        rows = []
+        for topic, m, _ in read_messages(path):
+            if isinstance(m, (ServiceReport, SessionStart)):
+                continue  # reports count per key; SessionStart carries versions only
+            rows.append((topic, m.header.episode, m.header.step, type(m).__name__,
+                         {k: v for k, v in __import__("msgspec").structs.asdict(m).items() if k != "header"}))
+        return sorted(rows, key=repr)
+
+    assert content(a) == content(b)
+
+
+def test_two_sessions_at_once_on_one_router(tmp_path):
+    port = free_port()
+    router = amps_popen("router", "--listen", f"tcp/127.0.0.1:{port}")
+    try:
+        assert "listening" in router.stdout.readline()
+        runs = {}
+        for sid, alg in (("left", "amps"), ("right", "ps")):
+            runs[sid] = amps_popen("up", "--connect", f"tcp/127.0.0.1:{port}", "--session", sid, "--algorithm", alg,
+                                   "--episodes", 25, "--seed", 1, "--record", tmp_path / f"{sid}.mcap",
+                                   "--json", tmp_path / f"{sid}.json", "--timeout", 90)
+        for sid, p in runs.items():
+            _, err = p.communicate(timeout=120)
+            assert p.returncode == 0, err[-2000:]
+    finally:
+        router.send_signal(signal.SIGINT)
+        router.wait(10)
+    for sid, alg in (("left", "amps"), ("right", "ps")):
+        topics = {t for t, _, _ in read_messages(tmp_path / f"{sid}.mcap")}
+        assert all(t.startswith(f"amps/{sid}/") for t in topics), topics
+        sim = simulate([Condition(alg, "two-sessions")], [0], SimConfig(seed=1, episodes=25))
+        assert json.loads((tmp_path / f"{sid}.json").read_text())["returns"] == sim.returns[0].tolist()
+
+
+def test_malformed_and_stray_input_is_counted_and_dropped(tmp_path, zenoh_peer):
+    port = free_port()
+    rec = tmp_path / "bad.mcap"
+    p = amps_popen("up", "--session", "bad", "--router", f"tcp/127.0.0.1:{port}", "--episodes", 150, "--seed", 2,
+                   "--record", rec, "--json", tmp_path / "bad.json", "--timeout", 100)
+    time.sleep(1.0)
+    z = zenoh_peer(f"tcp/127.0.0.1:{port}")
+    stray = (b'{"type":"Action","header":{"session":"bad","run":0,"episode":100000,"step":0},'
+             b'"x":0,"y":0,"action":0,"attending":false,"candidates":[0],"probs":[1,0,0,0,0],"tau":0.5}')
+    sent = 0
+    while p.poll() is None and sent < 40:
+        z.put("amps/bad/learner/action", b"\xff not json")  # to the environment
+        z.put("amps/bad/teacher/feedback", b'{"type":"Feedback","header":{}}')  # to the learner
+        z.put("amps/bad/learner/action", stray)  # well-formed, but for a step that does not exist
+        sent += 1
+        time.sleep(0.02)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 0, err[-2000:]
+    assert sent > 5
+    reports = {m.service: m for _, m, _ in read_messages(rec) if isinstance(m, ServiceReport)}
+    assert reports["environment"].dropped > 0 and reports["learner"].dropped > 0
+    assert "dropped malformed message" in err
+    sim = simulate([Condition("amps", "two-sessions")], [0], SimConfig(seed=2, episodes=150))
+    assert json.loads((tmp_path / "bad.json").read_text())["returns"] == sim.returns[0].tolist()
+
+
+def _children(session: str) -> list[int]:
+    out = subprocess.run(["pgrep", "-f", f"service .*--session {session}"], capture_output=True, text=True)
+    return [int(x) for x in out.stdout.split()]
+
+
+def test_a_dead_service_stops_the_session_and_is_named(tmp_path):
+    p = amps_popen("up", "--session", "dies", "--router", f"tcp/127.0.0.1:{free_port()}", "--episodes", 100000,
+                   "--record", tmp_path / "dies.mcap", "--timeout", 100)
+    deadline = time.time() + 30
+    while time.time() < deadline and not (tmp_path / "dies.mcap").exists():
+        time.sleep(0.1)
+    time.sleep(1.5)
+    teacher = subprocess.run(["pgrep", "-f", "service teacher .*--session dies"], capture_output=True, text=True)
+    os.kill(int(teacher.stdout.split()[0]), signal.SIGKILL)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode != 0
+    assert "service teacher" in err and "stopped the other services" in err
+    assert _children("dies") == []
+    with open(tmp_path / "dies.mcap", "rb") as f:  # the recorder was stopped cleanly: a finished file
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert meta["recorder"]["session_ended"] == "false"
+
+
+def test_interrupting_amps_up_finishes_the_recording(tmp_path):
+    rec = tmp_path / "int.mcap"
+    p = amps_popen("up", "--session", "int", "--router", f"tcp/127.0.0.1:{free_port()}", "--episodes", 100000,
+                   "--record", rec, "--timeout", 100)
+    deadline = time.time() + 30
+    while time.time() < deadline and not rec.exists():
+        time.sleep(0.1)
+    time.sleep(2.0)
+    p.send_signal(signal.SIGINT)
+    p.communicate(timeout=60)
+    assert p.returncode != 0
+    with open(rec, "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary().statistics.message_count > 100
+        ends = sum(1 for _ in reader.iter_messages(topics=["amps/int/environment/episode_end"]))
+    assert ends >= 1
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["up", "--algorithm", "dqn"], "unknown algorithm"),
+        (["up", "--schedule", "sometimes"], "unknown attention schedule"),
+        (["up", "--session", "bad id!"], "session id"),
+        (["service", "nobody"], "unknown service"),
+        (["service", "learner", "--episodes", "many"], "invalid int value"),
+        (["service", "learner", "--goal", "9", "9"], "goal cell"),
+    ],
+)
+def test_bad_flags_one_line_exit_2(args, needle):
+    out = amps(*args, timeout=60)
+    assert out.returncode == 2, out.stderr
+    assert needle in out.stderr and len(out.stderr.strip().splitlines()) == 1, out.stderr

@@ -1,0 +1,72 @@
+"""Contract tests: every message type round-trips, has a topic and a JSON Schema it validates against."""
+
+import jsonschema
+import msgspec
+import pytest
+
+from schemas.messages import (
+    MESSAGE_TYPES, Action, Attention, Checkpoint, EpisodeEnd, Feedback, Header, Observation, ServiceReport,
+    SessionConfig, SessionEnd, SessionStart, Transition, TrueAttention, decode, encode, json_schema, key_expr,
+    type_for_key,
+)
+
+H = Header(session="s1", run=2, episode=3, step=4, seq=5, stamp_ns=1_700_000_000_000_000_000)
+SAMPLES = {
+    SessionStart: SessionStart(header=H, config=SessionConfig(session="s1"), versions={"amps": "0.1.0"}),
+    Observation: Observation(header=H, x=2, y=1),
+    Attention: Attention(header=H, attending=True),
+    TrueAttention: TrueAttention(header=H, attending=False),
+    Action: Action(header=H, x=2, y=1, action=4, attending=True, candidates=[0, 4],
+                   probs=[0.25, 0.0, 0.0, 0.0, 0.75], tau=0.5 * 0.99**3),
+    Transition: Transition(header=H, x=5, y=3, action=2, reward=-125.0, next_x=6, next_y=3,
+                           terminated=True, truncated=False, fell=True),
+    Feedback: Feedback(header=H, value=-1),
+    EpisodeEnd: EpisodeEnd(header=H, ret=96.0, steps=6, dropped=False, truncated=False),
+    Checkpoint: Checkpoint(header=H, algorithm="amps", n_states=1, q=[0.1, -0.2, 1 / 3, 0.0, 1e-300],
+                           positive=[1, 0, 0, 0, 0], negative=[0, 2, 0, 0, 0],
+                           seen=[True, True, False, False, False], tau=0.25, next_episode=4, seed=9),
+    SessionEnd: SessionEnd(header=H, episodes=100, steps=1234),
+    ServiceReport: ServiceReport(header=H, service="learner", sent={"amps/s1/learner/action": 10}, dropped=1),
+}
+
+
+def test_every_type_has_a_sample():
+    assert set(SAMPLES) == set(MESSAGE_TYPES)
+
+
+@pytest.mark.parametrize("t", MESSAGE_TYPES, ids=lambda t: t.__name__)
+def test_round_trip_bit_for_bit(t):
+    msg = SAMPLES[t]
+    assert decode(encode(msg)) == msg
+    assert encode(decode(encode(msg))) == encode(msg)
+
+
+@pytest.mark.parametrize("t", MESSAGE_TYPES, ids=lambda t: t.__name__)
+def test_topic_and_key(t):
+    key = key_expr("s1", t, "learner")
+    assert key.startswith("amps/s1/") and len(key.split("/")) == 4
+    assert type_for_key(key) is t
+
+
+@pytest.mark.parametrize("t", MESSAGE_TYPES, ids=lambda t: t.__name__)
+def test_validates_against_generated_schema(t):
+    schema = json_schema(t)
+    jsonschema.Draft202012Validator.check_schema(schema)
+    jsonschema.validate(msgspec.json.decode(encode(SAMPLES[t])), schema)
+    bad = msgspec.json.decode(encode(SAMPLES[t])) | {"surprise": 1}
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(bad, schema)
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [b"not json", b'{"type":"Nope","header":{}}', b'{"type":"Feedback","header":{"session":"s","run":0,"episode":0,"step":0},"value":7}',
+     b'{"type":"Observation","header":{"session":"s","run":0,"episode":0,"step":0},"x":1,"y":1,"extra":0}'],
+)
+def test_bad_payloads_are_rejected(payload):
+    with pytest.raises((msgspec.DecodeError, msgspec.ValidationError)):
+        decode(payload)
+
+
+def test_foreign_keys_have_no_type():
+    assert type_for_key("amps/s1/learner/nope") is None and type_for_key("other/s1/learner/action") is None
