@@ -4,14 +4,20 @@ PY     := $(VENV)/bin/python
 AMPS   := $(VENV)/bin/amps
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench paper system-deps clean
+.PHONY: demo experiment test bench bench-bus paper system-deps clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[test]'
 	touch $(STAMP)
 
+# The main job: a whole session over Zenoh (embedded router, one process per service), recorded to MCAP.
 demo: $(STAMP)
+	$(AMPS) up --algorithm amps --schedule two-sessions --episodes 100 --seed 0 --session demo \
+		--record recordings/demo.mcap --json recordings/demo.json
+
+# The in-process experiment behind the README figure and table.
+experiment: $(STAMP)
 	$(AMPS) experiment --schedule two-sessions --algorithms amps,ps,q --runs 100 --episodes 100 --seed 0 \
 		--json results/two-sessions.json --plot docs/two-sessions.png
 
@@ -29,6 +35,9 @@ test: $(STAMP) system-deps
 
 bench: $(STAMP)
 	$(PY) bench/bench_experiment.py
+
+bench-bus: $(STAMP)
+	$(PY) bench/bench_bus.py
 
 clean:
 	rm -rf $(VENV) results .pytest_cache

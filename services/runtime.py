@@ -37,9 +37,11 @@ def log_for(name: str) -> logging.Logger:
 
 
 def publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
-    """Reliable, blocking (never drops under load), express (no batching delay on the lockstep path)."""
+    """Reliable, blocking (never drops under load), express (no batching delay on the lockstep path),
+    remote only (a service never hears itself)."""
     return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
-                                     reliability=zenoh.Reliability.RELIABLE, express=True)
+                                     reliability=zenoh.Reliability.RELIABLE, express=True,
+                                     allowed_destination=zenoh.Locality.REMOTE)
 
 
 class Outbox:

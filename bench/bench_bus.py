@@ -1,0 +1,67 @@
+"""Benchmark: steps per second of a whole `amps up` session with the recorder on, against the same
+session with the recorder off, with `--pin`, and the raw 3-hop Zenoh chain, all measured in one run
+(interleaved, medians of --repeats).
+
+    .venv/bin/python bench/bench_bus.py [--episodes 500] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+from bench.zenoh_chain import chain  # noqa: E402
+
+
+def session(episodes: int, port: int, *flags: str) -> float:
+    with tempfile.TemporaryDirectory() as d:
+        js = Path(d) / "up.json"
+        cmd = [sys.executable, "-m", "amps.cli", "up", "--session", f"bench{port}", "--episodes", str(episodes),
+               "--router", f"tcp/127.0.0.1:{port}", "--record", str(Path(d) / "r.mcap"), "--json", str(js), *flags]
+        subprocess.run(cmd, check=True, capture_output=True, timeout=600)
+        return json.loads(js.read_text())["steps_per_second"]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=500)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--chain-steps", type=int, default=3000)
+    args = ap.parse_args()
+    cases = {
+        "amps up, recorder on": lambda p: session(args.episodes, p),
+        "amps up, recorder off": lambda p: session(args.episodes, p, "--no-record"),
+        "amps up --pin, recorder on": lambda p: session(args.episodes, p, "--pin"),
+        "raw 3-hop chain": lambda p: chain(args.chain_steps, False, p),
+        "raw 3-hop chain, one CPU": lambda p: chain(args.chain_steps, True, p),
+    }
+    got: dict[str, list[float]] = {k: [] for k in cases}
+    port = 7600
+    for _ in range(args.repeats):
+        for name, fn in cases.items():
+            port += 1
+            got[name].append(fn(port))
+            print(f"  {name}: {got[name][-1]:,.0f} steps/s", file=sys.stderr, flush=True)
+    med = {k: statistics.median(v) for k, v in got.items()}
+    on = med["amps up, recorder on"]
+    print(f"{args.episodes} episodes per session, median of {args.repeats}, cpus {sorted(os.sched_getaffinity(0))}")
+    print("| case | steps/s (median) | runs | ratio to recorder-on session |")
+    print("| --- | ---: | --- | ---: |")
+    for k, v in med.items():
+        runs = ", ".join(f"{x:,.0f}" for x in got[k])
+        print(f"| {k} | {v:,.0f} | {runs} | {v / on:.2f} |")
+    print(f"recorder cost: {(1 - on / med['amps up, recorder off']) * 100:.1f}% of steps/s; "
+          f"--pin gain: {(med['amps up --pin, recorder on'] / on - 1) * 100:+.1f}%; "
+          f"session / raw chain: {on / med['raw 3-hop chain']:.2f}")
+
+
+if __name__ == "__main__":
+    main()
