@@ -153,7 +153,187 @@ def add_router(sub) -> None:
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help=f"default {DEFAULT_ROUTER}")
 
 
+def add_replay(sub) -> None:
+    from services.bus import add_bus_flags
+
+    p = sub.add_parser("info", help="what a recording holds")
+    p.add_argument("recording", type=Path)
+    p.add_argument("--json", action="store_true", help="print JSON for machines")
+
+    r = sub.add_parser("replay", help="verify a recording bit for bit, or play it onto the bus")
+    rs = r.add_subparsers(dest="replay_command", required=True, parser_class=Parser)
+    v = rs.add_parser("verify", help="re-drive a fresh learner from the recorded inputs and check every output")
+    v.add_argument("recording", type=Path)
+    v.add_argument("--session", help="which session of the file (if it holds several)")
+    v.add_argument("--algorithm", choices=ALGORITHMS, help="counterfactual: re-drive with another algorithm")
+    v.add_argument("--replace", action="append", default=[], metavar="FIELD=VALUE",
+                   help="counterfactual: change a session setting, e.g. attention=noisy or confidence=0.8")
+    v.add_argument("--json", type=Path, help="write the verdict or the counterfactual report here")
+    pl = rs.add_parser("play", help="publish a recording onto the bus in recorded order")
+    pl.add_argument("recording", type=Path)
+    g = pl.add_mutually_exclusive_group()
+    g.add_argument("--rate", type=float, default=1.0, help="speed factor on the recorded timing (default 1)")
+    g.add_argument("--as-fast-as-possible", action="store_true")
+    pl.add_argument("--topics", nargs="+", default=[], metavar="PATTERN", help="only keys matching, e.g. 'learner/*'")
+    pl.add_argument("--start-episode", type=int, default=0)
+    pl.add_argument("--session", dest="new_session", metavar="NEW_ID", help="publish under another session id")
+    pl.add_argument("--loop", action="store_true")
+    pl.add_argument("--wait-for", default="", metavar="SERVICES", help="comma list of services to wait for first, e.g. recorder")
+    add_bus_flags(pl)
+
+    rz = sub.add_parser("resume", help="continue a recorded learner from an episode, in simulation or live")
+    rz.add_argument("recording", type=Path)
+    rz.add_argument("--from-episode", type=positive_int, required=True)
+    rz.add_argument("--episodes", type=positive_int, required=True, help="continue up to this episode count")
+    rz.add_argument("--runs", type=positive_int, default=100)
+    rz.add_argument("--schedule", type=schedule_arg, help="attention schedule of the continuation (default: recorded)")
+    rz.add_argument("--seed", type=seed_arg)
+    rz.add_argument("--session", help="which session of the file")
+    rz.add_argument("--json", type=Path)
+    rz.add_argument("--plot", type=Path)
+    rz.add_argument("--live", action="store_true", help="continue as a new session over the bus with amps up")
+    rz.add_argument("--record", type=Path, help="with --live: the new recording")
+    rz.add_argument("--new-session", help="with --live: its session id")
+    rz.add_argument("--router", default="tcp/127.0.0.1:7447", help="with --live: embedded router endpoint")
+    rz.add_argument("--no-progress", action="store_true")
+
+    ex = sub.add_parser("export", help="a recording as Parquet (or CSV) tables and a feedback heat map")
+    ex.add_argument("recording", type=Path)
+    ex.add_argument("--out", type=Path, required=True)
+    ex.add_argument("--csv", action="store_true")
+    ex.add_argument("--session")
+
+
+def _read(path: Path):
+    from replay.recording import read
+
+    rec = read(path)
+    for w in rec.warnings:
+        print(f"amps: warning: {w}", file=sys.stderr)
+    return rec
+
+
+def _replacement(items: list[str]) -> dict:
+    import msgspec
+
+    from schemas.messages import SessionConfig
+
+    fields = {f.name: f for f in msgspec.structs.fields(SessionConfig)}
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        name = name.strip().replace("-", "_")
+        if not sep or name not in fields or name in ("session", "run", "services"):
+            raise ValueError(f"--replace takes FIELD=VALUE with a session setting, got {item!r}")
+        default = getattr(SessionConfig(), name)
+        out[name] = type(default)(value) if not isinstance(default, tuple) else tuple(int(v) for v in value.split(","))
+    return out
+
+
+def cmd_replay(args) -> int:
+    if args.command == "info":
+        from replay.info import describe, render
+
+        doc = describe(_read(args.recording))
+        print(json.dumps(doc, indent=2) if args.json else render(doc))
+        return 0
+    if args.command == "export":
+        from replay.export import write
+        from replay.steps import steps_of
+
+        for p in write(steps_of(_read(args.recording), args.session), args.out, csv=args.csv):
+            print(f"wrote {p}")
+        return 0
+    if args.command == "resume":
+        return cmd_resume(args)
+    if args.replay_command == "verify":
+        return cmd_verify(args)
+    from replay.play import play, select
+    from services.bus import config_from_args
+
+    rec = _read(args.recording)
+    entries = select(rec, args.topics, args.start_episode)
+    if not entries:
+        raise ValueError("no recorded message matches --topics/--start-episode")
+    rate = None if args.as_fast_as_possible else args.rate
+    if rate is not None and rate <= 0:
+        raise ValueError(f"--rate must be positive, got {rate}")
+    wait = [w for w in args.wait_for.split(",") if w]
+    n = play(entries, config_from_args(args), rate, args.new_session, args.loop, wait)
+    print(f"published {n} messages")
+    return 0
+
+
+def cmd_verify(args) -> int:
+    from replay.steps import steps_of
+
+    rec = _read(args.recording)
+    changes = _replacement(args.replace)
+    if args.algorithm:
+        changes["algorithm"] = args.algorithm
+    if changes:
+        from replay.counterfactual import counterfactual
+
+        c = counterfactual(rec, changes, args.session).summary()
+        where = "never" if c["diverged_at"] is None else f"at episode {c['diverged_at'][0]}, step {c['diverged_at'][1]}"
+        print(f"counterfactual {', '.join(f'{k}={v}' for k, v in changes.items())}: {c['decisions_differ']} decisions "
+              f"differ before the trajectory changes; the trajectory changes {where}")
+        for d in c["first_decisions_differ"][:10]:
+            print(f"  episode {d['episode']} step {d['step']}: recorded action {d['recorded']['action']} from "
+                  f"{d['recorded']['candidates']}, counterfactual {d['counterfactual']['action']} from {d['counterfactual']['candidates']}")
+        print(f"  AUC recorded {c['recorded_auc']:.1f} -> counterfactual {c['auc']:.1f}; "
+              f"cups dropped {c['recorded_dropped']} -> {c['dropped']} (continued with the oracle after the change)")
+        if args.json:
+            args.json.write_text(json.dumps(c))
+        return 0
+    from replay.verify import verify
+
+    t0 = time.perf_counter()
+    s = steps_of(rec, args.session)
+    v = verify(s)
+    dt = time.perf_counter() - t0
+    if args.json:
+        args.json.write_text(json.dumps({"identical": v.identical, "steps": v.steps, "checkpoints": v.checkpoints,
+                                         "checked": v.checked, "seconds": dt,
+                                         "divergence": v.divergence.__dict__ if v.divergence else None}))
+    if v.identical:
+        print(f"identical: session {v.session}, {v.steps} steps, {v.actions} actions and {v.checkpoints} checkpoints "
+              f"recomputed bit for bit ({', '.join(v.checked)}) in {dt:.3f} s"
+              + (" (truncated recording: checked what was recovered)" if s.cut or rec.truncated else ""))
+        return 0
+    print(f"session {v.session}: {v.divergence.line()}")
+    return 1
+
+
+def cmd_resume(args) -> int:
+    rec = _read(args.recording)
+    if args.live:
+        from replay.resume import live_config
+        from services.launcher import up
+
+        cfg = live_config(rec, args.from_episode, args.episodes, args.schedule, args.seed, args.new_session, args.session)
+        record = args.record or Path("recordings") / f"{cfg.session}.mcap"
+        return up(cfg, args.router, record, args.json, False)
+    from replay.resume import plot_resume, resume
+
+    doc, _ = resume(rec, args.from_episode, args.episodes, args.runs, args.schedule, args.seed, args.session,
+                    progress=not args.no_progress)
+    print(f"resumed {doc['session']} ({doc['algorithm']}) at episode {doc['from_episode']} from the checkpoint of "
+          f"episode {doc['checkpoint']['episode']} (tau {doc['checkpoint']['tau']:.4f}); {doc['runs']} runs to "
+          f"episode {doc['episodes']} on {doc['schedule']}: continuation AUC {doc['auc_continuation_mean']:.1f}"
+          + (f" +- {doc['auc_continuation_sd']:.1f}" if doc["auc_continuation_sd"] is not None else "")
+          + f", cups dropped unattended per run {doc['dropped_unattended_mean']:.2f}")
+    if args.json:
+        args.json.write_text(json.dumps(doc))
+    if args.plot:
+        plot_resume(doc, args.plot)
+        print(f"wrote {args.plot}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
+    from replay.recording import RecordingError
+
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["service"]:
         from services.cli import SERVICES, run_service
@@ -167,6 +347,7 @@ def main(argv: list[str] | None = None) -> int:
     add_experiment(sub)
     add_up(sub)
     add_router(sub)
+    add_replay(sub)
     sub.add_parser("service", help="run one service: amps service environment|attention|teacher|learner|recorder ...")
     args = parser.parse_args(argv)
     try:
@@ -175,6 +356,8 @@ def main(argv: list[str] | None = None) -> int:
                 return cmd_experiment(args)
             case "up":
                 return cmd_up(args)
+            case "info" | "replay" | "resume" | "export":
+                return cmd_replay(args)
             case "router":
                 from services.bus import DEFAULT_ROUTER
                 from services.launcher import router
@@ -183,7 +366,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("amps: interrupted", file=sys.stderr)
         return 130
-    except (ValueError, OSError) as e:
+    except (ValueError, OSError, RecordingError) as e:
         print(f"amps: error: {e}", file=sys.stderr)
         return 2
     return 0

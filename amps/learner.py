@@ -78,20 +78,34 @@ class Learner:
         a = getattr(self, name)
         return a.reshape(-1, N_ACTIONS)
 
-    def decide(self, states: np.ndarray, attended: np.ndarray, u_coin: np.ndarray, u_action: np.ndarray) -> Decision:
-        """Choose an action per lane from the perceived attention and two uniforms.
-
-        Marks the chosen action as seen where the teacher is believed to be attending.
-        """
+    def policy(self, states: np.ndarray, attended: np.ndarray, u_coin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Candidate set and action probabilities per lane in `states`, given the perceived attention."""
         rows = self._offset + states
-        seen = self._flat("seen")
         delta = self._flat("positive")[rows] - self._flat("negative")[rows]
-        cand = candidate_sets(self.algorithms, attended, seen[rows], delta > 0, u_coin, self.config.unseen_prob)
+        cand = candidate_sets(self.algorithms, attended, self._flat("seen")[rows], delta > 0, u_coin, self.config.unseen_prob)
         probs = action_probs(self.algorithms, self._flat("q")[rows], delta, self.tau, cand, self.config.confidence)
-        actions = sample(probs, u_action)
+        return cand, probs
+
+    def mark_seen(self, states: np.ndarray, actions: np.ndarray, attended: np.ndarray) -> None:
+        """A_seen gains the actions taken while the teacher is believed to be attending."""
         watched = np.flatnonzero(attended)
-        seen[rows[watched], actions[watched]] = True
+        self._flat("seen")[self._offset[watched] + states[watched], actions[watched]] = True
+
+    def decide(self, states: np.ndarray, attended: np.ndarray, u_coin: np.ndarray, u_action: np.ndarray) -> Decision:
+        """Choose an action per lane from the perceived attention and two uniforms (policy, sample, mark seen)."""
+        cand, probs = self.policy(states, attended, u_coin)
+        actions = sample(probs, u_action)
+        self.mark_seen(states, actions, attended)
         return Decision(actions=actions, candidates=cand, probs=probs)
+
+    @classmethod
+    def of_rows(cls, algorithms, q, positive, negative, seen, tau, config: "LearnerConfig") -> "Learner":
+        """A learner whose lane k has one state holding the given rows: evaluates `policy` for many
+        recorded (state, learner-state) snapshots at once (replay verification)."""
+        lr = cls(algorithms, 1, config)
+        lr.q[:, 0], lr.positive[:, 0], lr.negative[:, 0], lr.seen[:, 0] = q, positive, negative, seen
+        lr.tau = np.asarray(tau, dtype=np.float64).copy()
+        return lr
 
     def learn(self, states, actions, rewards, next_states, terminated, active) -> None:
         """Q-learning update on the lanes where `active`; a truncated step still bootstraps."""

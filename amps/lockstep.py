@@ -43,6 +43,10 @@ def validate_config(cfg: SessionConfig) -> SessionConfig:
         raise ValueError(f"unknown algorithm {cfg.algorithm!r}; choose from {', '.join(ALGORITHMS)}")
     if cfg.seed < 0 or cfg.run < 0 or cfg.episodes < 1:
         raise ValueError("seed and run must be >= 0 and episodes >= 1")
+    if not 0 <= cfg.first_episode < cfg.episodes:
+        raise ValueError(f"first episode {cfg.first_episode} must be in 0..{cfg.episodes - 1}")
+    if cfg.first_episode > 0 and not cfg.parent_recording:
+        raise ValueError("a session that starts after episode 0 needs the parent recording of its checkpoint")
     table_of(cfg), learner_config_of(cfg), oracle_of(cfg)
     return cfg
 
@@ -84,13 +88,12 @@ class EnvironmentNode(Node):
     name = "environment"
     inputs = (Action, Checkpoint)
 
-    def __init__(self, cfg: SessionConfig, versions: dict[str, str] | None = None,
-                 parent_recording: str = "", parent_episode: int = -1, first_episode: int = 0):
+    def __init__(self, cfg: SessionConfig, versions: dict[str, str] | None = None):
         super().__init__(cfg)
         self.table = table_of(cfg)
         self.versions = dict(versions or {})
-        self.parent = (parent_recording, parent_episode)
-        self.episode, self.step = first_episode, 0
+        self.parent = (cfg.parent_recording, cfg.first_episode if cfg.parent_recording else -1)
+        self.episode, self.step = cfg.first_episode, 0
         self.x, self.y = self.table.start
         self.ret, self.total_steps = 0.0, 0
 
@@ -206,13 +209,13 @@ class LearnerNode(Node):
     name = "learner"
     inputs = (Observation, Attention, Transition, Feedback)
 
-    def __init__(self, cfg: SessionConfig, first_episode: int = 0):
+    def __init__(self, cfg: SessionConfig):
         super().__init__(cfg)
         self.table = table_of(cfg)
         self.learner = Learner(np.array([algorithm_code(cfg.algorithm)]), self.table.n_states, learner_config_of(cfg))
-        self.learner.episode[:] = first_episode
+        self.learner.episode[:] = cfg.first_episode
         self.uniforms = Uniforms(cfg.seed, [cfg.run], "learner", cfg.max_pushes)
-        self.cursor = (first_episode, 0)
+        self.cursor = (cfg.first_episode, 0)
         self.outstanding: Action | None = None
         self.obs: dict[tuple[int, int], tuple[int, int]] = {}
         self.perceived: dict[tuple[int, int], bool] = {}
@@ -291,13 +294,18 @@ class LearnerNode(Node):
 
     def restore(self, cp: Checkpoint) -> None:
         """Continue from a checkpoint: the learner state and the episode it plays next."""
-        shape = (1, cp.n_states, -1)
-        self.learner.load_state_dict({
-            "q": np.array(cp.q).reshape(shape), "positive": np.array(cp.positive).reshape(shape),
-            "negative": np.array(cp.negative).reshape(shape), "seen": np.array(cp.seen).reshape(shape),
-            "tau": np.array([cp.tau]), "episode": np.array([cp.next_episode]),
-        })
+        self.learner.load_state_dict(checkpoint_state(cp))
         self.cursor = (cp.next_episode, 0)
+
+
+def checkpoint_state(cp: Checkpoint) -> dict[str, np.ndarray]:
+    """A checkpoint as one lane's Learner.state_dict."""
+    shape = (1, cp.n_states, -1)
+    return {
+        "q": np.array(cp.q, dtype=np.float64).reshape(shape), "positive": np.array(cp.positive, dtype=np.int64).reshape(shape),
+        "negative": np.array(cp.negative, dtype=np.int64).reshape(shape), "seen": np.array(cp.seen, dtype=bool).reshape(shape),
+        "tau": np.array([cp.tau]), "episode": np.array([cp.next_episode], dtype=np.int64),
+    }
 
 
 NODES = {n.name: n for n in (EnvironmentNode, AttentionNode, TeacherNode, LearnerNode)}

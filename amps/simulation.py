@@ -69,6 +69,10 @@ class SimResult:
     """Final Q-tables, (lanes, states, actions)."""
     steps: int
     """Total environment steps taken over all lanes."""
+    state: dict[str, np.ndarray] = field(default_factory=dict)
+    """The learners' final state (Learner.state_dict), all lanes."""
+    first_episode: int = 0
+    """Episode index of column 0 of the per-episode arrays (non-zero when resumed)."""
 
     def lanes_of(self, condition: Condition) -> slice:
         """Slice of the lanes that belong to `condition`."""
@@ -78,9 +82,14 @@ class SimResult:
 
 
 def simulate(
-    conditions: Sequence[Condition], runs: Sequence[int], config: SimConfig, progress: bool = False
+    conditions: Sequence[Condition], runs: Sequence[int], config: SimConfig, progress: bool = False,
+    learner_state: dict[str, np.ndarray] | None = None, first_episode: int = 0,
 ) -> SimResult:
-    """Run every condition for every run index, all lanes at once."""
+    """Run every condition for every run index, all lanes at once.
+
+    `learner_state` (one lane's Learner.state_dict, e.g. a recorded checkpoint) starts every lane
+    from that state, playing episodes `first_episode` .. config.episodes - 1.
+    """
     conditions = list(conditions)
     runs = [int(r) for r in runs]
     table, episodes, steps = config.table, config.episodes, config.table.max_pushes
@@ -91,23 +100,29 @@ def simulate(
     row = np.tile(np.arange(n_runs), len(conditions))  # lane -> row of the per-run uniforms
 
     learner = Learner(algorithms, table.n_states, config.learner)
+    if learner_state is not None:
+        learner.load_state_dict({k: np.broadcast_to(v, getattr(learner, k).shape) for k, v in learner_state.items()})
+    if not 0 <= first_episode <= episodes:
+        raise ValueError(f"first episode {first_episode} is outside 0..{episodes}")
+    n_eps = episodes - first_episode
     learner_u = Uniforms(config.seed, runs, "learner", steps)
     teacher_u = Uniforms(config.seed, runs, "teacher", steps)
     coin, draw = purpose("learner", "amps_coin"), purpose("learner", "action")
     give, flip = purpose("teacher", "give"), purpose("teacher", "flip")
 
-    returns = np.zeros((lanes, episodes))
-    dropped = np.zeros((lanes, episodes), dtype=bool)
-    actions = np.full((lanes, episodes, steps), -1, dtype=np.int8)
-    feedback = np.zeros((lanes, episodes, steps), dtype=np.int8)
+    returns = np.zeros((lanes, n_eps))
+    dropped = np.zeros((lanes, n_eps), dtype=bool)
+    actions = np.full((lanes, n_eps, steps), -1, dtype=np.int8)
+    feedback = np.zeros((lanes, n_eps, steps), dtype=np.int8)
     total_steps = 0
 
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=episodes, desc=f"{lanes} lanes", unit="episode", leave=False)
-    for e in range(episodes):
+        bar = tqdm(total=n_eps, desc=f"{lanes} lanes", unit="episode", leave=False)
+    for e in range(first_episode, episodes):
+        i = e - first_episode
         ul = learner_u.episode(e)[row]
         ut = teacher_u.episode(e)[row]
         truth = truth_by_episode[:, e]
@@ -123,10 +138,10 @@ def simulate(
             fb = feedback_for(config.oracle, label, truth & active, ut[:, t, give], ut[:, t, flip])
             learner.learn(s, d.actions, p.reward, table.state(p.x, p.y), p.terminated, active)
             learner.hear(s, d.actions, fb)
-            returns[:, e] += np.where(active, p.reward, 0.0)
-            dropped[:, e] |= p.fell & active
-            actions[active, e, t] = d.actions[active]
-            feedback[:, e, t] = fb
+            returns[:, i] += np.where(active, p.reward, 0.0)
+            dropped[:, i] |= p.fell & active
+            actions[active, i, t] = d.actions[active]
+            feedback[:, i, t] = fb
             total_steps += int(active.sum())
             active &= ~p.terminated
             x, y = p.x, p.y
@@ -138,6 +153,7 @@ def simulate(
     if bar is not None:
         bar.close()
     return SimResult(
-        conditions=conditions, runs=runs, returns=returns, attended=truth_by_episode, dropped=dropped,
-        actions=actions, feedback=feedback, q=learner.q, steps=total_steps,
+        conditions=conditions, runs=runs, returns=returns, attended=truth_by_episode[:, first_episode:],
+        dropped=dropped, actions=actions, feedback=feedback, q=learner.q, steps=total_steps,
+        state=learner.state_dict(), first_episode=first_episode,
     )

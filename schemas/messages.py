@@ -61,6 +61,10 @@ class SessionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Teacher service kind: oracle."""
     services: tuple[str, ...] = ("environment", "attention", "teacher", "learner", "recorder")
     """Services the environment waits for before it starts, and whose reports the recorder awaits."""
+    first_episode: int = 0
+    """A resumed session starts here, with the learner restored from the parent's checkpoint."""
+    parent_recording: str = ""
+    """A resumed session's parent recording (the learner reads its checkpoint of first_episode - 1)."""
 
 
 class Message(msgspec.Struct, frozen=True, forbid_unknown_fields=True, tag=True, tag_field="type"):

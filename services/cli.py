@@ -51,7 +51,17 @@ def run_service(name: str, argv: list[str]) -> int:
         node = NODES[name](cfg, versions=versions())
         others = [s for s in cfg.services if s != "environment"]
         return serve(node, conf, wait_for=others, ready_timeout=args.ready_timeout)
-    return serve(NODES[name](cfg), conf)
+    node = NODES[name](cfg)
+    if name == "learner" and cfg.first_episode > 0:
+        from replay.recording import RecordingError
+        from replay.resume import checkpoint_before
+
+        try:
+            node.restore(checkpoint_before(cfg.parent_recording, cfg.first_episode))
+        except RecordingError as e:
+            print(f"amps service learner: error: {e}", file=sys.stderr)
+            return 2
+    return serve(node, conf)
 
 
 def main_for(name: str):

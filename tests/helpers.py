@@ -43,3 +43,29 @@ def up(tmp_path: Path, *args: str, session: str = "t", timeout: float = 120) -> 
                "--json", js, "--timeout", str(timeout - 10), *args, timeout=timeout)
     assert out.returncode == 0, out.stderr[-3000:]
     return json.loads(js.read_text()), rec, out
+
+
+def rewrite(src: Path, dst: Path, transform) -> None:
+    """Copy an MCAP recording, passing each (topic, decoded message) through `transform`, which returns
+    the message to write (possibly changed) or None to drop it."""
+    from mcap.writer import Writer
+
+    from schemas.messages import encode
+
+    with open(src, "rb") as f, open(dst, "wb") as g:
+        reader = make_reader(f)
+        header = reader.get_header()
+        w = Writer(g)
+        w.start(profile=header.profile, library=header.library)
+        schemas, channels = {}, {}
+        for schema, channel, m in reader.iter_messages(log_time_order=False):
+            if schema.id not in schemas:
+                schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = w.register_channel(channel.topic, channel.message_encoding, schemas[schema.id])
+            msg = transform(channel.topic, decode(m.data))
+            if msg is not None:
+                w.add_message(channels[channel.id], m.log_time, encode(msg), m.publish_time, m.sequence)
+        for meta in reader.iter_metadata():
+            w.add_metadata(meta.name, meta.metadata)
+        w.finish()

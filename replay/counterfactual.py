@@ -1,0 +1,135 @@
+"""Counterfactual replay: the recorded session re-driven through a different learner or attention
+tracker. While the new learner picks the recorded actions it is fed the recorded inputs; from the
+first different action on, the session continues in simulation (environment, oracle, tracker),
+all of them kept in step with the recording until then by being fed it."""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgspec
+
+from amps.lockstep import NODES, validate_config
+from replay.recording import Recording
+from replay.steps import session_of
+from schemas.messages import (
+    Action, Attention, Checkpoint, EpisodeEnd, Feedback, Message, Observation, SessionConfig, SessionEnd, Transition,
+    TrueAttention,
+)
+
+_RANK = {Observation: 0, TrueAttention: 1, Attention: 1, Action: 2, Transition: 3, Feedback: 4}
+
+
+@dataclass
+class Counterfactual:
+    """What changed, step by step, and what it did to the returns."""
+
+    changes: dict[str, Any]
+    decisions_differ: list[dict[str, Any]] = field(default_factory=list)
+    """Steps (before the trajectory changed) where candidates or probabilities differ."""
+    diverged_at: tuple[int, int] | None = None
+    """(episode, step) of the first different action; None if every action was the same."""
+    recorded_returns: list[float] = field(default_factory=list)
+    returns: list[float] = field(default_factory=list)
+    recorded_dropped: int = 0
+    dropped: int = 0
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "changes": self.changes, "diverged_at": self.diverged_at,
+            "decisions_differ": len(self.decisions_differ), "first_decisions_differ": self.decisions_differ[:20],
+            "recorded_auc": sum(self.recorded_returns), "auc": sum(self.returns),
+            "recorded_dropped": self.recorded_dropped, "dropped": self.dropped,
+            "recorded_returns": self.recorded_returns, "returns": self.returns,
+        }
+
+
+def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None = None) -> Counterfactual:
+    """Re-drive the recording with `changes` applied to its SessionConfig."""
+    start = session_of(rec, session)
+    cfg0: SessionConfig = start.config
+    cfg = validate_config(msgspec.structs.replace(cfg0, **changes))
+    out = Counterfactual(changes=changes)
+    env, att, teacher, learner = (NODES[n](cfg) for n in ("environment", "attention", "teacher", "learner"))
+    replaced_attention = cfg.attention != cfg0.attention or any(k in changes for k in SENSOR_FIELDS)
+    mine = [e.msg for e in rec.entries
+            if type(e.msg) in _RANK and e.msg.header.session == cfg0.session and e.msg.header.run == cfg0.run]
+    mine.sort(key=lambda m: (m.header.episode, m.header.step, _RANK[type(m)]))
+    ends = sorted((m for m in rec.of(EpisodeEnd) if m.header.session == cfg0.session), key=lambda m: m.header.episode)
+    out.recorded_returns = [m.ret for m in ends]
+    out.recorded_dropped = sum(int(m.dropped) for m in ends)
+    recorded_actions = {(m.header.episode, m.header.step): m for m in mine if isinstance(m, Action)}
+
+    pending: list[Message] = []  # the new learner's outputs
+
+    def to_learner(msg: Message) -> None:
+        pending.extend(m for m in learner.handle(msg) if isinstance(m, Action))
+
+    for msg in mine:
+        match msg:
+            case Observation():
+                att_out = att.handle(msg)
+                to_learner(msg)
+                if replaced_attention:
+                    for m in att_out:
+                        if isinstance(m, Attention):
+                            to_learner(m)
+            case Attention() if not replaced_attention:
+                to_learner(msg)
+            case Attention():
+                pass
+            case TrueAttention():
+                teacher.handle(msg)
+            case Action():
+                key = (msg.header.episode, msg.header.step)
+                mine_action = next((a for a in pending if (a.header.episode, a.header.step) == key), None)
+                pending[:] = [a for a in pending if a is not mine_action]
+                if mine_action is None:
+                    break  # the new learner is waiting for an input the recording lacks
+                if mine_action.candidates != msg.candidates or mine_action.probs != msg.probs:
+                    out.decisions_differ.append({"episode": key[0], "step": key[1],
+                                                 "recorded": {"candidates": msg.candidates, "probs": msg.probs, "action": msg.action},
+                                                 "counterfactual": {"candidates": mine_action.candidates, "probs": mine_action.probs,
+                                                                    "action": mine_action.action}})
+                if mine_action.action != msg.action:
+                    out.diverged_at = key
+                    out.returns = [r for e, r in enumerate(out.recorded_returns) if e < key[0]]
+                    out.dropped = sum(int(m.dropped) for m in ends if m.header.episode < key[0])
+                    _simulate_from(mine_action, env, att, teacher, learner, out)
+                    return out
+                env.handle(msg)
+            case Transition():
+                att_out = att.handle(msg)
+                teacher.handle(msg)
+                to_learner(msg)
+                if replaced_attention:
+                    for m in att_out:
+                        if isinstance(m, Attention):
+                            to_learner(m)
+            case Feedback():
+                to_learner(msg)
+    out.returns = list(out.recorded_returns)
+    out.dropped = out.recorded_dropped
+    return out
+
+
+SENSOR_FIELDS = ("false_negative", "false_positive", "latency", "flicker")
+
+
+def _simulate_from(action: Action, env, att, teacher, learner, out: Counterfactual) -> None:
+    """Continue the session in simulation from the new learner's first different action."""
+    routes = {Action: (env,), Transition: (att, teacher, learner), Observation: (att, learner),
+              Attention: (learner,), TrueAttention: (teacher,), Feedback: (learner,), Checkpoint: (env,)}
+    queue: deque[Message] = deque([action])
+    while queue:
+        msg = queue.popleft()
+        if isinstance(msg, EpisodeEnd):
+            out.returns.append(msg.ret)
+            out.dropped += int(msg.dropped)
+            continue
+        if isinstance(msg, SessionEnd):
+            break
+        for node in routes.get(type(msg), ()):
+            queue.extend(node.handle(msg))

@@ -1,0 +1,223 @@
+"""Replay: info, verify (and what it catches), counterfactuals, play, resume, export, bad files."""
+
+from __future__ import annotations
+
+import json
+import signal
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import pandas as pd
+import pytest
+from mcap.writer import Writer
+
+from amps.lockstep import checkpoint_state, learner_config_of, oracle_of, table_of
+from amps.simulation import Condition, SimConfig, simulate
+from replay.recording import read
+from replay.resume import checkpoint_before
+from schemas.messages import Attention, EpisodeEnd, Feedback, SessionStart, Transition
+from helpers import amps, amps_popen, free_port, read_messages, rewrite
+
+SAMPLE = Path(__file__).parent / "data" / "sample.mcap"  # amps up --episodes 12 --seed 4 --session sample
+
+
+def test_info_human_and_json():
+    out = amps("info", SAMPLE)
+    assert out.returncode == 0, out.stderr
+    assert "session sample: amps on two-sessions, seed 4" in out.stdout and "finished cleanly" in out.stdout
+    doc = json.loads(amps("info", SAMPLE, "--json").stdout)
+    s = doc["sessions"][0]
+    assert doc["finished_cleanly"] and doc["complete"] and not doc["truncated"]
+    assert (s["episodes_recorded"], s["seed"], s["schedule"]) == (12, 4, "two-sessions")
+    fb = [m.value for _, m, _ in read_messages(SAMPLE) if isinstance(m, Feedback)]
+    assert s["feedback"] == {"positive": fb.count(1), "negative": fb.count(-1), "none": fb.count(0)}
+    assert s["steps"] == len(fb) and sum(doc["topics"].values()) == doc["messages"]
+
+
+def test_verify_identical():
+    out = amps("replay", "verify", SAMPLE)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert out.stdout.startswith("identical:") and len(out.stdout.strip().splitlines()) == 1
+
+
+def _steps_with_feedback():
+    return [(m.header.episode, m.header.step, m.value) for _, m, _ in read_messages(SAMPLE) if isinstance(m, Feedback) and m.value]
+
+
+def test_verify_names_an_edited_feedback(tmp_path):
+    e, t, v = _steps_with_feedback()[3]
+    edited = tmp_path / "edited.mcap"
+    rewrite(SAMPLE, edited, lambda topic, m: msgspec.structs.replace(m, value=-v)
+            if isinstance(m, Feedback) and (m.header.episode, m.header.step) == (e, t) else m)
+    out = amps("replay", "verify", edited)
+    assert out.returncode == 1
+    assert f"episode {e}, step {t}): feedback: recorded {-v}, recomputed {v}" in out.stdout
+
+
+def test_verify_names_a_removed_message(tmp_path):
+    target = [(m.header.episode, m.header.step) for _, m, _ in read_messages(SAMPLE) if isinstance(m, Attention)][20]
+    cut = tmp_path / "cut.mcap"
+    rewrite(SAMPLE, cut, lambda topic, m: None if isinstance(m, Attention) and (m.header.episode, m.header.step) == target else m)
+    out = amps("replay", "verify", cut)
+    assert out.returncode == 1
+    assert f"episode {target[0]}, step {target[1]}): Attention message: recorded none" in out.stdout
+
+
+def test_verify_catches_a_changed_learner_output(tmp_path):
+    """An edited action probability is the learner's own output: verify must name that step."""
+    bad = tmp_path / "probs.mcap"
+    rewrite(SAMPLE, bad, lambda topic, m: msgspec.structs.replace(m, probs=[m.probs[0] + 1e-12, *m.probs[1:]])
+            if type(m).__name__ == "Action" and (m.header.episode, m.header.step) == (5, 1) else m)
+    out = amps("replay", "verify", bad)
+    assert out.returncode == 1 and "episode 5, step 1): action probabilities" in out.stdout
+
+
+def test_counterfactual_algorithm(tmp_path):
+    out = amps("replay", "verify", SAMPLE, "--algorithm", "ps", "--json", tmp_path / "cf.json")
+    assert out.returncode == 0, out.stderr
+    c = json.loads((tmp_path / "cf.json").read_text())
+    assert c["diverged_at"] is not None and "trajectory changes at episode" in out.stdout
+    assert len(c["returns"]) == 12 and len(c["recorded_returns"]) == 12
+    e = c["diverged_at"][0]
+    assert c["returns"][:e] == c["recorded_returns"][:e]
+    # every source is simulated and seeded: the counterfactual is exactly run 0 of PS
+    sim = simulate([Condition("ps", "two-sessions")], [0], SimConfig(seed=4, episodes=12))
+    assert c["returns"] == sim.returns[0].tolist()
+
+
+def test_counterfactual_with_no_change_is_the_recording():
+    from replay.counterfactual import counterfactual
+
+    c = counterfactual(read(SAMPLE), {"confidence": 0.9})
+    assert c.diverged_at is None and c.decisions_differ == [] and c.returns == c.recorded_returns
+
+
+def test_resumed_learner_starts_exactly_at_the_checkpoint():
+    rec = read(SAMPLE)
+    cp = checkpoint_before(rec, 6)
+    cfg = rec.sessions["sample"].config
+    sim = SimConfig(seed=4, episodes=6, table=table_of(cfg), oracle=oracle_of(cfg), learner=learner_config_of(cfg))
+    state = checkpoint_state(cp)
+    r = simulate([Condition("amps", "never")], range(3), sim, learner_state=state, first_episode=6)
+    for k, v in state.items():
+        assert np.array_equal(r.state[k], np.broadcast_to(v, r.state[k].shape)), k
+    # and run 0 on the recorded schedule continues exactly as the recording did
+    cont = simulate([Condition("amps", "two-sessions")], [0], msgspec_replace(sim, episodes=12),
+                    learner_state=state, first_episode=6)
+    recorded = [m.ret for m in sorted(rec.of(EpisodeEnd), key=lambda m: m.header.episode)][6:]
+    assert cont.returns[0].tolist() == recorded
+
+
+def msgspec_replace(cfg: SimConfig, **kw) -> SimConfig:
+    import dataclasses
+
+    return dataclasses.replace(cfg, **kw)
+
+
+def test_resume_cli_writes_json_and_plot(tmp_path):
+    out = amps("resume", SAMPLE, "--from-episode", 8, "--episodes", 30, "--runs", 6, "--schedule", "never",
+               "--json", tmp_path / "r.json", "--plot", tmp_path / "r.png", "--no-progress")
+    assert out.returncode == 0, out.stderr
+    doc = json.loads((tmp_path / "r.json").read_text())
+    assert len(doc["recorded_returns"]) == 8 and np.shape(doc["returns"]) == (6, 22)
+    assert doc["checkpoint"]["episode"] == 7 and (tmp_path / "r.png").read_bytes()[:4] == b"\x89PNG"
+    bad = amps("resume", SAMPLE, "--from-episode", 40, "--episodes", 50)
+    assert bad.returncode == 2 and "no checkpoint at the end of episode 39" in bad.stderr
+
+
+def test_resume_live_continues_on_the_bus(tmp_path):
+    rec_path = tmp_path / "live.mcap"
+    out = amps("resume", SAMPLE, "--from-episode", 6, "--episodes", 12, "--live", "--record", rec_path,
+               "--new-session", "cont", "--router", f"tcp/127.0.0.1:{free_port()}", "--json", tmp_path / "live.json")
+    assert out.returncode == 0, out.stderr[-2000:]
+    msgs = read_messages(rec_path)
+    start = next(m for _, m, _ in msgs if isinstance(m, SessionStart))
+    assert start.parent_recording.endswith("sample.mcap") and start.parent_episode == 6
+    recorded = [m.ret for m in sorted(read(SAMPLE).of(EpisodeEnd), key=lambda m: m.header.episode)][6:]
+    assert json.loads((tmp_path / "live.json").read_text())["returns"] == recorded
+    v = amps("replay", "verify", rec_path)  # the learner is rebuilt from the parent's checkpoint
+    assert v.returncode == 0 and "identical" in v.stdout, v.stdout + v.stderr
+
+
+def test_play_onto_the_bus_and_record_it_again(tmp_path):
+    port = free_port()
+    router = amps_popen("router", "--listen", f"tcp/127.0.0.1:{port}")
+    try:
+        assert "listening" in router.stdout.readline()
+        copy = tmp_path / "copy.mcap"
+        rec = amps_popen("service", "recorder", "--session", "again", "--record", copy,
+                         "--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0")
+        out = amps("replay", "play", SAMPLE, "--as-fast-as-possible", "--session", "again", "--wait-for", "recorder",
+                   "--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0")
+        assert out.returncode == 0, out.stderr
+        assert rec.wait(30) == 0
+    finally:
+        router.send_signal(signal.SIGINT)
+        router.wait(10)
+    original = [(t.replace("/sample/", "/again/"), msgspec.structs.replace(m, header=msgspec.structs.replace(m.header, session="again")))
+                for t, m, _ in read_messages(SAMPLE)]
+    for _, m in original:
+        if isinstance(m, SessionStart):
+            original[original.index((_, m))] = (_, msgspec.structs.replace(m, config=msgspec.structs.replace(m.config, session="again")))
+    again = [(t, m) for t, m, _ in read_messages(copy)]
+    assert again == original
+
+
+def test_export_tables_and_heatmap(tmp_path):
+    out = amps("export", SAMPLE, "--out", tmp_path / "x")
+    assert out.returncode == 0, out.stderr
+    steps = pd.read_parquet(tmp_path / "x" / "steps.parquet")
+    episodes = pd.read_parquet(tmp_path / "x" / "episodes.parquet")
+    feedback = pd.read_parquet(tmp_path / "x" / "feedback.parquet")
+    msgs = [m for _, m, _ in read_messages(SAMPLE)]
+    assert len(steps) == sum(isinstance(m, Transition) for m in msgs)
+    assert len(episodes) == 12 and episodes["return"].tolist() == [m.ret for m in msgs if isinstance(m, EpisodeEnd)]
+    assert len(feedback) == sum(isinstance(m, Feedback) and m.value != 0 for m in msgs)
+    assert {"p_north", "p_end", "perceived_attention", "true_attention", "reward", "feedback"} <= set(steps.columns)
+    assert np.allclose(steps[[c for c in steps.columns if c.startswith("p_")]].sum(axis=1), 1.0)
+    assert (tmp_path / "x" / "feedback.png").read_bytes()[:4] == b"\x89PNG"
+    out = amps("export", SAMPLE, "--out", tmp_path / "c", "--csv")
+    assert out.returncode == 0 and len(pd.read_csv(tmp_path / "c" / "steps.csv")) == len(steps)
+
+
+def _foreign(path: Path) -> None:
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="someone else")
+        sid = w.register_schema("std_msgs/String", "jsonschema", b"{}")
+        cid = w.register_channel("/chatter", "json", sid)
+        w.add_message(cid, 1, b'{"data": "hi"}', 1)
+        w.finish()
+
+
+@pytest.mark.parametrize("command", [["info"], ["replay", "verify"], ["resume", "--from-episode", "2", "--episodes", "4"], ["export", "--out", "/tmp/x"]])
+@pytest.mark.parametrize("case, needle", [("missing", "no such file"), ("text", "not an MCAP file"),
+                                          ("foreign", "not an AMPS recording"), ("empty", "not an MCAP file")])
+def test_bad_files_one_line_exit_2(tmp_path, command, case, needle):
+    path = tmp_path / f"{case}.mcap"
+    if case == "text":
+        path.write_text("hello, I am not a recording\n")
+    elif case == "foreign":
+        _foreign(path)
+    elif case == "empty":
+        path.write_bytes(b"")
+    args = [command[0], *command[1:2], path, *command[2:]] if command[0] == "replay" else [command[0], path, *command[1:]]
+    out = amps(*args)
+    assert out.returncode == 2, out.stdout + out.stderr
+    assert needle in out.stderr and len(out.stderr.strip().splitlines()) == 1, out.stderr
+
+
+def test_truncated_recording_is_recovered(tmp_path):
+    data = SAMPLE.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    out = amps("info", cut, "--json")
+    assert out.returncode == 0
+    doc = json.loads(out.stdout)
+    assert doc["truncated"] and not doc["finished_cleanly"] and 0 < doc["messages"] < len(read_messages(SAMPLE))
+    assert "truncated or corrupt" in out.stderr and "recovered" in out.stderr
+    v = amps("replay", "verify", cut)
+    assert v.returncode == 0 and "identical" in v.stdout and "truncated" in v.stdout
+    r = amps("resume", cut, "--from-episode", 2, "--episodes", 6, "--runs", 2, "--no-progress")
+    assert r.returncode == 0, r.stderr
