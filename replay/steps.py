@@ -77,9 +77,10 @@ def steps_of(rec: Recording, session: str | None = None) -> Steps:
     keys = sorted(set(by[Action]) | set(by[Transition]) | set(by[Feedback]) | set(by[Attention]))
     missing = None
     complete_keys = []
+    observed = {kk[0] for kk in by[Observation]}
     for k in keys:
         lacks = [t.__name__ for t in PER_STEP if k not in by[t]]
-        if k[1] == 0 and k[0] not in {kk[0] for kk in by[Observation]}:
+        if k[1] == 0 and k[0] not in observed:
             lacks.insert(0, "Observation")
         if lacks:
             missing = (k[0], k[1], lacks[0])

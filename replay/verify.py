@@ -13,7 +13,7 @@ from amps.attention import attended_episodes
 from amps.cup import push
 from amps.learner import Learner
 from amps.lockstep import learner_config_of, oracle_of, table_of
-from amps.randomness import STREAMS, Uniforms, purpose
+from amps.randomness import BLOCK_EPISODES, STREAMS, block_uniforms, purpose
 from amps.shaping import algorithm_code, sample
 from amps.teacher import feedback_for, true_label
 from replay.steps import Steps
@@ -53,11 +53,11 @@ class Verdict:
 
 def uniforms_at(cfg, stream: str, episodes: np.ndarray, steps: np.ndarray) -> np.ndarray:
     """The (seed, run, stream) uniforms of every recorded (episode, step), shape (K, purposes)."""
-    u = Uniforms(cfg.seed, [cfg.run], stream, cfg.max_pushes)
     out = np.empty((len(episodes), len(STREAMS[stream][1])))
-    for e in np.unique(episodes):
-        sel = episodes == e
-        out[sel] = u.episode(int(e))[0][steps[sel]]
+    blocks, within = np.divmod(episodes, BLOCK_EPISODES)
+    for b in np.unique(blocks):
+        sel = blocks == b
+        out[sel] = block_uniforms(cfg.seed, cfg.run, stream, int(b), cfg.max_pushes)[within[sel], steps[sel]]
     return out
 
 
@@ -140,9 +140,11 @@ def replay_learner(s: Steps, learner: Learner | None = None):
         a = s.action[k : k + 1]
         q[k], pos[k], neg[k], seen[k] = lr.q[0, st[0]], lr.positive[0, st[0]], lr.negative[0, st[0]], lr.seen[0, st[0]]
         tau[k] = lr.tau[0]
-        lr.mark_seen(st, a, s.perceived[k : k + 1])
+        if s.perceived[k]:  # mark_seen and hear are no-ops otherwise: skip the calls
+            lr.mark_seen(st, a, s.perceived[k : k + 1])
         lr.learn(st, a, s.reward[k : k + 1], next_states[k : k + 1], s.terminated[k : k + 1], true1)
-        lr.hear(st, a, s.feedback[k : k + 1])
+        if s.feedback[k]:
+            lr.hear(st, a, s.feedback[k : k + 1])
         if ends[k]:
             lr.end_episode()
             after[int(s.episode[k])] = lr.state_dict()
