@@ -74,8 +74,16 @@ def add_experiment(sub) -> None:
     p.add_argument("--seed", type=seed_arg, default=0, help="session seed S")
     p.add_argument("--feedback-prob", type=probability, default=0.9, help="oracle: chance of feedback while attending")
     p.add_argument("--accuracy", type=probability, default=1.0, help="oracle: chance a label is right")
+    p.add_argument("--attention", choices=("scheduled", "noisy"), default="scheduled",
+                   help="what the learner perceives: the schedule's truth, or the truth through a noisy sensor")
+    p.add_argument("--false-negative", type=float, default=0.0, help="noisy sensor: missed-attention rate")
+    p.add_argument("--false-positive", type=float, default=0.0, help="noisy sensor: hallucinated-attention rate")
+    p.add_argument("--latency", type=int, default=0, help="noisy sensor: lag in steps")
+    p.add_argument("--flicker", type=float, default=0.0, help="noisy sensor: mean error-run length in steps (0: independent)")
+    p.add_argument("--sweep", action="append", default=[], metavar="NAME=V1,V2,...",
+                   help="sweep false-negative, false-positive, latency, flicker or accuracy (repeat for a grid)")
     p.add_argument("--json", type=Path, help="write the results document here")
-    p.add_argument("--plot", type=Path, help="write the learning-curve figure here (PNG)")
+    p.add_argument("--plot", type=Path, help="write the figure here (PNG)")
     p.add_argument("--paper", action="store_true",
                    help="run AMPS and PS on two-sessions, half and always; write figures and a summary to --out")
     p.add_argument("--out", type=Path, default=Path("results/paper"), help="folder for --paper outputs")
@@ -85,15 +93,20 @@ def add_experiment(sub) -> None:
 def cmd_experiment(args) -> int:
     from amps.experiment import PAPER_ALGORITHMS, PAPER_SCHEDULES, run_schedules, table_markdown
     from amps.plots import learning_curves
+    from amps.sensor import SensorConfig
     from amps.simulation import SimConfig
     from amps.teacher import OracleConfig
 
     config = SimConfig(seed=args.seed, episodes=args.episodes,
                        oracle=OracleConfig(feedback_prob=args.feedback_prob, accuracy=args.accuracy))
+    sensor = (SensorConfig(args.false_negative, args.false_positive, args.latency, args.flicker)
+              if args.attention == "noisy" else None)
+    if args.sweep:
+        return cmd_sweep(args, config, sensor)
     schedules = PAPER_SCHEDULES if args.paper else (args.schedule,)
     algorithms = PAPER_ALGORITHMS if args.paper else args.algorithms
     t0 = time.perf_counter()
-    result, docs = run_schedules(schedules, algorithms, args.runs, config, progress=not args.no_progress)
+    result, docs = run_schedules(schedules, algorithms, args.runs, config, progress=not args.no_progress, sensor=sensor)
     elapsed = time.perf_counter() - t0
     tables = [table_markdown(docs[s]) for s in schedules]
     print("\n\n".join(tables))
@@ -114,6 +127,27 @@ def cmd_experiment(args) -> int:
         if args.plot:
             learning_curves(doc, args.plot)
             print(f"wrote {args.plot}")
+    return 0
+
+
+def cmd_sweep(args, config, sensor) -> int:
+    from amps.sweep import parse_sweep, run_sweep, sweep_figure, sweep_table
+
+    sweeps = [parse_sweep(s) for s in args.sweep]
+    if len({n for n, _ in sweeps}) != len(sweeps):
+        raise ValueError("each parameter may be swept once")
+    t0 = time.perf_counter()
+    doc = run_sweep(sweeps, args.schedule, args.algorithms, args.runs, config, sensor, progress=not args.no_progress)
+    elapsed = time.perf_counter() - t0
+    print(sweep_table(doc))
+    print(f"\n{doc['steps']} steps in {elapsed:.2f} s")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(doc))
+        print(f"wrote {args.json}")
+    if args.plot:
+        sweep_figure(doc, args.plot)
+        print(f"wrote {args.plot}")
     return 0
 
 

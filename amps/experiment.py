@@ -9,6 +9,7 @@ from typing import Any, Sequence
 import numpy as np
 from scipy import stats
 
+from amps.sensor import SensorConfig
 from amps.simulation import Condition, SimConfig, SimResult, simulate
 
 PAPER_SCHEDULES = ("two-sessions", "half", "always")
@@ -59,23 +60,27 @@ def welch(a: Sequence[float], b: Sequence[float]) -> Welch:
 
 
 def run_schedules(
-    schedules: Sequence[str], algorithms: Sequence[str], runs: int, config: SimConfig, progress: bool = False
+    schedules: Sequence[str], algorithms: Sequence[str], runs: int, config: SimConfig, progress: bool = False,
+    sensor: SensorConfig | None = None,
 ) -> tuple[SimResult, dict[str, dict[str, Any]]]:
     """Simulate every (algorithm, schedule) in one batch and report each schedule like `report`."""
-    conditions = [Condition(a, s) for s in schedules for a in algorithms]
+    conditions = [Condition(a, s, sensor) for s in schedules for a in algorithms]
     result = simulate(conditions, range(runs), config, progress=progress)
-    return result, {s: report(result, s, algorithms, config) for s in schedules}
+    return result, {s: report(result, s, algorithms, config, sensor) for s in schedules}
 
 
-def report(result: SimResult, schedule: str, algorithms: Sequence[str], config: SimConfig) -> dict[str, Any]:
+def report(result: SimResult, schedule: str, algorithms: Sequence[str], config: SimConfig,
+           sensor: SensorConfig | None = None) -> dict[str, Any]:
     """The JSON document of one schedule (shape given in issue 2)."""
-    algos = {a: summarise(result, Condition(a, schedule)) for a in algorithms}
+    algos = {a: summarise(result, Condition(a, schedule, sensor)) for a in algorithms}
     out: dict[str, Any] = {
         "schedule": schedule,
         "runs": len(result.runs),
         "episodes": config.episodes,
         "seed": config.seed,
-        "attended": result.attended[result.lanes_of(Condition(algorithms[0], schedule))][0].tolist(),
+        "attended": result.attended[result.lanes_of(Condition(algorithms[0], schedule, sensor))][0].tolist(),
+        "attention": "noisy" if sensor else "scheduled",
+        "sensor": sensor.__dict__ if sensor else None,
         "algorithms": algos,
         "comparison": {},
     }

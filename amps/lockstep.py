@@ -8,12 +8,14 @@ from __future__ import annotations
 
 from typing import Iterable
 
+import msgspec
 import numpy as np
 
 from amps.attention import attended_episodes, validate_schedule
 from amps.cup import Table, push
 from amps.learner import Learner, LearnerConfig
 from amps.randomness import Uniforms, purpose
+from amps.sensor import NoisySensor, SensorConfig
 from amps.shaping import ALGORITHMS, algorithm_code
 from amps.teacher import OracleConfig, feedback_for, true_label
 from schemas.messages import (
@@ -35,6 +37,19 @@ def oracle_of(cfg: SessionConfig) -> OracleConfig:
     return OracleConfig(feedback_prob=cfg.feedback_prob, accuracy=cfg.accuracy)
 
 
+ATTENTION_KINDS = ("scheduled", "noisy")
+SENSOR_FIELDS = ("attention", "false_negative", "false_positive", "latency", "flicker")
+"""Settings owned by the attention service: only it gets them as flags."""
+
+
+def sensor_of(cfg: SessionConfig) -> SensorConfig | None:
+    """The noisy sensor of a config, or None for the scheduled tracker."""
+    if cfg.attention == "scheduled":
+        return None
+    return SensorConfig(false_negative=cfg.false_negative, false_positive=cfg.false_positive,
+                        latency=cfg.latency, flicker=cfg.flicker)
+
+
 def validate_config(cfg: SessionConfig) -> SessionConfig:
     """Check every field (ValueError with one clear sentence) and return the config."""
     validate_session_id(cfg.session)
@@ -47,7 +62,10 @@ def validate_config(cfg: SessionConfig) -> SessionConfig:
         raise ValueError(f"first episode {cfg.first_episode} must be in 0..{cfg.episodes - 1}")
     if cfg.first_episode > 0 and not cfg.parent_recording:
         raise ValueError("a session that starts after episode 0 needs the parent recording of its checkpoint")
+    if cfg.attention not in ATTENTION_KINDS:
+        raise ValueError(f"unknown attention service {cfg.attention!r}; choose from {', '.join(ATTENTION_KINDS)}")
     table_of(cfg), learner_config_of(cfg), oracle_of(cfg)
+    SensorConfig(cfg.false_negative, cfg.false_positive, cfg.latency, cfg.flicker)
     return cfg
 
 
@@ -97,6 +115,12 @@ class EnvironmentNode(Node):
         self.x, self.y = self.table.start
         self.ret, self.total_steps = 0.0, 0
 
+    def adopt(self, service: str, cfg: SessionConfig) -> None:
+        """Take the settings a service owns from its own config (the attention service's sensor),
+        so the session start records what really ran."""
+        if service == "attention":
+            self.cfg = validate_config(msgspec.structs.replace(self.cfg, **{f: getattr(cfg, f) for f in SENSOR_FIELDS}))
+
     def start(self) -> list[Message]:
         return [
             SessionStart(header=self.header(self.episode, 0), config=self.cfg, versions=self.versions,
@@ -139,7 +163,8 @@ class EnvironmentNode(Node):
 
 
 class AttentionNode(Node):
-    """The scheduled attention tracker: true attention per episode, perceived = true."""
+    """The attention tracker: true attention per episode from the schedule; perceived attention is
+    the truth (scheduled) or the truth through the noisy sensor (noisy)."""
 
     name = "attention"
     inputs = (Observation, Transition)
@@ -147,9 +172,15 @@ class AttentionNode(Node):
     def __init__(self, cfg: SessionConfig):
         super().__init__(cfg)
         self.truth = attended_episodes(cfg.schedule, cfg.episodes)
+        sensor = sensor_of(cfg)
+        self.sensor = NoisySensor([sensor]) if sensor else None
+        self.uniforms = Uniforms(cfg.seed, [cfg.run], "sensor", cfg.max_pushes) if sensor else None
 
     def perceive(self, episode: int, step: int, truth: bool) -> bool:
-        return truth
+        if self.sensor is None:
+            return truth
+        u = self.uniforms.at(episode, step)[:, purpose("sensor", "noise")]
+        return bool(self.sensor.perceive(np.array([truth]), u, np.array([True]))[0])
 
     def _publish(self, episode: int, step: int) -> list[Message]:
         truth = bool(self.truth[episode])

@@ -7,6 +7,7 @@ same counter-based uniforms, so lane (condition, run r) is exactly what a bus se
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 from typing import Sequence
 
 import numpy as np
@@ -15,18 +16,23 @@ from amps.attention import attended_episodes
 from amps.cup import Table, push
 from amps.learner import Learner, LearnerConfig
 from amps.randomness import Uniforms, purpose
+from amps.sensor import NoisySensor, SensorConfig
 from amps.shaping import algorithm_code
 from amps.teacher import OracleConfig, feedback_for, true_label
 
 
 @dataclass(frozen=True)
 class Condition:
-    """An algorithm under an attention schedule."""
+    """An algorithm under an attention schedule, optionally seen through a noisy sensor."""
 
     algorithm: str
     """One of q, ps, amps."""
     schedule: str
     """A schedule name or custom ranges (see amps.attention)."""
+    sensor: SensorConfig | None = None
+    """Noisy attention sensor; None: the learner perceives the true attention."""
+    accuracy: float | None = None
+    """Oracle label accuracy for this condition; None: the SimConfig's."""
 
     @property
     def name(self) -> str:
@@ -73,6 +79,8 @@ class SimResult:
     """The learners' final state (Learner.state_dict), all lanes."""
     first_episode: int = 0
     """Episode index of column 0 of the per-episode arrays (non-zero when resumed)."""
+    perceived: np.ndarray | None = None
+    """Perceived attention per step, (lanes, episodes, max_pushes) bool (False after the episode ended)."""
 
     def lanes_of(self, condition: Condition) -> slice:
         """Slice of the lanes that belong to `condition`."""
@@ -107,9 +115,18 @@ def simulate(
     n_eps = episodes - first_episode
     learner_u = Uniforms(config.seed, runs, "learner", steps)
     teacher_u = Uniforms(config.seed, runs, "teacher", steps)
+    noisy = any(c.sensor is not None for c in conditions)
+    sensor = NoisySensor([c.sensor or SensorConfig() for c in conditions for _ in runs]) if noisy else None
+    sensor_u = Uniforms(config.seed, runs, "sensor", steps) if noisy else None
+    # Per-lane oracle parameters (a sweep of the teacher's accuracy runs as one batch).
+    oracle = SimpleNamespace(
+        feedback_prob=np.full(lanes, config.oracle.feedback_prob),
+        accuracy=np.repeat([config.oracle.accuracy if c.accuracy is None else c.accuracy for c in conditions], n_runs),
+    )
     coin, draw = purpose("learner", "amps_coin"), purpose("learner", "action")
     give, flip = purpose("teacher", "give"), purpose("teacher", "flip")
 
+    perceived_log = np.zeros((lanes, n_eps, steps), dtype=bool)
     returns = np.zeros((lanes, n_eps))
     dropped = np.zeros((lanes, n_eps), dtype=bool)
     actions = np.full((lanes, n_eps, steps), -1, dtype=np.int8)
@@ -125,23 +142,25 @@ def simulate(
         i = e - first_episode
         ul = learner_u.episode(e)[row]
         ut = teacher_u.episode(e)[row]
+        us = sensor_u.episode(e)[row] if sensor is not None else None
         truth = truth_by_episode[:, e]
         x = np.full(lanes, table.start[0], dtype=np.int64)
         y = np.full(lanes, table.start[1], dtype=np.int64)
         active = np.ones(lanes, dtype=bool)
         for t in range(steps):
             s = table.state(x, y)
-            perceived = truth & active
+            perceived = sensor.perceive(truth, us[:, t, 0], active) if sensor is not None else truth & active
             d = learner.decide(s, perceived, ul[:, t, coin], ul[:, t, draw])
             p = push(table, x, y, d.actions)
             label = true_label(table, x, y, d.actions, p.x, p.y, p.fell)
-            fb = feedback_for(config.oracle, label, truth & active, ut[:, t, give], ut[:, t, flip])
+            fb = feedback_for(oracle, label, truth & active, ut[:, t, give], ut[:, t, flip])
             learner.learn(s, d.actions, p.reward, table.state(p.x, p.y), p.terminated, active)
             learner.hear(s, d.actions, fb)
             returns[:, i] += np.where(active, p.reward, 0.0)
             dropped[:, i] |= p.fell & active
             actions[active, i, t] = d.actions[active]
             feedback[:, i, t] = fb
+            perceived_log[:, i, t] = perceived
             total_steps += int(active.sum())
             active &= ~p.terminated
             x, y = p.x, p.y
@@ -155,5 +174,5 @@ def simulate(
     return SimResult(
         conditions=conditions, runs=runs, returns=returns, attended=truth_by_episode[:, first_episode:],
         dropped=dropped, actions=actions, feedback=feedback, q=learner.q, steps=total_steps,
-        state=learner.state_dict(), first_episode=first_episode,
+        state=learner.state_dict(), first_episode=first_episode, perceived=perceived_log,
     )

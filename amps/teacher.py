@@ -38,7 +38,10 @@ def true_label(table: Table, x, y, action, nx, ny, fell) -> np.ndarray:
 def feedback_for(
     config: OracleConfig, label: np.ndarray, attending: np.ndarray, u_give: np.ndarray, u_flip: np.ndarray
 ) -> np.ndarray:
-    """Feedback per lane: the (possibly flipped) label when attending and it chose to give one, else 0."""
+    """Feedback per lane: the (possibly flipped) label when attending and it chose to give one, else 0.
+
+    `config.feedback_prob` and `config.accuracy` may be per-lane arrays (sweeps).
+    """
     give = np.asarray(attending, dtype=bool) & (u_give < config.feedback_prob)
     flip = u_flip < 1.0 - config.accuracy
     return np.where(give, np.where(flip, -label, label), 0).astype(np.int64)

@@ -56,7 +56,15 @@ class SessionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     feedback_prob: float = 0.9
     accuracy: float = 1.0
     attention: str = "scheduled"
-    """Attention service kind: scheduled (perceived = true)."""
+    """Attention service kind: scheduled (perceived = true) or noisy (the sensor below)."""
+    false_negative: float = 0.0
+    """Noisy sensor: long-run fraction of attended steps perceived as unattended."""
+    false_positive: float = 0.0
+    """Noisy sensor: long-run fraction of unattended steps perceived as attended."""
+    latency: int = 0
+    """Noisy sensor: steps by which it lags the truth."""
+    flicker: float = 0.0
+    """Noisy sensor: mean run length of errors in steps (0: independent errors)."""
     teacher: str = "oracle"
     """Teacher service kind: oracle."""
     services: tuple[str, ...] = ("environment", "attention", "teacher", "learner", "recorder")

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import zenoh
 
+from amps.lockstep import SENSOR_FIELDS
 from schemas.messages import EpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart, decode, key_expr
 from services.bus import bus_config
 from services.session import session_argv
@@ -23,8 +24,10 @@ PEER_LISTEN = "tcp/127.0.0.1:0"
 
 
 def service_command(name: str, cfg: SessionConfig, record: Path | None = None) -> list[str]:
-    """The `amps service NAME ...` command line of a service (session flags only; no bus flags)."""
-    cmd = ["amps", "service", name, *session_argv(cfg)]
+    """The `amps service NAME ...` command line of a service (session flags only; no bus flags).
+    Only the attention service gets the attention settings: swapping the sensor changes no other
+    service's command line."""
+    cmd = ["amps", "service", name, *session_argv(cfg, exclude=() if name == "attention" else SENSOR_FIELDS)]
     if name == "recorder":
         cmd += ["--record", str(record)]
     return cmd

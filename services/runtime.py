@@ -14,9 +14,11 @@ import msgspec
 import zenoh
 
 from amps.lockstep import Node
-from schemas.messages import Message, ServiceReport, SessionEnd, decode, encode, key_expr, type_for_key
+from schemas.messages import Message, ServiceReport, SessionConfig, SessionEnd, decode, encode, key_expr, type_for_key
 
 LIVELINESS = "amps/{session}/{service}/alive"
+CONFIG = "amps/{session}/{service}/config"
+"""Queryable: a service's own SessionConfig (the environment adopts what the attention service owns)."""
 PACKAGES = ("amps", "eclipse-zenoh", "mcap", "msgspec", "numpy")
 
 
@@ -116,6 +118,14 @@ def wait_for_services(session: zenoh.Session, sid: str, names: list[str], timeou
         time.sleep(0.05)
 
 
+def service_config(session: zenoh.Session, sid: str, service: str, timeout: float = 5.0) -> SessionConfig:
+    """Ask a running service for its own SessionConfig."""
+    for reply in session.get(CONFIG.format(session=sid, service=service), timeout=timeout):
+        if reply.ok:
+            return msgspec.json.decode(reply.ok.payload.to_bytes(), type=SessionConfig)
+    raise TimeoutError(f"service {service} did not answer for its config")
+
+
 def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, ready_timeout: float = 60.0) -> int:
     """Run `node` on the bus until it finishes or a signal arrives; return an exit code."""
     log = log_for(node.name)
@@ -143,12 +153,18 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
                 done.set()
 
         subs = [session.declare_subscriber(key_expr(sid, t), on_sample) for t in (*node.inputs, SessionEnd)]
+        own = msgspec.json.encode(node.cfg)
+        queryable = session.declare_queryable(CONFIG.format(session=sid, service=node.name),
+                                              lambda q: q.reply(q.key_expr, own))
         token = session.liveliness().declare_token(LIVELINESS.format(session=sid, service=node.name))
         log.info("up in session %s (run %d)", sid, node.cfg.run)
         if wait_for is not None:
             try:
                 wait_for_services(session, sid, wait_for, ready_timeout, log)
-            except TimeoutError as e:
+                for name in wait_for:
+                    if hasattr(node, "adopt") and name != "recorder":
+                        node.adopt(name, service_config(session, sid, name))
+            except (TimeoutError, ValueError) as e:
                 log.error("%s", e)
                 return 1
             with lock:
@@ -160,5 +176,5 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         out.report(dropped)
         log.info("finished: sent %d messages, dropped %d inputs", sum(out.sent.values()), dropped)
         time.sleep(0.1)  # let the report leave before the session closes
-        del subs, token
+        del subs, token, queryable
     return 1 if failed else 0

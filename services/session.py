@@ -44,12 +44,13 @@ def session_config(args: argparse.Namespace, **overrides) -> SessionConfig:
     return validate_config(SessionConfig(**values))
 
 
-def session_argv(cfg: SessionConfig) -> list[str]:
-    """The canonical command-line flags of a config (what `amps up` and docker-compose pass)."""
+def session_argv(cfg: SessionConfig, exclude: tuple[str, ...] = ()) -> list[str]:
+    """The canonical command-line flags of a config (what `amps up` and docker-compose pass),
+    leaving out the fields in `exclude` (settings another service owns)."""
     out: list[str] = []
     default = SessionConfig()
     for f in msgspec.structs.fields(SessionConfig):
-        if f.name in _SKIP:
+        if f.name in _SKIP or f.name in exclude:
             continue
         v = getattr(cfg, f.name)
         if f.name != "session" and v == getattr(default, f.name):

@@ -1,0 +1,81 @@
+"""The noisy attention sensor of SPEC section 5: the true attention, delayed and corrupted.
+
+Errors come from a two-state Markov chain per lane (error / no error) whose long-run error rate is
+the false-negative rate while the (delayed) truth is "attending" and the false-positive rate while
+it is not; `flicker` is the mean length of a run of errors (0: errors independent from step to step).
+Vectorised over lanes, with per-lane parameters, so a sweep runs as one batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """How the perceived attention departs from the truth."""
+
+    false_negative: float = 0.0
+    """Long-run fraction of truly attended steps perceived as unattended."""
+    false_positive: float = 0.0
+    """Long-run fraction of truly unattended steps perceived as attended."""
+    latency: int = 0
+    """Steps by which the sensor lags the truth (before its first reading it perceives no one)."""
+    flicker: float = 0.0
+    """Mean run length of errors in steps (0: independent errors)."""
+
+    def __post_init__(self) -> None:
+        for name in ("false_negative", "false_positive"):
+            v = getattr(self, name)
+            if not 0.0 <= v < 1.0:
+                raise ValueError(f"{name.replace('_', '-')} must be in [0, 1), got {v}")
+        if self.latency < 0:
+            raise ValueError(f"latency must be >= 0 steps, got {self.latency}")
+        if self.flicker < 0 or 0 < self.flicker < 1:
+            raise ValueError(f"flicker is a mean error-run length: 0 (independent) or >= 1 step, got {self.flicker}")
+        worst = max(self.false_negative, self.false_positive)
+        if self.flicker and worst / (1 - worst) > self.flicker:
+            raise ValueError(f"flicker {self.flicker} is too short for an error rate of {worst}: "
+                             f"runs must average at least {worst / (1 - worst):.2f} steps")
+
+
+def enter_stay(rate: np.ndarray, flicker: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """P(error | no error before), P(error | error before) giving long-run `rate` and mean run `flicker`."""
+    rate, flicker = np.asarray(rate, dtype=float), np.asarray(flicker, dtype=float)
+    markov = flicker > 0
+    f = np.where(markov, flicker, 1.0)
+    stay = np.where(markov, 1.0 - 1.0 / f, rate)
+    enter = np.where(markov, rate / np.maximum(1.0 - rate, 1e-300) / f, rate)
+    return enter, stay
+
+
+class NoisySensor:
+    """Per-lane sensor state: the error chain and the latency line."""
+
+    def __init__(self, configs: list[SensorConfig]):
+        self.fn = np.array([c.false_negative for c in configs])
+        self.fp = np.array([c.false_positive for c in configs])
+        self.flicker = np.array([c.flicker for c in configs])
+        self.latency = np.array([c.latency for c in configs], dtype=np.int64)
+        self.error = np.zeros(len(configs), dtype=bool)
+        depth = int(self.latency.max()) if len(configs) else 0
+        self.line = np.zeros((len(configs), depth + 1), dtype=bool)  # line[:, d] = truth d steps ago
+        self._lanes = np.arange(len(configs))
+
+    def perceive(self, truth: np.ndarray, u: np.ndarray, active: np.ndarray) -> np.ndarray:
+        """Perceived attention of this step for every lane; only active lanes advance."""
+        active = np.asarray(active, dtype=bool)
+        line = self.line.copy()
+        line[:, 1:] = self.line[:, :-1]
+        line[:, 0] = truth
+        delayed = line[self._lanes, self.latency]
+        enter, stay = enter_stay(np.where(delayed, self.fn, self.fp), self.flicker)
+        error = np.asarray(u) < np.where(self.error, stay, enter)
+        self.line = np.where(active[:, None], line, self.line)
+        self.error = np.where(active, error, self.error)
+        return np.where(active, delayed ^ error, False)
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {"error": self.error.copy(), "line": self.line.copy()}
