@@ -188,3 +188,41 @@ def test_bad_flags_one_line_exit_2(args, needle):
     out = amps(*args, timeout=60)
     assert out.returncode == 2, out.stderr
     assert needle in out.stderr and len(out.stderr.strip().splitlines()) == 1, out.stderr
+
+
+def test_noisy_sensor_swaps_in_by_configuration(tmp_path):
+    """Scheduled and noisy sessions: rates from the recording, feedback only when truly attended,
+    and the other services ran with the same command lines."""
+    from amps.sensor import SensorConfig
+    from schemas.messages import Attention, TrueAttention
+    from test_sensor import markov_sd
+
+    fn, fp, latency, flicker = 0.2, 0.05, 2, 5.0
+    base = ("--schedule", "half", "--episodes", 300, "--seed", 9)
+    plain, _, _ = up(tmp_path / "a", *base, session="sched")
+    noisy, rec, _ = up(tmp_path / "b", *base, "--attention", "noisy", "--false-negative", fn, "--false-positive", fp,
+                       "--latency", latency, "--flicker", flicker, session="sched")
+    for name in ("environment", "teacher", "learner"):
+        assert plain["commands"][name] == noisy["commands"][name]
+    assert plain["commands"]["attention"] != noisy["commands"]["attention"]
+    msgs = [m for _, m, _ in read_messages(rec)]
+    start = next(m for m in msgs if isinstance(m, SessionStart))
+    assert (start.config.attention, start.config.false_negative, start.config.latency) == ("noisy", fn, latency)
+    key = lambda m: (m.header.episode, m.header.step)  # noqa: E731
+    truth = {key(m): m.attending for m in msgs if isinstance(m, TrueAttention)}
+    seen = {key(m): m.attending for m in msgs if isinstance(m, Attention)}
+    order = sorted(truth)
+    t = np.array([truth[k] for k in order])
+    p = np.array([seen[k] for k in order])
+    delayed = np.r_[np.zeros(latency, bool), t[:-latency]]  # the sensor lags the truth by `latency` steps
+    err = p != delayed
+    for rate, sel in ((fn, delayed), (fp, ~delayed)):
+        n = int(sel.sum())
+        assert n > 500
+        assert abs(err[sel].mean() - rate) < 4 * markov_sd(rate, flicker, n), (rate, err[sel].mean(), n)
+    for m in msgs:
+        if isinstance(m, Feedback) and m.value != 0:
+            assert truth[key(m)], "feedback while the teacher was not truly attending"
+    sim = simulate([Condition("amps", "half", SensorConfig(fn, fp, latency, flicker))], [0], SimConfig(seed=9, episodes=300))
+    assert noisy["returns"] == sim.returns[0].tolist()
+    assert amps("replay", "verify", rec).returncode == 0

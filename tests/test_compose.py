@@ -14,10 +14,11 @@ ROOT = Path(__file__).resolve().parent.parent
 BUS_FLAGS = {"--connect", "--listen", "--mode", "--config"}
 
 
-def compose_config() -> dict:
+def compose_config(*overrides: str) -> dict:
     exe = shutil.which("docker-compose")
     assert exe, "docker-compose is missing: `make test` installs Debian's docker-compose package"
-    out = subprocess.run([exe, "-f", str(ROOT / "docker-compose.yml"), "config"], capture_output=True, text=True, cwd=ROOT)
+    files = [a for f in ("docker-compose.yml", *overrides) for a in ("-f", str(ROOT / f))]
+    out = subprocess.run([exe, *files, "config"], capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 0, out.stderr
     return yaml.safe_load(out.stdout)
 
@@ -49,3 +50,17 @@ def test_compose_runs_the_amps_up_command_line(name):
     assert cmd[cmd.index("--connect") + 1] == "tcp/router:7447"
     expected = service_command(name, SessionConfig(session="compose"), Path("/recordings/compose.mcap"))
     assert without_bus_flags(cmd) == expected
+
+
+def test_noisy_override_swaps_only_the_attention_service():
+    from amps.lockstep import validate_config
+    from services.cli import service_parser
+    from services.session import session_config
+
+    base, noisy = compose_config()["services"], compose_config("docker-compose.noisy.yml")["services"]
+    for name in ("router", "environment", "teacher", "learner", "recorder"):
+        assert base[name] == noisy[name]
+    cmd = without_bus_flags(noisy["attention"]["command"])
+    cfg = session_config(service_parser("attention").parse_args(cmd[3:]))
+    assert (cfg.attention, cfg.false_negative, cfg.latency, cfg.flicker) == ("noisy", 0.2, 2, 5.0)
+    assert cmd == service_command("attention", validate_config(cfg), None)
