@@ -221,3 +221,17 @@ def test_truncated_recording_is_recovered(tmp_path):
     assert v.returncode == 0 and "identical" in v.stdout and "truncated" in v.stdout
     r = amps("resume", cut, "--from-episode", 2, "--episodes", 6, "--runs", 2, "--no-progress")
     assert r.returncode == 0, r.stderr
+
+
+def test_counterfactual_through_a_noisy_sensor(tmp_path):
+    out = amps("replay", "verify", SAMPLE, "--replace", "attention=noisy", "--replace", "false-positive=0.5",
+               "--replace", "flicker=2", "--json", tmp_path / "cf.json")
+    assert out.returncode == 0, out.stderr
+    c = json.loads((tmp_path / "cf.json").read_text())
+    from amps.sensor import SensorConfig
+
+    sim = simulate([Condition("amps", "two-sessions", SensorConfig(0.0, 0.5, 0, 2.0))], [0], SimConfig(seed=4, episodes=12))
+    assert c["returns"] == sim.returns[0].tolist()
+    assert c["decisions_differ"] >= 1
+    bad = amps("replay", "verify", SAMPLE, "--replace", "colour=blue")
+    assert bad.returncode == 2 and "--replace takes FIELD=VALUE" in bad.stderr
