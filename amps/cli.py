@@ -34,34 +34,27 @@ def algorithms_arg(text: str) -> list[str]:
     return list(dict.fromkeys(names))
 
 
-def positive_int(text: str) -> int:
+def _number(text: str, kind: type, ok, what: str):
+    """Parse a flag value of type `kind` satisfying `ok`, or an argparse error saying `what` it must be."""
     try:
-        v = int(text)
+        v = kind(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if not ok(v):
+        raise argparse.ArgumentTypeError(f"expected {what}, got {v}")
     return v
+
+
+def positive_int(text: str) -> int:
+    return _number(text, int, lambda v: v >= 1, "a positive integer")
 
 
 def seed_arg(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer seed, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer seed, got {v}")
-    return v
+    return _number(text, int, lambda v: v >= 0, "a non-negative integer seed")
 
 
 def probability(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], got {text!r}") from None
-    if not 0.0 <= v <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], got {v}")
-    return v
+    return _number(text, float, lambda v: 0.0 <= v <= 1.0, "a probability in [0, 1]")
 
 
 def add_experiment(sub) -> None:
@@ -119,15 +112,19 @@ def cmd_experiment(args) -> int:
         (args.out / "summary.md").write_text("# AMPS vs PS\n\n" + "\n\n".join(tables) + "\n")
         print(f"wrote {args.out}/summary.md and one figure and JSON per schedule")
     else:
-        doc = docs[args.schedule]
-        if args.json:
-            args.json.parent.mkdir(parents=True, exist_ok=True)
-            args.json.write_text(json.dumps(doc))
-            print(f"wrote {args.json}")
-        if args.plot:
-            learning_curves(doc, args.plot)
-            print(f"wrote {args.plot}")
+        write_outputs(docs[args.schedule], args.json, args.plot, learning_curves)
     return 0
+
+
+def write_outputs(doc: dict, json_path: Path | None, plot_path: Path | None, plot) -> None:
+    """Write a results document as JSON and draw its figure, where asked."""
+    if json_path:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(doc))
+        print(f"wrote {json_path}")
+    if plot_path:
+        plot(doc, plot_path)
+        print(f"wrote {plot_path}")
 
 
 def cmd_sweep(args, config, sensor) -> int:
@@ -141,13 +138,7 @@ def cmd_sweep(args, config, sensor) -> int:
     elapsed = time.perf_counter() - t0
     print(sweep_table(doc))
     print(f"\n{doc['steps']} steps in {elapsed:.2f} s")
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(doc))
-        print(f"wrote {args.json}")
-    if args.plot:
-        sweep_figure(doc, args.plot)
-        print(f"wrote {args.plot}")
+    write_outputs(doc, args.json, args.plot, sweep_figure)
     return 0
 
 

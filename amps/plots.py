@@ -66,6 +66,13 @@ def learning_curves(doc: dict[str, Any], path: str | Path, title: str | None = N
     ax.set_title(title or f"Schedule {doc['schedule']}: {doc['runs']} runs, seed {doc['seed']}")
     ax.set_xlim(-0.5, doc["episodes"] - 0.5)
     ax.legend(loc="lower right", fontsize=8, framealpha=0.9)
+    return save(fig, path)
+
+
+def save(fig, path: str | Path) -> Path:
+    """Lay out, write (creating the folder) and close a figure."""
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -102,9 +102,7 @@ def sweep_table(doc: dict[str, Any]) -> str:
 def sweep_figure(doc: dict[str, Any], path) -> None:
     """AUC and cups dropped unattended against the first swept parameter, one line per algorithm
     (95% CI band), one column per value of the second swept parameter."""
-    from pathlib import Path
-
-    from amps.plots import COLORS, LABELS, _pyplot
+    from amps.plots import COLORS, LABELS, _pyplot, save
 
     plt = _pyplot()
     names = list(doc["sweeps"])
@@ -126,7 +124,4 @@ def sweep_figure(doc: dict[str, Any], path) -> None:
     axes[1, 0].set_ylabel("cups dropped while unattended / run")
     axes[0, 0].legend(fontsize=8)
     fig.suptitle(f"{doc['runs']} runs x {doc['episodes']} episodes on {doc['schedule']}, seed {doc['seed']}", fontsize=10)
-    fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
+    save(fig, path)

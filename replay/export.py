@@ -51,12 +51,12 @@ def write(s: Steps, out: Path, csv: bool = False) -> list[Path]:
 def heatmap(s: Steps, path: Path) -> Path:
     """Net feedback per cell and action over the table: a triangle per push direction, a disc for
     `end`; green good, red bad, white none."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.colors import LinearSegmentedColormap, TwoSlopeNorm
     from matplotlib.patches import Circle, Polygon
+
+    from amps.plots import _pyplot, save
+
+    plt = _pyplot()
 
     table = table_of(s.config)
     net = np.zeros((table.width, table.depth, len(ACTIONS)))
@@ -89,8 +89,4 @@ def heatmap(s: Steps, path: Path) -> Path:
     sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
     fig.colorbar(sm, ax=ax, label="good - bad clicks", shrink=0.8)
     ax.legend(loc="upper left", fontsize=7, bbox_to_anchor=(0, 1.0))
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save(fig, path)

@@ -74,7 +74,7 @@ def live_config(rec: Recording, from_episode: int, episodes: int, schedule: str 
 
 def plot_resume(doc: dict[str, Any], path: str | Path) -> Path:
     """Recorded returns, then the simulated continuation's mean and 95% band, on one axis."""
-    from amps.plots import COLORS, _pyplot, mean_band, shade_attended
+    from amps.plots import COLORS, _pyplot, mean_band, save, shade_attended
 
     plt = _pyplot()
     n0 = doc["from_episode"]
@@ -91,9 +91,4 @@ def plot_resume(doc: dict[str, Any], path: str | Path) -> Path:
     ax.set_ylabel("return")
     ax.set_title(f"{doc['algorithm']} resumed at episode {n0} from {Path(doc['recording']).name}")
     ax.legend(loc="lower right", fontsize=8)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save(fig, path)

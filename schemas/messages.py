@@ -11,6 +11,11 @@ from typing import ClassVar, Literal, Union
 
 import msgspec
 
+from amps.cup import Table as _T
+from amps.learner import LearnerConfig as _L
+from amps.sensor import SensorConfig as _S
+from amps.teacher import OracleConfig as _O
+
 SESSION_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 
@@ -42,29 +47,28 @@ class SessionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Attention schedule (true attention per episode)."""
     episodes: int = 100
     """Episodes in the session."""
-    width: int = 6
-    depth: int = 8
-    start: tuple[int, int] = (2, 1)
-    goal: tuple[int, int] = (5, 3)
-    max_pushes: int = 20
-    alpha: float = 0.1
-    gamma: float = 0.9
-    tau: float = 0.5
-    tau_decay: float = 0.99
-    confidence: float = 0.9
-    unseen_prob: float = 0.5
-    feedback_prob: float = 0.9
-    accuracy: float = 1.0
+    # The table, learner and oracle settings; defaults come from the cores (one source of truth),
+    # each field documented there (amps.cup.Table, amps.learner.LearnerConfig, amps.teacher.OracleConfig).
+    width: int = _T.width
+    depth: int = _T.depth
+    start: tuple[int, int] = _T.start
+    goal: tuple[int, int] = _T.goal
+    max_pushes: int = _T.max_pushes
+    alpha: float = _L.alpha
+    gamma: float = _L.gamma
+    tau: float = _L.tau
+    tau_decay: float = _L.tau_decay
+    confidence: float = _L.confidence
+    unseen_prob: float = _L.unseen_prob
+    feedback_prob: float = _O.feedback_prob
+    accuracy: float = _O.accuracy
     attention: str = "scheduled"
     """Attention service kind: scheduled (perceived = true) or noisy (the sensor below)."""
-    false_negative: float = 0.0
-    """Noisy sensor: long-run fraction of attended steps perceived as unattended."""
-    false_positive: float = 0.0
-    """Noisy sensor: long-run fraction of unattended steps perceived as attended."""
-    latency: int = 0
-    """Noisy sensor: steps by which it lags the truth."""
-    flicker: float = 0.0
-    """Noisy sensor: mean run length of errors in steps (0: independent errors)."""
+    # Noisy sensor settings (amps.sensor.SensorConfig), used when attention is "noisy".
+    false_negative: float = _S.false_negative
+    false_positive: float = _S.false_positive
+    latency: int = _S.latency
+    flicker: float = _S.flicker
     teacher: str = "oracle"
     """Teacher service kind: oracle."""
     services: tuple[str, ...] = ("environment", "attention", "teacher", "learner", "recorder")
