@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import ast
+import inspect
+import textwrap
 
 import msgspec
 
@@ -18,9 +21,31 @@ def _flag(name: str) -> str:
     return _FLAG.get(name, "--" + name.replace("_", "-"))
 
 
+def field_docs(*classes: type) -> dict[str, str]:
+    """Attribute docstrings (the string literal under a field) of classes, read from their source:
+    the flag help is the field's documentation, written once."""
+    out: dict[str, str] = {}
+    for cls in classes:
+        body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0].body
+        for a, b in zip(body, body[1:]):
+            if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant):
+                out.setdefault(a.target.id, " ".join(str(b.value.value).split()))
+    return out
+
+
+def _docs() -> dict[str, str]:
+    from amps.cup import Table
+    from amps.learner import LearnerConfig
+    from amps.sensor import SensorConfig
+    from amps.teacher import OracleConfig
+
+    return field_docs(SessionConfig, Table, LearnerConfig, OracleConfig, SensorConfig)
+
+
 def add_session_flags(parser: argparse.ArgumentParser, defaults: SessionConfig = SessionConfig()) -> None:
-    """One flag per SessionConfig field, defaults from `defaults`."""
+    """One flag per SessionConfig field, defaults from `defaults`, help from the field docs."""
     g = parser.add_argument_group("session")
+    docs = _docs()
     for f in msgspec.structs.fields(SessionConfig):
         if f.name in _SKIP:
             continue
@@ -29,9 +54,11 @@ def add_session_flags(parser: argparse.ArgumentParser, defaults: SessionConfig =
             g.add_argument("--services", type=lambda t: tuple(x for x in t.split(",") if x), default=default,
                            help="comma list of the services in the session (the environment waits for them)")
         elif isinstance(default, tuple):
-            g.add_argument(_flag(f.name), dest=f.name, type=int, nargs=2, default=list(default), metavar=("X", "Y"))
+            g.add_argument(_flag(f.name), dest=f.name, type=int, nargs=2, default=list(default), metavar=("X", "Y"),
+                           help=docs.get(f.name))
         else:
-            g.add_argument(_flag(f.name), dest=f.name, type=type(default), default=default)
+            g.add_argument(_flag(f.name), dest=f.name, type=type(default), default=default,
+                           help=f"{docs.get(f.name, '')} (default {default})".strip())
 
 
 def session_config(args: argparse.Namespace, **overrides) -> SessionConfig:
