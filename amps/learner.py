@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from amps.cup import N_ACTIONS
-from amps.shaping import action_probs, candidate_sets, sample
+from amps.shaping import action_probs, candidate_sets, row_max, sample
 
 
 @dataclass(frozen=True)
@@ -81,9 +81,10 @@ class Learner:
     def policy(self, states: np.ndarray, attended: np.ndarray, u_coin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Candidate set and action probabilities per lane in `states`, given the perceived attention."""
         rows = self._offset + states
-        delta = self._flat("positive")[rows] - self._flat("negative")[rows]
-        cand = candidate_sets(self.algorithms, attended, self._flat("seen")[rows], delta > 0, u_coin, self.config.unseen_prob)
-        probs = action_probs(self.algorithms, self._flat("q")[rows], delta, self.tau, cand, self.config.confidence)
+        delta = self._flat("positive").take(rows, axis=0) - self._flat("negative").take(rows, axis=0)
+        seen = self._flat("seen").take(rows, axis=0)
+        cand = candidate_sets(self.algorithms, attended, seen, delta > 0, u_coin, self.config.unseen_prob)
+        probs = action_probs(self.algorithms, self._flat("q").take(rows, axis=0), delta, self.tau, cand, self.config.confidence)
         return cand, probs
 
     def mark_seen(self, states: np.ndarray, actions: np.ndarray, attended: np.ndarray) -> None:
@@ -113,7 +114,7 @@ class Learner:
         q = self._flat("q")
         live = np.flatnonzero(active)
         rows, a = self._offset[live] + states[live], actions[live]
-        best_next = q[self._offset[live] + next_states[live]].max(axis=1)
+        best_next = row_max(q.take(self._offset[live] + next_states[live], axis=0))
         target = rewards[live] + np.where(terminated[live], 0.0, c.gamma * best_next)
         old = q[rows, a]
         q[rows, a] = old + c.alpha * (target - old)

@@ -28,6 +28,32 @@ def feedback_confidence(delta: np.ndarray, confidence: float) -> np.ndarray:
     return np.exp(log_confidence(delta, confidence))
 
 
+# Row reductions over the few action columns, written column by column: numpy's axis-1 reductions
+# cost ~10x more per call on (lanes, 5) arrays. Same left-to-right order, so the same bits.
+def row_max(a: np.ndarray) -> np.ndarray:
+    """Maximum of each row."""
+    out = a[:, 0]
+    for j in range(1, a.shape[1]):
+        out = np.maximum(out, a[:, j])
+    return out
+
+
+def row_sum(a: np.ndarray) -> np.ndarray:
+    """Sum of each row, left to right."""
+    out = a[:, 0]
+    for j in range(1, a.shape[1]):
+        out = out + a[:, j]
+    return out
+
+
+def row_any(a: np.ndarray) -> np.ndarray:
+    """Whether any entry of each row is true."""
+    out = a[:, 0]
+    for j in range(1, a.shape[1]):
+        out = out | a[:, j]
+    return out
+
+
 def candidate_sets(
     algorithm: np.ndarray, attended: np.ndarray, seen: np.ndarray, good: np.ndarray,
     u_coin: np.ndarray, unseen_prob: float = 0.5,
@@ -42,7 +68,7 @@ def candidate_sets(
     attended = np.asarray(attended, dtype=bool)
     explore = attended & (np.asarray(u_coin) < unseen_prob)
     chosen = np.where(explore[:, None], ~seen, good)
-    empty = ~chosen.any(axis=1)
+    empty = ~row_any(chosen)
     use_all = (algorithm != AMPS) | empty
     return np.where(use_all[:, None], True, chosen)
 
@@ -60,13 +86,18 @@ def action_probs(
     shaped = algorithm != Q
     logits = np.where(shaped[:, None], logits + log_confidence(delta, confidence), logits)
     logits = np.where(candidates, logits, -np.inf)
-    w = np.exp(logits - logits.max(axis=1, keepdims=True))
-    return w / w.sum(axis=1, keepdims=True)
+    w = np.exp(logits - row_max(logits)[:, None])
+    return w / row_sum(w)[:, None]
 
 
 def sample(probs: np.ndarray, u: np.ndarray) -> np.ndarray:
     """First index whose cumulative probability exceeds u, per lane (never a zero-probability action)."""
-    cum = np.cumsum(probs, axis=1)
-    idx = (cum <= np.asarray(u)[:, None]).sum(axis=1)
-    last = probs.shape[1] - 1 - np.argmax(probs[:, ::-1] > 0, axis=1)
+    u = np.asarray(u)
+    cum = probs[:, 0]
+    idx = (cum <= u).astype(np.int64)
+    last = np.zeros(len(probs), dtype=np.int64)
+    for j in range(1, probs.shape[1]):
+        cum = cum + probs[:, j]
+        idx += cum <= u
+        last = np.where(probs[:, j] > 0, j, last)
     return np.minimum(idx, last)
