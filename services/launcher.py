@@ -33,6 +33,16 @@ def service_command(name: str, cfg: SessionConfig, record: Path | None = None) -
     return cmd
 
 
+def _die_with_parent() -> None:
+    """In the child: get SIGTERM if the launcher dies (Linux), so no service outlives `amps up`."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
 def bus_flags(router: str) -> list[str]:
     return ["--connect", router, "--listen", PEER_LISTEN]
 
@@ -97,7 +107,8 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
         order = (["recorder"] if "recorder" in names else []) + [n for n in names if n != "recorder"]
         for name in order:
             cmd = service_command(name, cfg, record) + bus_flags(router)
-            procs[name] = subprocess.Popen([sys.executable, "-m", "amps.cli", *cmd[1:]], stdin=subprocess.DEVNULL)
+            procs[name] = subprocess.Popen([sys.executable, "-m", "amps.cli", *cmd[1:]], stdin=subprocess.DEVNULL,
+                                           preexec_fn=_die_with_parent)
             if pin and len(cpus) >= 2:
                 os.sched_setaffinity(procs[name].pid, {cpus[0]} if name in STEP_PATH else set(cpus[1:]))
         if pin and len(cpus) >= 2:

@@ -22,7 +22,7 @@ from mcap.writer import CompressionType, Writer
 from schemas.messages import (
     MESSAGE_TYPES, EpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart, json_schema,
 )
-from services.runtime import LIVELINESS, Inbox, Outbox, log_for, stop_on_signals
+from services.runtime import LIVELINESS, Inbox, Outbox, Watch, log_for, stop_on_signals
 
 PROFILE = "amps"
 LIBRARY = "amps-recorder"
@@ -132,6 +132,7 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
 
         sub = session.declare_subscriber(f"amps/{sid}/**", on_sample)
         token = session.liveliness().declare_token(LIVELINESS.format(session=sid, service="recorder"))
+        watch = Watch(session, sid, expected, log, done, ended.is_set)
         log.info("recording session %s to %s", sid, path)
         deadline = None
         while not done.wait(0.2):
@@ -139,6 +140,7 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
                 deadline = deadline or time.monotonic() + report_timeout
                 if time.monotonic() > deadline:
                     break
+        watch.ending = True
         with lock:
             missing = missing_from(expected, reports, seqs)
             complete = ended.is_set() and not missing

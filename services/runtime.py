@@ -126,6 +126,31 @@ def service_config(session: zenoh.Session, sid: str, service: str, timeout: floa
     raise TimeoutError(f"service {service} did not answer for its config")
 
 
+class Watch:
+    """Liveliness of a session's services: who is up, and whether one left before the end."""
+
+    def __init__(self, session: zenoh.Session, sid: str, names: list[str], log: logging.Logger, done: threading.Event,
+                 ended=lambda: False):
+        """`ended()` says the session has ended, after which services leaving is normal."""
+        self.left: list[str] = []
+        self.seen: set[str] = set()
+        self.ending = False
+        names = set(names)
+
+        def on_change(sample: zenoh.Sample) -> None:
+            name = str(sample.key_expr).split("/")[2]
+            if name not in names:
+                return
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.seen.add(name)
+            elif name in self.seen and not (self.ending or ended()):
+                self.left.append(name)
+                log.error("service %s left the session before it ended; stopping", name)
+                done.set()
+
+        self.sub = session.liveliness().declare_subscriber(f"amps/{sid}/*/alive", on_change, history=True)
+
+
 def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, ready_timeout: float = 60.0) -> int:
     """Run `node` on the bus until it finishes or a signal arrives; return an exit code."""
     log = log_for(node.name)
@@ -157,6 +182,7 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         queryable = session.declare_queryable(CONFIG.format(session=sid, service=node.name),
                                               lambda q: q.reply(q.key_expr, own))
         token = session.liveliness().declare_token(LIVELINESS.format(session=sid, service=node.name))
+        watch = Watch(session, sid, [s for s in node.cfg.services if s != node.name], log, done, lambda: node.finished)
         log.info("up in session %s (run %d)", sid, node.cfg.run)
         if wait_for is not None:
             try:
@@ -172,9 +198,11 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
                     out.publish(m)
         while not done.wait(0.2):
             pass
+        watch.ending = True
         dropped = node.dropped + inbox.dropped
         out.report(dropped)
         log.info("finished: sent %d messages, dropped %d inputs", sum(out.sent.values()), dropped)
         time.sleep(0.1)  # let the report leave before the session closes
-        del subs, token, queryable
-    return 1 if failed else 0
+        left = watch.left
+        del subs, token, queryable, watch
+    return 1 if failed or (left and not node.finished) else 0

@@ -226,3 +226,49 @@ def test_noisy_sensor_swaps_in_by_configuration(tmp_path):
     sim = simulate([Condition("amps", "half", SensorConfig(fn, fp, latency, flicker))], [0], SimConfig(seed=9, episodes=300))
     assert noisy["returns"] == sim.returns[0].tolist()
     assert amps("replay", "verify", rec).returncode == 0
+
+
+def test_services_stop_when_a_peer_vanishes(tmp_path):
+    """Without a launcher: kill -9 the learner; the others notice its liveliness token go, stop,
+    and the recorder still finishes its file (marked incomplete)."""
+    port = free_port()
+    router = amps_popen("router", "--listen", f"tcp/127.0.0.1:{port}")
+    bus = ["--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0"]
+    try:
+        assert "listening" in router.stdout.readline()
+        rec = tmp_path / "gone.mcap"
+        procs = {"recorder": amps_popen("service", "recorder", "--session", "gone", "--episodes", 100000, "--record", rec, *bus)}
+        for name in ("environment", "attention", "teacher", "learner"):
+            procs[name] = amps_popen("service", name, "--session", "gone", "--episodes", 100000, *bus)
+        deadline = time.time() + 30
+        while time.time() < deadline and not (rec.exists() and rec.stat().st_size > 20000):
+            time.sleep(0.2)
+        procs["learner"].kill()
+        codes = {n: p.wait(30) for n, p in procs.items() if n != "learner"}
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+        router.send_signal(signal.SIGINT)
+        router.wait(10)
+    assert codes["environment"] == codes["teacher"] == codes["attention"] == 1, codes
+    assert "service learner left the session" in procs["environment"].stderr.read()
+    with open(rec, "rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert meta["recorder"]["complete"] == "false"
+
+
+def test_no_service_outlives_a_killed_launcher(tmp_path):
+    p = amps_popen("up", "--session", "orphan", "--router", f"tcp/127.0.0.1:{free_port()}", "--episodes", 100000,
+                   "--record", tmp_path / "o.mcap", "--timeout", 100)
+    deadline = time.time() + 30
+    while time.time() < deadline and len(_children("orphan")) < 5:
+        time.sleep(0.1)
+    assert len(_children("orphan")) == 5
+    time.sleep(1.0)
+    p.kill()
+    p.wait(10)
+    deadline = time.time() + 20
+    while time.time() < deadline and _children("orphan"):
+        time.sleep(0.2)
+    assert _children("orphan") == []
