@@ -13,6 +13,7 @@ import zenoh
 
 from replay.recording import Entry, Recording
 from schemas.messages import Message, SessionStart, encode, key_expr
+from services.bus import open_session
 from services.runtime import publisher, stop_on_signals, wait_for_services
 
 log = logging.getLogger("amps.play")
@@ -48,7 +49,7 @@ def play(entries: list[Entry], conf: zenoh.Config, rate: float | None, session: 
     done = threading.Event()
     stop_on_signals(done)
     sent = 0
-    with zenoh.open(conf) as z:
+    with open_session(conf) as z:
         if wait_for:
             sid = session or entries[0].msg.header.session
             wait_for_services(z, sid, list(wait_for), ready_timeout, log)

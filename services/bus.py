@@ -52,3 +52,29 @@ def bus_argv(args: argparse.Namespace) -> list[str]:
     if args.zenoh_config:
         out += ["--config", str(args.zenoh_config)]
     return out
+
+
+def open_session(conf: zenoh.Config) -> zenoh.Session:
+    """zenoh.open, with a failure (endpoint in use, bad config) as an OSError of one short line."""
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as e:
+        first = str(e).split(" at /")[0].split("\n")[0]
+        raise OSError(f"cannot open the Zenoh session: {first}") from None
+
+
+def warn_if_alone(session: zenoh.Session, log, after: float = 5.0) -> None:
+    """Log once, from a timer thread, if no router or peer is connected `after` seconds from now."""
+    import threading
+
+    def check() -> None:
+        try:
+            info = session.info
+            if not list(info.routers_zid()) and not list(info.peers_zid()):
+                log.warning("not connected to any Zenoh router or peer after %.0f s; still trying", after)
+        except Exception:  # the session may already be closed
+            pass
+
+    t = threading.Timer(after, check)
+    t.daemon = True
+    t.start()

@@ -40,6 +40,14 @@ def run_service(name: str, argv: list[str]) -> int:
     except Exception as e:  # bad flag values, bad Zenoh config: one line, exit 2
         print(f"amps service {name}: error: {e}", file=sys.stderr)
         return 2
+    try:
+        return _run(name, cfg, conf, args)
+    except OSError as e:  # the Zenoh session could not open, the recording cannot be written, ...
+        print(f"amps service {name}: error: {e}", file=sys.stderr)
+        return 2
+
+
+def _run(name: str, cfg, conf, args) -> int:
     if name == "recorder":
         from services.recorder import record
 

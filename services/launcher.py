@@ -16,7 +16,7 @@ import zenoh
 
 from amps.lockstep import SENSOR_FIELDS
 from schemas.messages import EpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart, decode, key_expr
-from services.bus import bus_config
+from services.bus import bus_config, open_session
 from services.session import session_argv
 
 STEP_PATH = ("environment", "attention", "teacher", "learner")
@@ -82,7 +82,7 @@ def router(listen: list[str]) -> int:
     done = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: done.set())
-    with zenoh.open(bus_config([], listen, "router")):
+    with open_session(bus_config([], listen, "router")):
         print(f"amps router: listening on {', '.join(listen)}", flush=True)
         while not done.wait(0.2):
             pass
@@ -100,7 +100,7 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
     summary = Summary()
     procs: dict[str, subprocess.Popen] = {}
     cpus = sorted(os.sched_getaffinity(0))
-    with zenoh.open(conf) as session:
+    with open_session(conf) as session:
         subs = [session.declare_subscriber(key_expr(cfg.session, t), summary.on_sample)
                 for t in (SessionStart, EpisodeEnd, SessionEnd)]
         subs.append(session.declare_subscriber(key_expr(cfg.session, ServiceReport, "recorder"), summary.on_sample))

@@ -22,6 +22,7 @@ from mcap.writer import CompressionType, Writer
 from schemas.messages import (
     MESSAGE_TYPES, EpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart, json_schema,
 )
+from services.bus import open_session, warn_if_alone
 from services.runtime import LIVELINESS, Inbox, Outbox, Watch, log_for, stop_on_signals
 
 PROFILE = "amps"
@@ -97,7 +98,7 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
     ended = threading.Event()
     expected = [s for s in cfg.services if s != "recorder"]
 
-    with zenoh.open(conf) as session:
+    with open_session(conf) as session:
         inbox, out = Inbox(log), Outbox(session, sid, "recorder")
 
         def on_sample(sample: zenoh.Sample) -> None:
@@ -134,6 +135,7 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
         token = session.liveliness().declare_token(LIVELINESS.format(session=sid, service="recorder"))
         watch = Watch(session, sid, expected, log, done, ended.is_set)
         log.info("recording session %s to %s", sid, path)
+        warn_if_alone(session, log)
         deadline = None
         while not done.wait(0.2):
             if ended.is_set():

@@ -15,6 +15,7 @@ import zenoh
 
 from amps.lockstep import Node
 from schemas.messages import Message, ServiceReport, SessionConfig, SessionEnd, decode, encode, key_expr, type_for_key
+from services.bus import open_session, warn_if_alone
 
 LIVELINESS = "amps/{session}/{service}/alive"
 CONFIG = "amps/{session}/{service}/config"
@@ -157,7 +158,7 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
     sid = node.cfg.session
     done = threading.Event()
     stop_on_signals(done)
-    with zenoh.open(conf) as session:
+    with open_session(conf) as session:
         out, inbox = Outbox(session, sid, node.name), Inbox(log)
         lock = threading.Lock()
         failed = []
@@ -184,6 +185,7 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         token = session.liveliness().declare_token(LIVELINESS.format(session=sid, service=node.name))
         watch = Watch(session, sid, [s for s in node.cfg.services if s != node.name], log, done, lambda: node.finished)
         log.info("up in session %s (run %d)", sid, node.cfg.run)
+        warn_if_alone(session, log)
         if wait_for is not None:
             try:
                 wait_for_services(session, sid, wait_for, ready_timeout, log)

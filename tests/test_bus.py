@@ -272,3 +272,15 @@ def test_no_service_outlives_a_killed_launcher(tmp_path):
     while time.time() < deadline and _children("orphan"):
         time.sleep(0.2)
     assert _children("orphan") == []
+
+
+def test_router_port_in_use_is_one_line(tmp_path):
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        out = amps("up", "--router", f"tcp/127.0.0.1:{port}", "--episodes", 2, "--record", tmp_path / "x.mcap", timeout=60)
+    assert out.returncode == 2
+    assert "Address already in use" in out.stderr and len(out.stderr.strip().splitlines()) == 1, out.stderr
