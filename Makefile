@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 AMPS   := $(VENV)/bin/amps
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo experiment test bench bench-bus paper system-deps clean
+.PHONY: demo experiment test bench bench-bus bench-replay paper system-deps clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -38,6 +38,9 @@ bench: $(STAMP)
 
 bench-bus: $(STAMP)
 	$(PY) bench/bench_bus.py
+
+bench-replay: $(STAMP)
+	$(PY) bench/bench_replay.py
 
 clean:
 	rm -rf $(VENV) results .pytest_cache
