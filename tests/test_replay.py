@@ -235,3 +235,17 @@ def test_counterfactual_through_a_noisy_sensor(tmp_path):
     assert c["decisions_differ"] >= 1
     bad = amps("replay", "verify", SAMPLE, "--replace", "colour=blue")
     assert bad.returncode == 2 and "--replace takes FIELD=VALUE" in bad.stderr
+
+
+def test_play_selection_by_topic_and_episode():
+    from replay.play import renamed, select
+
+    rec = read(SAMPLE)
+    only = select(rec, ["learner/*"])
+    assert only and all(e.topic.startswith("amps/sample/learner/") for e in only)
+    late = select(rec, [], start_episode=8)
+    assert isinstance(late[0].msg, SessionStart)
+    assert all(e.msg.header.episode >= 8 or e.msg.header.episode < 0 or isinstance(e.msg, SessionStart) for e in late)
+    assert len(select(rec, ["amps/sample/environment/episode_end"])) == 12
+    m = renamed(late[0].msg, "other")
+    assert m.header.session == "other" and m.config.session == "other"
