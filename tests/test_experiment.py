@@ -53,7 +53,8 @@ def test_paper_findings_at_100_runs():
     d = docs["two-sessions"]
     amps, ps, q = (d["algorithms"][k] for k in ("amps", "ps", "q"))
     assert d["comparison"]["amps_vs_ps"]["p"] < 0.01 and amps["auc_mean"] > ps["auc_mean"]
-    assert q["auc_mean"] < ps["auc_mean"] - 3 * ps["auc_sd"] / 10  # far below: > 3 standard errors
+    assert d["comparison"]["ps_vs_q"]["p"] < 1e-6 and d["comparison"]["amps_vs_q"]["p"] < 1e-6
+    assert q["auc_mean"] < 0 < ps["auc_mean"] < amps["auc_mean"]  # Q-learning alone does not learn the task here
     assert amps["dropped_unattended_mean"] < ps["dropped_unattended_mean"]
 
 
