@@ -14,7 +14,7 @@ import msgspec
 import zenoh
 
 from amps.lockstep import Node
-from schemas.messages import Message, ServiceReport, SessionConfig, SessionEnd, decode, encode, key_expr, type_for_key
+from schemas.messages import Header, Message, ServiceReport, SessionConfig, SessionEnd, decode, encode, key_expr, type_for_key
 from services.bus import open_session, warn_if_alone
 
 LIVELINESS = "amps/{session}/{service}/alive"
@@ -52,7 +52,7 @@ class Outbox:
 
     def __init__(self, session: zenoh.Session, sid: str, service: str):
         self.session, self.sid, self.service = session, sid, service
-        self.pubs: dict[type, zenoh.Publisher] = {}
+        self.pubs: dict[type, tuple[zenoh.Publisher, str]] = {}
         self.seq = itertools.count()
         self.sent: Counter[str] = Counter()
         self.lock = threading.Lock()
@@ -61,19 +61,20 @@ class Outbox:
         with self.lock:
             t = type(msg)
             if t not in self.pubs:
-                self.pubs[t] = publisher(self.session, key_expr(self.sid, t, self.service))
-            h = msgspec.structs.replace(msg.header, seq=next(self.seq), stamp_ns=time.time_ns())
-            self.pubs[t].put(encode(msgspec.structs.replace(msg, header=h)))
-            self.sent[key_expr(self.sid, t, self.service)] += 1
+                key = key_expr(self.sid, t, self.service)
+                self.pubs[t] = (publisher(self.session, key), key)
+            pub, key = self.pubs[t]
+            h = msg.header
+            stamped = Header(h.session, h.run, h.episode, h.step, next(self.seq), time.time_ns())
+            pub.put(encode(msgspec.structs.replace(msg, header=stamped)))
+            self.sent[key] += 1
 
     def report(self, dropped: int, recorded: int = -1) -> None:
         self.publish(ServiceReport(header=_header(self.sid), service=self.service, sent=dict(self.sent),
                                    dropped=dropped, recorded=recorded))
 
 
-def _header(sid: str):
-    from schemas.messages import Header
-
+def _header(sid: str) -> Header:
     return Header(session=sid, run=0, episode=-1, step=-1)
 
 
@@ -83,6 +84,20 @@ class Inbox:
     def __init__(self, log: logging.Logger):
         self.log = log
         self.dropped = 0
+
+    def typed(self, t: type[Message]):
+        """A decoder for samples on the key of type `t`: anything else on that key is dropped."""
+        decoder = msgspec.json.Decoder(t)
+
+        def decode_one(sample: zenoh.Sample) -> Message | None:
+            try:
+                return decoder.decode(sample.payload.to_bytes())
+            except (msgspec.DecodeError, msgspec.ValidationError) as e:
+                self.dropped += 1
+                self.log.warning("dropped malformed message on %s (%d so far): %s", sample.key_expr, self.dropped, e)
+                return None
+
+        return decode_one
 
     def decode(self, sample: zenoh.Sample) -> Message | None:
         key = str(sample.key_expr)
@@ -163,22 +178,27 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         lock = threading.Lock()
         failed = []
 
-        def on_sample(sample: zenoh.Sample) -> None:
-            msg = inbox.decode(sample)
-            if msg is None:
-                return
-            try:
-                with lock:
-                    for m in node.handle(msg):
-                        out.publish(m)
-            except Exception:  # a bug must not hang the session silently
-                log.exception("failed on %s", type(msg).__name__)
-                failed.append(msg)
-                done.set()
-            if node.finished:
-                done.set()
+        def on_sample_of(t: type[Message]):
+            decode_one = inbox.typed(t)
 
-        subs = [session.declare_subscriber(key_expr(sid, t), on_sample) for t in (*node.inputs, SessionEnd)]
+            def on_sample(sample: zenoh.Sample) -> None:
+                msg = decode_one(sample)
+                if msg is None:
+                    return
+                try:
+                    with lock:
+                        for m in node.handle(msg):
+                            out.publish(m)
+                except Exception:  # a bug must not hang the session silently
+                    log.exception("failed on %s", type(msg).__name__)
+                    failed.append(msg)
+                    done.set()
+                if node.finished:
+                    done.set()
+
+            return on_sample
+
+        subs = [session.declare_subscriber(key_expr(sid, t), on_sample_of(t)) for t in (*node.inputs, SessionEnd)]
         own = msgspec.json.encode(node.cfg)
         queryable = session.declare_queryable(CONFIG.format(session=sid, service=node.name),
                                               lambda q: q.reply(q.key_expr, own))
