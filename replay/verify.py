@@ -171,6 +171,23 @@ def initial_learner(s: Steps) -> Learner:
     return lr
 
 
+def _checkpoint_difference(cp, state: dict[str, np.ndarray]) -> tuple[str, str, str] | None:
+    """The first field (and index) where a recorded checkpoint differs from the recomputed state."""
+    for field, got in (("q", state["q"][0].ravel().tolist()), ("positive", state["positive"][0].ravel().tolist()),
+                       ("negative", state["negative"][0].ravel().tolist()), ("seen", state["seen"][0].ravel().tolist()),
+                       ("tau", float(state["tau"][0])), ("next_episode", int(state["episode"][0]))):
+        rec = getattr(cp, field)
+        if rec == got:  # plain Python equality: exact, and fast on lists
+            continue
+        if isinstance(got, list):
+            if len(rec) != len(got):
+                return f"checkpoint {field} length", _fmt(len(rec)), _fmt(len(got))
+            i = next(i for i, (a, b) in enumerate(zip(rec, got)) if a != b)
+            return f"checkpoint {field}[{i}]", _fmt(rec[i]), _fmt(got[i])
+        return f"checkpoint {field}", _fmt(rec), _fmt(got)
+    return None
+
+
 def check_learner(s: Steps) -> tuple[list[tuple[float, str, str, str]], int]:
     """Every action (candidates, probabilities, choice, tau) and every checkpoint, bit for bit."""
     cfg = s.config
@@ -199,19 +216,10 @@ def check_learner(s: Steps) -> tuple[list[tuple[float, str, str, str]], int]:
             out.append((k, "checkpoint", "none", f"checkpoint after episode {e}"))
             break
         checked += 1
-        for field, got in (("q", state["q"][0].ravel()), ("positive", state["positive"][0].ravel()),
-                           ("negative", state["negative"][0].ravel()), ("seen", state["seen"][0].ravel()),
-                           ("tau", state["tau"][0]), ("next_episode", state["episode"][0])):
-            rec = np.asarray(getattr(cp, field))
-            if rec.shape != np.shape(got) or np.any(rec != got):
-                bad = np.flatnonzero(np.atleast_1d(rec != got)) if rec.shape == np.shape(got) else [0]
-                i = int(bad[0]) if len(bad) else 0
-                out.append((k, f"checkpoint {field}" + (f"[{i}]" if np.ndim(got) else ""),
-                            _fmt(np.atleast_1d(rec)[i] if rec.size else rec), _fmt(np.atleast_1d(got)[i])))
-                break
-        else:
-            continue
-        break
+        bad = _checkpoint_difference(cp, state)
+        if bad is not None:
+            out.append((k, *bad))
+            break
     return out, checked
 
 
