@@ -155,7 +155,7 @@ def add_up(sub) -> None:
     p.add_argument("--router", default=DEFAULT_ROUTER, help="tcp endpoint of the embedded router")
     p.add_argument("--connect", metavar="ENDPOINT", help="join the router at ENDPOINT instead of embedding one")
     p.add_argument("--pin", action="store_true",
-                   help="place the step-path services on one CPU and the recorder and router on the other")
+                   help="place environment, teacher and learner on one CPU; attention, recorder and router on the other")
     p.add_argument("--timeout", type=float, default=None, help="give up after this many seconds")
 
 

@@ -19,7 +19,10 @@ from schemas.messages import EpisodeEnd, ServiceReport, SessionConfig, SessionEn
 from services.bus import bus_config, open_session
 from services.session import session_argv
 
-STEP_PATH = ("environment", "attention", "teacher", "learner")
+CRITICAL_PATH = ("environment", "teacher", "learner")
+"""--pin puts these on one CPU: learner -> environment -> teacher -> learner is the step's critical
+path. The attention tracker answers the same transition in parallel, so it goes with the recorder
+and the router on the other CPU (measured: ~15% faster than pinning all four step-path services)."""
 PEER_LISTEN = "tcp/127.0.0.1:0"
 
 
@@ -110,7 +113,7 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
             procs[name] = subprocess.Popen([sys.executable, "-m", "amps.cli", *cmd[1:]], stdin=subprocess.DEVNULL,
                                            preexec_fn=_die_with_parent)
             if pin and len(cpus) >= 2:
-                os.sched_setaffinity(procs[name].pid, {cpus[0]} if name in STEP_PATH else set(cpus[1:]))
+                os.sched_setaffinity(procs[name].pid, {cpus[0]} if name in CRITICAL_PATH else set(cpus[1:]))
         if pin and len(cpus) >= 2:
             os.sched_setaffinity(0, set(cpus[1:]))
         started = time.monotonic()
