@@ -284,3 +284,9 @@ def test_router_port_in_use_is_one_line(tmp_path):
         out = amps("up", "--router", f"tcp/127.0.0.1:{port}", "--episodes", 2, "--record", tmp_path / "x.mcap", timeout=60)
     assert out.returncode == 2
     assert "Address already in use" in out.stderr and len(out.stderr.strip().splitlines()) == 1, out.stderr
+
+
+def test_pinned_session_is_the_same_session(tmp_path):
+    summary, _, out = up(tmp_path, "--pin", "--episodes", 20, "--seed", 8, session="pinned")
+    sim = simulate([Condition("amps", "two-sessions")], [0], SimConfig(seed=8, episodes=20))
+    assert summary["returns"] == sim.returns[0].tolist()
