@@ -10,6 +10,7 @@ from typing import Sequence
 
 import msgspec
 import zenoh
+from tqdm import tqdm
 
 from replay.recording import Entry, Recording
 from schemas.messages import Message, SessionStart, encode, key_expr
@@ -54,6 +55,7 @@ def play(entries: list[Entry], conf: zenoh.Config, rate: float | None, session: 
             sid = session or entries[0].msg.header.session
             wait_for_services(z, sid, list(wait_for), ready_timeout, log)
         pubs: dict[str, zenoh.Publisher] = {}
+        bar = tqdm(total=len(entries), unit="msg", desc="play", disable=None, leave=False)
         while not done.is_set():
             t0_log, t0 = entries[0].log_time, time.monotonic()
             for e in entries:
@@ -72,7 +74,10 @@ def play(entries: list[Entry], conf: zenoh.Config, rate: float | None, session: 
                     pubs[key] = publisher(z, key)
                 pubs[key].put(data)
                 sent += 1
+                bar.update(1)
             if not loop:
                 break
+            bar.reset()
+        bar.close()
         time.sleep(0.2)  # let the last messages leave
     return sent

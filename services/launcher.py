@@ -61,6 +61,8 @@ class Summary:
     end_ns: int = 0
     recorded: int = -1
     ended: threading.Event = field(default_factory=threading.Event)
+    bar: object = None
+    """A progress bar over episodes (tqdm; silent when stderr is not a terminal)."""
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         try:
@@ -73,6 +75,9 @@ class Summary:
             case EpisodeEnd():
                 self.returns.append(msg.ret)
                 self.dropped += int(msg.dropped)
+                if self.bar is not None:
+                    self.bar.update(1)
+                    self.bar.set_postfix(ret=f"{msg.ret:.0f}", dropped=self.dropped, refresh=False)
             case SessionEnd():
                 self.steps, self.end_ns = msg.steps, msg.header.stamp_ns
                 self.ended.set()
@@ -100,7 +105,10 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
     """
     names = list(cfg.services)
     conf = bus_config([router], [], "peer") if external else bus_config([], [router], "router")
-    summary = Summary()
+    from tqdm import tqdm
+
+    summary = Summary(bar=tqdm(total=cfg.episodes - cfg.first_episode, desc=f"session {cfg.session}",
+                               unit="episode", disable=None, leave=False))
     procs: dict[str, subprocess.Popen] = {}
     cpus = sorted(os.sched_getaffinity(0))
     with open_session(conf) as session:
@@ -146,6 +154,7 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
                     p.kill()
         time.sleep(0.05)
         del subs
+    summary.bar.close()
     if failed:
         print(f"amps up: error: {failed}; stopped the other services", file=sys.stderr)
         return 1
