@@ -169,9 +169,11 @@ class AttentionNode(Node):
     name = "attention"
     inputs = (Observation, Transition)
 
-    def __init__(self, cfg: SessionConfig):
+    def __init__(self, cfg: SessionConfig, recorded_truth: dict[tuple[int, int], bool] | None = None):
         super().__init__(cfg)
         self.truth = attended_episodes(cfg.schedule, cfg.episodes)
+        self.recorded_truth = recorded_truth or {}
+        """Replay: the true attention a recording holds per (episode, step), used where it has one."""
         sensor = sensor_of(cfg)
         self.sensor = NoisySensor([sensor]) if sensor else None
         self.uniforms = Uniforms(cfg.seed, [cfg.run], "sensor", cfg.max_pushes) if sensor else None
@@ -183,7 +185,7 @@ class AttentionNode(Node):
         return bool(self.sensor.perceive(np.array([truth]), u, np.array([True]))[0])
 
     def _publish(self, episode: int, step: int) -> list[Message]:
-        truth = bool(self.truth[episode])
+        truth = self.recorded_truth.get((episode, step), bool(self.truth[episode]))
         h = self.header(episode, step)
         return [TrueAttention(header=h, attending=truth), Attention(header=h, attending=self.perceive(episode, step, truth))]
 

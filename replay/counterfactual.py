@@ -52,10 +52,13 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
     cfg0: SessionConfig = start.config
     cfg = validate_config(msgspec.structs.replace(cfg0, **changes))
     out = Counterfactual(changes=changes)
-    env, att, teacher, learner = (NODES[n](cfg) for n in ("environment", "attention", "teacher", "learner"))
     replaced_attention = cfg.attention != cfg0.attention or any(k in changes for k in SENSOR_FIELDS)
     mine = [e.msg for e in rec.entries
             if type(e.msg) in _RANK and e.msg.header.session == cfg0.session and e.msg.header.run == cfg0.run]
+    # The replacement tracker sees the recorded true attention (a person's, a sensor's: whatever ran).
+    truth = {(m.header.episode, m.header.step): m.attending for m in mine if isinstance(m, TrueAttention)}
+    env, teacher, learner = (NODES[n](cfg) for n in ("environment", "teacher", "learner"))
+    att = NODES["attention"](cfg, recorded_truth=truth)
     mine.sort(key=lambda m: (m.header.episode, m.header.step, _RANK[type(m)]))
     ends = sorted((m for m in rec.of(EpisodeEnd) if m.header.session == cfg0.session), key=lambda m: m.header.episode)
     out.recorded_returns = [m.ret for m in ends]
