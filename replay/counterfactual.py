@@ -63,7 +63,6 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
     ends = sorted((m for m in rec.of(EpisodeEnd) if m.header.session == cfg0.session), key=lambda m: m.header.episode)
     out.recorded_returns = [m.ret for m in ends]
     out.recorded_dropped = sum(int(m.dropped) for m in ends)
-    recorded_actions = {(m.header.episode, m.header.step): m for m in mine if isinstance(m, Action)}
 
     pending: list[Message] = []  # the new learner's outputs
 

@@ -19,7 +19,6 @@ from amps.shaping import algorithm_code, sample
 from amps.teacher import feedback_for, true_label
 from replay.steps import Steps
 
-LAST = 10**9  # sort key of an end-of-episode check: after every step of the episode
 
 
 @dataclass(frozen=True)

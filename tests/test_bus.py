@@ -8,14 +8,13 @@ import signal
 import subprocess
 import time
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
 
 from amps.simulation import Condition, SimConfig, simulate
-from schemas.messages import Action, Checkpoint, EpisodeEnd, Feedback, ServiceReport, SessionStart
+from schemas.messages import Action, Checkpoint, Feedback, ServiceReport, SessionStart
 from helpers import amps, amps_popen, free_port, read_messages, up
 
 EPISODES = 30
@@ -93,7 +92,7 @@ def test_two_sessions_at_once_on_one_router(tmp_path):
             runs[sid] = amps_popen("up", "--connect", f"tcp/127.0.0.1:{port}", "--session", sid, "--algorithm", alg,
                                    "--episodes", 25, "--seed", 1, "--record", tmp_path / f"{sid}.mcap",
                                    "--json", tmp_path / f"{sid}.json", "--timeout", 90)
-        for sid, p in runs.items():
+        for p in runs.values():
             _, err = p.communicate(timeout=120)
             assert p.returncode == 0, err[-2000:]
     finally:
