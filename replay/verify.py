@@ -20,7 +20,6 @@ from amps.teacher import feedback_for, true_label
 from replay.steps import Steps
 
 
-
 @dataclass(frozen=True)
 class Divergence:
     """The first place where the recording and the recomputation disagree."""
