@@ -166,9 +166,22 @@ def cmd_up(args) -> int:
     services = tuple(s for s in args.services if not (args.no_record and s == "recorder"))
     cfg = session_config(args, services=services)
     record = None if args.no_record else (args.record or Path("recordings") / f"{cfg.session}.mcap")
+    if record is not None:
+        writable(record)
     if args.connect:
         return up(cfg, args.connect, record, args.json, args.pin, args.timeout, external=True)
     return up(cfg, args.router, record, args.json, args.pin, args.timeout)
+
+
+def writable(path: Path) -> None:
+    """Fail early, in one line, if a recording cannot be written at `path`."""
+    import os
+
+    if path.is_dir():
+        raise ValueError(f"--record {path} is a directory; give a file name such as {path / 'session.mcap'}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not os.access(path.parent, os.W_OK):
+        raise OSError(f"cannot write a recording in {path.parent}")
 
 
 def add_router(sub) -> None:
@@ -338,6 +351,7 @@ def cmd_resume(args) -> int:
 
         cfg = live_config(rec, args.from_episode, args.episodes, args.schedule, args.seed, args.new_session, args.session)
         record = args.record or Path("recordings") / f"{cfg.session}.mcap"
+        writable(record)
         return up(cfg, args.router, record, args.json, False)
     from replay.resume import plot_resume, resume
 

@@ -96,6 +96,7 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
     seqs: dict[str, set[int]] = defaultdict(set)
     reports: dict[str, ServiceReport] = {}
     ended = threading.Event()
+    failed: list[OSError] = []
     expected = [s for s in cfg.services if s != "recorder"]
 
     with open_session(conf) as session:
@@ -109,9 +110,17 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
             if msg is None:
                 return
             with lock:
-                if rec.finished:
+                if rec.finished or failed:
                     return
-                rec.write(key, msg, data, now)
+                try:
+                    rec.write(key, msg, data, now)
+                    if isinstance(msg, EpisodeEnd):
+                        rec.flush()
+                except OSError as e:  # disk full, file gone: stop the session loudly, not silently
+                    failed.append(e)
+                    log.error("cannot write %s: %s; stopping", path, e)
+                    done.set()
+                    return
                 match msg:
                     case ServiceReport():
                         reports[msg.service] = msg
@@ -124,8 +133,6 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
                             "versions": json.dumps(msg.versions),
                             "parent_recording": msg.parent_recording, "parent_episode": str(msg.parent_episode),
                         })
-                    case EpisodeEnd():
-                        rec.flush()
                     case SessionEnd():
                         ended.set()
                 if ended.is_set() and not missing_from(expected, reports, seqs):
@@ -143,6 +150,9 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
                 if time.monotonic() > deadline:
                     break
         watch.ending = True
+        if failed:
+            del sub, token, watch
+            return 1
         with lock:
             missing = missing_from(expected, reports, seqs)
             complete = ended.is_set() and not missing

@@ -289,3 +289,12 @@ def test_pinned_session_is_the_same_session(tmp_path):
     summary, _, out = up(tmp_path, "--pin", "--episodes", 20, "--seed", 8, session="pinned")
     sim = simulate([Condition("amps", "two-sessions")], [0], SimConfig(seed=8, episodes=20))
     assert summary["returns"] == sim.returns[0].tolist()
+
+
+def test_a_recorder_that_cannot_write_stops_the_session_loudly(tmp_path):
+    out = amps("up", "--record", "/dev/full", "--episodes", 50, "--session", "full", "--router",
+               f"tcp/127.0.0.1:{free_port()}", timeout=90)
+    assert out.returncode == 1
+    assert "No space left on device" in out.stderr and "service recorder exited with code 1" in out.stderr
+    bad = amps("up", "--record", tmp_path, "--episodes", 2)
+    assert bad.returncode == 2 and "is a directory" in bad.stderr
