@@ -7,7 +7,7 @@ Key expressions are `amps/<session>/<service>/<topic>`; each message type has ex
 from __future__ import annotations
 
 import re
-from typing import ClassVar, Literal, Union
+from typing import Annotated, ClassVar, Literal, Union
 
 import msgspec
 
@@ -16,6 +16,14 @@ from amps.learner import LearnerConfig as _L
 from amps.sensor import SensorConfig as _S
 from amps.teacher import OracleConfig as _O
 
+# Value ranges, checked when a message is decoded (and stated in the JSON Schemas): an out-of-range
+# value is malformed input, dropped and counted, never handed to a core.
+ActionIndex = Annotated[int, msgspec.Meta(ge=0, le=4)]
+Count = Annotated[int, msgspec.Meta(ge=0)]
+Index = Annotated[int, msgspec.Meta(ge=-1)]
+Probability = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
+Temperature = Annotated[float, msgspec.Meta(gt=0.0)]
+
 SESSION_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 
@@ -23,10 +31,10 @@ class Header(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Where a message belongs in logical time, and who sent it when."""
 
     session: str
-    run: int
-    episode: int
-    step: int
-    seq: int = 0
+    run: Count
+    episode: Index
+    step: Index
+    seq: Count = 0
     """Per-publisher sequence number (one counter per service, over all its topics)."""
     stamp_ns: int = 0
     """Publish time from the sender's clock (ns since the epoch); not part of any computation."""
@@ -126,14 +134,14 @@ class Action(Message, frozen=True):
     topic = ("learner", "action")
     x: int
     y: int
-    action: int
+    action: ActionIndex
     attending: bool
     """Perceived attention it decided with."""
-    candidates: list[int]
+    candidates: list[ActionIndex]
     """Candidate action indices."""
-    probs: list[float]
+    probs: Annotated[list[Probability], msgspec.Meta(min_length=5, max_length=5)]
     """Probability of every action (zero outside the candidates)."""
-    tau: float
+    tau: Temperature
 
 
 class Transition(Message, frozen=True):
@@ -142,7 +150,7 @@ class Transition(Message, frozen=True):
     topic = ("environment", "transition")
     x: int
     y: int
-    action: int
+    action: ActionIndex
     reward: float
     next_x: int
     next_y: int

@@ -114,11 +114,13 @@ def test_malformed_and_stray_input_is_counted_and_dropped(tmp_path, zenoh_peer):
     z = zenoh_peer(f"tcp/127.0.0.1:{port}")
     stray = (b'{"type":"Action","header":{"session":"bad","run":0,"episode":100000,"step":0},'
              b'"x":0,"y":0,"action":0,"attending":false,"candidates":[0],"probs":[1,0,0,0,0],"tau":0.5}')
+    out_of_range = stray.replace(b'"episode":100000', b'"episode":0').replace(b'"action":0', b'"action":9')
     sent = 0
     while p.poll() is None and sent < 40:
         z.put("amps/bad/learner/action", b"\xff not json")  # to the environment
         z.put("amps/bad/teacher/feedback", b'{"type":"Feedback","header":{}}')  # to the learner
         z.put("amps/bad/learner/action", stray)  # well-formed, but for a step that does not exist
+        z.put("amps/bad/learner/action", out_of_range)  # a real step, an action that does not exist
         sent += 1
         time.sleep(0.02)
     _, err = p.communicate(timeout=120)

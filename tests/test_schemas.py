@@ -61,7 +61,14 @@ def test_validates_against_generated_schema(t):
 @pytest.mark.parametrize(
     "payload",
     [b"not json", b'{"type":"Nope","header":{}}', b'{"type":"Feedback","header":{"session":"s","run":0,"episode":0,"step":0},"value":7}',
-     b'{"type":"Observation","header":{"session":"s","run":0,"episode":0,"step":0},"x":1,"y":1,"extra":0}'],
+     b'{"type":"Observation","header":{"session":"s","run":0,"episode":0,"step":0},"x":1,"y":1,"extra":0}',
+     b'{"type":"Action","header":{"session":"s","run":0,"episode":0,"step":0},"x":0,"y":0,"action":9,'
+     b'"attending":false,"candidates":[0],"probs":[1,0,0,0,0],"tau":0.5}',
+     b'{"type":"Action","header":{"session":"s","run":0,"episode":0,"step":0},"x":0,"y":0,"action":0,'
+     b'"attending":false,"candidates":[0],"probs":[1.5,0,0,0,0],"tau":0.5}',
+     b'{"type":"Action","header":{"session":"s","run":0,"episode":0,"step":0},"x":0,"y":0,"action":0,'
+     b'"attending":false,"candidates":[0],"probs":[1,0,0,0,0],"tau":0}',
+     b'{"type":"Observation","header":{"session":"s","run":-1,"episode":0,"step":0},"x":1,"y":1}'],
 )
 def test_bad_payloads_are_rejected(payload):
     with pytest.raises((msgspec.DecodeError, msgspec.ValidationError)):
