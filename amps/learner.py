@@ -112,7 +112,7 @@ class Learner:
         """Q-learning update on the lanes where `active`; a truncated step still bootstraps."""
         c = self.config
         q = self._flat("q")
-        live = np.flatnonzero(active)
+        live = slice(None) if np.all(active) else np.flatnonzero(active)  # a slice when every lane is live
         rows, a = self._offset[live] + states[live], actions[live]
         best_next = row_max(q.take(self._offset[live] + next_states[live], axis=0))
         target = rewards[live] + np.where(terminated[live], 0.0, c.gamma * best_next)
