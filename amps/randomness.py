@@ -46,15 +46,29 @@ class Uniforms:
         self._block = -1
         self._data = np.empty((0,))
 
-    def episode(self, episode: int) -> np.ndarray:
-        """Uniforms of one episode for every run, shape (runs, steps, purposes)."""
-        block, within = divmod(int(episode), BLOCK_EPISODES)
+    def _load(self, block: int) -> np.ndarray:
         if block != self._block:
             self._data = np.stack(
                 [block_uniforms(self.seed, r, self.stream, block, self.steps) for r in self.runs]
             )
             self._block = block
-        return self._data[:, within]
+        return self._data
+
+    def episode(self, episode: int) -> np.ndarray:
+        """Uniforms of one episode for every run, shape (runs, steps, purposes)."""
+        block, within = divmod(int(episode), BLOCK_EPISODES)
+        return self._load(block)[:, within]
+
+    def gather(self, episodes: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        """Uniforms of many (episode, step) pairs for every run, shape (runs, pairs, purposes);
+        one generator per block, whatever the order of the pairs."""
+        blocks, within = np.divmod(np.asarray(episodes), BLOCK_EPISODES)
+        steps = np.asarray(steps)
+        out = np.empty((len(self.runs), len(blocks), len(STREAMS[self.stream][1])))
+        for b in np.unique(blocks):
+            sel = blocks == b
+            out[:, sel] = self._load(int(b))[:, within[sel], steps[sel]]
+        return out
 
     def at(self, episode: int, step: int) -> np.ndarray:
         """Uniforms of one step for every run, shape (runs, purposes)."""

@@ -14,7 +14,7 @@ from amps.cup import push
 from amps.learner import Learner
 from amps.lockstep import learner_config_of, oracle_of, sensor_of, table_of
 from amps.sensor import NoisySensor
-from amps.randomness import BLOCK_EPISODES, STREAMS, block_uniforms, purpose
+from amps.randomness import Uniforms, purpose
 from amps.shaping import algorithm_code, sample
 from amps.teacher import feedback_for, true_label
 from replay.steps import Steps
@@ -52,12 +52,7 @@ class Verdict:
 
 def uniforms_at(cfg, stream: str, episodes: np.ndarray, steps: np.ndarray) -> np.ndarray:
     """The (seed, run, stream) uniforms of every recorded (episode, step), shape (K, purposes)."""
-    out = np.empty((len(episodes), len(STREAMS[stream][1])))
-    blocks, within = np.divmod(episodes, BLOCK_EPISODES)
-    for b in np.unique(blocks):
-        sel = blocks == b
-        out[sel] = block_uniforms(cfg.seed, cfg.run, stream, int(b), cfg.max_pushes)[within[sel], steps[sel]]
-    return out
+    return Uniforms(cfg.seed, [cfg.run], stream, cfg.max_pushes).gather(episodes, steps)[0]
 
 
 def _first(mask: np.ndarray) -> int | None:

@@ -26,3 +26,13 @@ def test_bad_seed_and_stream():
         Uniforms(-1, [0], "learner", 20)
     with pytest.raises(ValueError, match="stream"):
         Uniforms(0, [0], "nope", 20)
+
+
+def test_gather_equals_step_by_step_lookup():
+    u = Uniforms(3, [0, 2], "teacher", 20)
+    episodes = np.array([70, 0, 63, 64, 5])
+    steps = np.array([3, 0, 19, 1, 7])
+    got = u.gather(episodes, steps)
+    fresh = Uniforms(3, [0, 2], "teacher", 20)
+    for k, (e, t) in enumerate(zip(episodes, steps)):
+        assert np.array_equal(got[:, k], fresh.at(int(e), int(t)))
