@@ -317,18 +317,22 @@ class LearnerNode(Node):
             self.obs[self.cursor] = (t.next_x, t.next_y)
 
     def checkpoint(self, episode: int) -> Checkpoint:
-        st = self.learner.state_dict()
-        return Checkpoint(
-            header=self.header(episode, 0), algorithm=self.cfg.algorithm, n_states=self.table.n_states,
-            q=st["q"][0].ravel().tolist(), positive=st["positive"][0].ravel().tolist(),
-            negative=st["negative"][0].ravel().tolist(), seen=st["seen"][0].ravel().tolist(),
-            tau=float(st["tau"][0]), next_episode=int(st["episode"][0]), seed=self.cfg.seed,
-        )
+        return Checkpoint(header=self.header(episode, 0), algorithm=self.cfg.algorithm, n_states=self.table.n_states,
+                          seed=self.cfg.seed, **checkpoint_fields(self.learner.state_dict()))
 
     def restore(self, cp: Checkpoint) -> None:
         """Continue from a checkpoint: the learner state and the episode it plays next."""
         self.learner.load_state_dict(checkpoint_state(cp))
         self.cursor = (cp.next_episode, 0)
+
+
+def checkpoint_fields(state: dict[str, np.ndarray]) -> dict:
+    """Lane 0 of a Learner.state_dict as the learner fields of a Checkpoint (plain lists and numbers)."""
+    return {
+        "q": state["q"][0].ravel().tolist(), "positive": state["positive"][0].ravel().tolist(),
+        "negative": state["negative"][0].ravel().tolist(), "seen": state["seen"][0].ravel().tolist(),
+        "tau": float(state["tau"][0]), "next_episode": int(state["episode"][0]),
+    }
 
 
 def checkpoint_state(cp: Checkpoint) -> dict[str, np.ndarray]:

@@ -12,7 +12,7 @@ import numpy as np
 from amps.attention import attended_episodes
 from amps.cup import push
 from amps.learner import Learner
-from amps.lockstep import learner_config_of, oracle_of, sensor_of, table_of
+from amps.lockstep import checkpoint_fields, learner_config_of, oracle_of, sensor_of, table_of
 from amps.sensor import NoisySensor
 from amps.randomness import Uniforms, purpose
 from amps.shaping import algorithm_code, sample
@@ -166,9 +166,7 @@ def initial_learner(s: Steps) -> Learner:
 
 def _checkpoint_difference(cp, state: dict[str, np.ndarray]) -> tuple[str, str, str] | None:
     """The first field (and index) where a recorded checkpoint differs from the recomputed state."""
-    for field, got in (("q", state["q"][0].ravel().tolist()), ("positive", state["positive"][0].ravel().tolist()),
-                       ("negative", state["negative"][0].ravel().tolist()), ("seen", state["seen"][0].ravel().tolist()),
-                       ("tau", float(state["tau"][0])), ("next_episode", int(state["episode"][0]))):
+    for field, got in checkpoint_fields(state).items():
         rec = getattr(cp, field)
         if rec == got:  # plain Python equality: exact, and fast on lists
             continue
