@@ -11,7 +11,7 @@ from typing import Any
 
 import msgspec
 
-from amps.lockstep import NODES, validate_config
+from amps.lockstep import NODES, SENSOR_FIELDS, validate_config
 from replay.recording import Recording
 from replay.steps import session_of
 from schemas.messages import (
@@ -52,7 +52,7 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
     cfg0: SessionConfig = start.config
     cfg = validate_config(msgspec.structs.replace(cfg0, **changes))
     out = Counterfactual(changes=changes)
-    replaced_attention = cfg.attention != cfg0.attention or any(k in changes for k in SENSOR_FIELDS)
+    replaced_attention = any(getattr(cfg, f) != getattr(cfg0, f) for f in SENSOR_FIELDS)
     mine = [e.msg for e in rec.entries
             if type(e.msg) in _RANK and e.msg.header.session == cfg0.session and e.msg.header.run == cfg0.run]
     # The replacement tracker sees the recorded true attention (a person's, a sensor's: whatever ran).
@@ -115,9 +115,6 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
     out.returns = list(out.recorded_returns)
     out.dropped = out.recorded_dropped
     return out
-
-
-SENSOR_FIELDS = ("false_negative", "false_positive", "latency", "flicker")
 
 
 def _simulate_from(action: Action, env, att, teacher, learner, out: Counterfactual) -> None:
