@@ -110,7 +110,6 @@ class EnvironmentNode(Node):
         super().__init__(cfg)
         self.table = table_of(cfg)
         self.versions = dict(versions or {})
-        self.parent = (cfg.parent_recording, cfg.first_episode if cfg.parent_recording else -1)
         self.episode, self.step = cfg.first_episode, 0
         self.x, self.y = self.table.start
         self.ret, self.total_steps = 0.0, 0
@@ -124,7 +123,8 @@ class EnvironmentNode(Node):
     def start(self) -> list[Message]:
         return [
             SessionStart(header=self.header(self.episode, 0), config=self.cfg, versions=self.versions,
-                         parent_recording=self.parent[0], parent_episode=self.parent[1]),
+                         parent_recording=self.cfg.parent_recording,
+                         parent_episode=self.cfg.first_episode if self.cfg.parent_recording else -1),
             Observation(header=self.header(self.episode, 0), x=self.x, y=self.y),
         ]
 

@@ -17,6 +17,7 @@ import zenoh
 from amps.lockstep import SENSOR_FIELDS
 from schemas.messages import EpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart, decode, key_expr
 from services.bus import bus_config, open_session
+from services.runtime import stop_on_signals
 from services.session import session_argv
 
 CRITICAL_PATH = ("environment", "teacher", "learner")
@@ -60,7 +61,6 @@ class Summary:
     start_ns: int = 0
     end_ns: int = 0
     recorded: int = -1
-    ended: threading.Event = field(default_factory=threading.Event)
     bar: object = None
     """A progress bar over episodes (tqdm; silent when stderr is not a terminal)."""
 
@@ -80,7 +80,6 @@ class Summary:
                     self.bar.set_postfix(ret=f"{msg.ret:.0f}", dropped=self.dropped, refresh=False)
             case SessionEnd():
                 self.steps, self.end_ns = msg.steps, msg.header.stamp_ns
-                self.ended.set()
             case ServiceReport(service="recorder"):
                 self.recorded = msg.recorded
 
@@ -88,8 +87,7 @@ class Summary:
 def router(listen: list[str]) -> int:
     """A standalone Zenoh router (a Python session in router mode) until SIGINT/SIGTERM."""
     done = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: done.set())
+    stop_on_signals(done)
     with open_session(bus_config([], listen, "router")):
         print(f"amps router: listening on {', '.join(listen)}", flush=True)
         while not done.wait(0.2):

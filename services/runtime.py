@@ -85,31 +85,27 @@ class Inbox:
         self.log = log
         self.dropped = 0
 
+    def _drop(self, what: str, key, detail: str = "") -> None:
+        self.dropped += 1
+        self.log.warning("dropped %s on %s (%d so far)%s", what, key, self.dropped, f": {detail}" if detail else "")
+
+    def _parse(self, decode_bytes, sample: zenoh.Sample) -> Message | None:
+        try:
+            return decode_bytes(sample.payload.to_bytes())
+        except (msgspec.DecodeError, msgspec.ValidationError) as e:
+            self._drop("malformed message", sample.key_expr, str(e))
+            return None
+
     def typed(self, t: type[Message]):
         """A decoder for samples on the key of type `t`: anything else on that key is dropped."""
         decoder = msgspec.json.Decoder(t)
-
-        def decode_one(sample: zenoh.Sample) -> Message | None:
-            try:
-                return decoder.decode(sample.payload.to_bytes())
-            except (msgspec.DecodeError, msgspec.ValidationError) as e:
-                self.dropped += 1
-                self.log.warning("dropped malformed message on %s (%d so far): %s", sample.key_expr, self.dropped, e)
-                return None
-
-        return decode_one
+        return lambda sample: self._parse(decoder.decode, sample)
 
     def decode(self, sample: zenoh.Sample) -> Message | None:
-        key = str(sample.key_expr)
-        try:
-            msg = decode(sample.payload.to_bytes())
-        except (msgspec.DecodeError, msgspec.ValidationError) as e:
-            self.dropped += 1
-            self.log.warning("dropped malformed message on %s (%d so far): %s", key, self.dropped, e)
-            return None
-        if type_for_key(key) is not type(msg):
-            self.dropped += 1
-            self.log.warning("dropped %s published on the wrong key %s (%d so far)", type(msg).__name__, key, self.dropped)
+        """Any message type, checked against the type its key carries."""
+        msg = self._parse(decode, sample)
+        if msg is not None and type_for_key(str(sample.key_expr)) is not type(msg):
+            self._drop(f"a {type(msg).__name__} published", sample.key_expr, "wrong key for that type")
             return None
         return msg
 
