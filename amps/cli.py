@@ -268,24 +268,24 @@ def _replacement(items: list[str]) -> dict:
     return out
 
 
-def cmd_replay(args) -> int:
-    if args.command == "info":
-        from replay.info import describe, render
+def cmd_info(args) -> int:
+    from replay.info import describe, render
 
-        doc = describe(_read(args.recording))
-        print(json.dumps(doc, indent=2) if args.json else render(doc))
-        return 0
-    if args.command == "export":
-        from replay.export import write
-        from replay.steps import steps_of
+    doc = describe(_read(args.recording))
+    print(json.dumps(doc, indent=2) if args.json else render(doc))
+    return 0
 
-        for p in write(steps_of(_read(args.recording), args.session), args.out, csv=args.csv):
-            print(f"wrote {p}")
-        return 0
-    if args.command == "resume":
-        return cmd_resume(args)
-    if args.replay_command == "verify":
-        return cmd_verify(args)
+
+def cmd_export(args) -> int:
+    from replay.export import write
+    from replay.steps import steps_of
+
+    for p in write(steps_of(_read(args.recording), args.session), args.out, csv=args.csv):
+        print(f"wrote {p}")
+    return 0
+
+
+def cmd_play(args) -> int:
     from replay.play import play, select
     from services.bus import config_from_args
 
@@ -395,8 +395,14 @@ def main(argv: list[str] | None = None) -> int:
                 return cmd_experiment(args)
             case "up":
                 return cmd_up(args)
-            case "info" | "replay" | "resume" | "export":
-                return cmd_replay(args)
+            case "info":
+                return cmd_info(args)
+            case "export":
+                return cmd_export(args)
+            case "resume":
+                return cmd_resume(args)
+            case "replay":
+                return cmd_verify(args) if args.replay_command == "verify" else cmd_play(args)
             case "router":
                 from services.bus import DEFAULT_ROUTER
                 from services.launcher import router
