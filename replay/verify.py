@@ -12,8 +12,7 @@ import numpy as np
 from amps.attention import attended_episodes
 from amps.cup import push
 from amps.learner import Learner
-from amps.lockstep import checkpoint_fields, learner_config_of, oracle_of, sensor_of, table_of
-from amps.sensor import NoisySensor
+from amps.lockstep import AttentionNode, checkpoint_fields, learner_config_of, oracle_of, table_of
 from amps.randomness import Uniforms, purpose
 from amps.shaping import algorithm_code, sample
 from amps.teacher import feedback_for, true_label
@@ -96,14 +95,12 @@ def check_attention(s: Steps) -> list[tuple[int, str, str, str]]:
     k = _first(truth != s.truth)
     if k is not None:
         out.append((k, "true attention", _fmt(s.truth[k]), _fmt(truth[k])))
-    sensor = sensor_of(s.config)
-    if sensor is None:
+    if s.config.attention == "scheduled":
         perceived = s.truth
-    else:  # the sensor's chain runs step after step over the recorded truth
-        noisy = NoisySensor([sensor])
-        u = uniforms_at(s.config, "sensor", s.episode, s.step)[:, purpose("sensor", "noise")]
-        one = np.array([True])
-        perceived = np.array([noisy.perceive(s.truth[k : k + 1], u[k : k + 1], one)[0] for k in range(len(s))], dtype=bool)
+    else:  # the tracker's own per-step perception, run over the recorded truth in step order
+        tracker = AttentionNode(s.config)
+        perceived = np.array([tracker.perceive(int(e), int(t), bool(x)) for e, t, x in zip(s.episode, s.step, s.truth)],
+                             dtype=bool)
     k = _first(s.perceived != perceived)
     if k is not None:
         out.append((k, "perceived attention", _fmt(s.perceived[k]), _fmt(perceived[k])))
