@@ -20,17 +20,21 @@ def _pyplot():
     return plt
 
 
-def mean_band(returns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Mean over runs and the half-width of its 95% confidence interval (t distribution)."""
+def ci95(values: np.ndarray) -> np.ndarray:
+    """Half-width of the 95% confidence interval of the mean over axis 0 (t distribution); 0 for one run."""
     from scipy import stats
 
-    returns = np.asarray(returns, dtype=float)
-    n = returns.shape[0]
-    mean = returns.mean(axis=0)
+    values = np.asarray(values, dtype=float)
+    n = values.shape[0]
     if n < 2:
-        return mean, np.zeros_like(mean)
-    half = stats.t.ppf(0.975, n - 1) * returns.std(axis=0, ddof=1) / np.sqrt(n)
-    return mean, half
+        return np.zeros(values.shape[1:])
+    return stats.t.ppf(0.975, n - 1) * values.std(axis=0, ddof=1) / np.sqrt(n)
+
+
+def mean_band(returns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean over runs and the half-width of its 95% confidence interval."""
+    returns = np.asarray(returns, dtype=float)
+    return returns.mean(axis=0), ci95(returns)
 
 
 def shade_attended(ax, attended: np.ndarray, label: str = "teacher attending") -> None:

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from typing import Any, Sequence
 
 import numpy as np
 
+from amps.plots import ci95
 from amps.sensor import SensorConfig
 from amps.simulation import Condition, SimConfig, simulate
 
@@ -37,14 +39,8 @@ def grid(sweeps: Sequence[tuple[str, list]]) -> list[dict[str, Any]]:
 
 def condition_at(algorithm: str, schedule: str, base: SensorConfig | None, point: dict[str, Any]) -> Condition:
     """The condition of one grid point: sensor parameters and accuracy taken from the point."""
-    sensor = base
-    if any(p in point for p in SENSOR_PARAMS) or base is not None:
-        b = base or SensorConfig()
-        sensor = SensorConfig(
-            false_negative=point.get("false-negative", b.false_negative),
-            false_positive=point.get("false-positive", b.false_positive),
-            latency=point.get("latency", b.latency), flicker=point.get("flicker", b.flicker),
-        )
+    swept = {p.replace("-", "_"): v for p, v in point.items() if p in SENSOR_PARAMS}
+    sensor = dataclasses.replace(base or SensorConfig(), **swept) if swept or base is not None else None
     return Condition(algorithm, schedule, sensor=sensor, accuracy=point.get("accuracy"))
 
 
@@ -75,11 +71,7 @@ def run_sweep(sweeps, schedule: str, algorithms: Sequence[str], runs: int, confi
 
 
 def _ci(x: np.ndarray) -> float:
-    from scipy import stats
-
-    if len(x) < 2:
-        return 0.0
-    return float(stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x)))
+    return float(ci95(x))
 
 
 def _rate(num: np.ndarray, den: np.ndarray) -> float | None:
