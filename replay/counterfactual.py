@@ -60,7 +60,7 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
     env, teacher, learner = (NODES[n](cfg) for n in ("environment", "teacher", "learner"))
     att = NODES["attention"](cfg, recorded_truth=truth)
     mine.sort(key=lambda m: (m.header.episode, m.header.step, _RANK[type(m)]))
-    ends = sorted((m for m in rec.of(EpisodeEnd) if m.header.session == cfg0.session), key=lambda m: m.header.episode)
+    ends = rec.episode_ends(cfg0.session)
     out.recorded_returns = [m.ret for m in ends]
     out.recorded_dropped = sum(int(m.dropped) for m in ends)
 

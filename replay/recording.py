@@ -13,7 +13,7 @@ from mcap.exceptions import McapError
 from mcap.records import Channel, DataEnd, Footer, Header as McapHeader, Message, Metadata
 from mcap.stream_reader import StreamReader
 
-from schemas.messages import MESSAGE_TYPES, SessionStart, type_for_key
+from schemas.messages import MESSAGE_TYPES, EpisodeEnd, SessionStart, type_for_key
 
 PROFILE = "amps"
 _DECODERS = {t: msgspec.json.Decoder(t) for t in MESSAGE_TYPES}
@@ -56,6 +56,10 @@ class Recording:
 
     def of(self, *types: type) -> list:
         return [e.msg for e in self.entries if isinstance(e.msg, types)]
+
+    def episode_ends(self, session: str) -> list[EpisodeEnd]:
+        """The session's episode ends in episode order."""
+        return sorted((m for m in self.of(EpisodeEnd) if m.header.session == session), key=lambda m: m.header.episode)
 
     @property
     def complete(self) -> bool:

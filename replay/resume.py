@@ -13,7 +13,7 @@ from amps.lockstep import checkpoint_state, learner_config_of, oracle_of, table_
 from amps.simulation import Condition, SimConfig, SimResult, simulate
 from replay.recording import Recording, RecordingError, read
 from replay.steps import session_of
-from schemas.messages import Checkpoint, EpisodeEnd, SessionConfig
+from schemas.messages import Checkpoint, SessionConfig
 
 
 def checkpoint_before(rec: Recording | str | Path, episode: int, session: str | None = None) -> Checkpoint:
@@ -42,7 +42,7 @@ def resume(rec: Recording, from_episode: int, episodes: int, runs: int, schedule
                     oracle=oracle_of(cfg), learner=learner_config_of(cfg))
     result = simulate([Condition(cfg.algorithm, schedule)], range(runs), sim, progress=progress,
                       learner_state=checkpoint_state(cp), first_episode=from_episode)
-    ends = sorted((m for m in rec.of(EpisodeEnd) if m.header.session == cfg.session), key=lambda m: m.header.episode)
+    ends = rec.episode_ends(cfg.session)
     recorded = [m.ret for m in ends if m.header.episode < from_episode]
     auc = result.returns.sum(axis=1)
     unattended = ~result.attended

@@ -39,7 +39,6 @@ class Steps:
     tau: np.ndarray
     checkpoints: dict[int, Checkpoint]
     episode_ends: dict[int, EpisodeEnd]
-    observations: dict[int, Observation]
     missing: tuple[int, int, str] | None
     """First (episode, step, type) a complete session would have and the recording lacks."""
     cut: bool
@@ -110,5 +109,5 @@ def steps_of(rec: Recording, session: str | None = None) -> Steps:
         truncated=col(Transition, "truncated", bool), fell=col(Transition, "fell", bool),
         feedback=col(Feedback, "value", np.int64), probs=probs, candidates=cand, tau=col(Action, "tau", np.float64),
         checkpoints={k[0]: v for k, v in by[Checkpoint].items()}, episode_ends={k[0]: v for k, v in by[EpisodeEnd].items()},
-        observations={k[0]: v for k, v in by[Observation].items()}, missing=missing, cut=cut,
+        missing=missing, cut=cut,
     )
