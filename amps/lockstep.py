@@ -42,6 +42,10 @@ SENSOR_FIELDS = ("attention", "false_negative", "false_positive", "latency", "fl
 """Settings owned by the attention service: only it gets them as flags."""
 
 
+OWNED = {"attention": SENSOR_FIELDS}
+"""Services whose own flags are the truth for some settings; the environment adopts them at start."""
+
+
 def sensor_of(cfg: SessionConfig) -> SensorConfig | None:
     """The noisy sensor of a config, or None for the scheduled tracker."""
     if cfg.attention == "scheduled":
@@ -115,10 +119,10 @@ class EnvironmentNode(Node):
         self.ret, self.total_steps = 0.0, 0
 
     def adopt(self, service: str, cfg: SessionConfig) -> None:
-        """Take the settings a service owns from its own config (the attention service's sensor),
-        so the session start records what really ran."""
-        if service == "attention":
-            self.cfg = validate_config(msgspec.structs.replace(self.cfg, **{f: getattr(cfg, f) for f in SENSOR_FIELDS}))
+        """Take the settings `service` owns (see OWNED) from its own config, so the session
+        start records what really ran."""
+        fields = OWNED[service]
+        self.cfg = validate_config(msgspec.structs.replace(self.cfg, **{f: getattr(cfg, f) for f in fields}))
 
     def start(self) -> list[Message]:
         return [

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import zenoh
 
-from amps.lockstep import SENSOR_FIELDS
+from amps.lockstep import OWNED
 from schemas.messages import EpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart, decode, key_expr
 from services.bus import bus_config, open_session
 from services.runtime import stop_on_signals
@@ -31,7 +31,8 @@ def service_command(name: str, cfg: SessionConfig, record: Path | None = None) -
     """The `amps service NAME ...` command line of a service (session flags only; no bus flags).
     Only the attention service gets the attention settings: swapping the sensor changes no other
     service's command line."""
-    cmd = ["amps", "service", name, *session_argv(cfg, exclude=() if name == "attention" else SENSOR_FIELDS)]
+    others = tuple(f for owner, fields in OWNED.items() if owner != name for f in fields)
+    cmd = ["amps", "service", name, *session_argv(cfg, exclude=others)]
     if name == "recorder":
         cmd += ["--record", str(record)]
     return cmd

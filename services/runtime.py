@@ -13,7 +13,7 @@ from collections import Counter
 import msgspec
 import zenoh
 
-from amps.lockstep import Node
+from amps.lockstep import OWNED, Node
 from schemas.messages import Header, Message, ServiceReport, SessionConfig, SessionEnd, decode, encode, key_expr, type_for_key
 from services.bus import open_session, warn_if_alone
 
@@ -205,9 +205,8 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         if wait_for is not None:
             try:
                 wait_for_services(session, sid, wait_for, ready_timeout, log)
-                for name in wait_for:
-                    if hasattr(node, "adopt") and name != "recorder":
-                        node.adopt(name, service_config(session, sid, name))
+                for name in OWNED.keys() & set(wait_for):
+                    node.adopt(name, service_config(session, sid, name))
             except (TimeoutError, ValueError) as e:
                 log.error("%s", e)
                 return 1
