@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import signal
 from pathlib import Path
@@ -103,16 +104,10 @@ def test_resumed_learner_starts_exactly_at_the_checkpoint():
     for k, v in state.items():
         assert np.array_equal(r.state[k], np.broadcast_to(v, r.state[k].shape)), k
     # and run 0 on the recorded schedule continues exactly as the recording did
-    cont = simulate([Condition("amps", "two-sessions")], [0], msgspec_replace(sim, episodes=12),
+    cont = simulate([Condition("amps", "two-sessions")], [0], dataclasses.replace(sim, episodes=12),
                     learner_state=state, first_episode=6)
     recorded = [m.ret for m in sorted(rec.of(EpisodeEnd), key=lambda m: m.header.episode)][6:]
     assert cont.returns[0].tolist() == recorded
-
-
-def msgspec_replace(cfg: SimConfig, **kw) -> SimConfig:
-    import dataclasses
-
-    return dataclasses.replace(cfg, **kw)
 
 
 def test_resume_cli_writes_json_and_plot(tmp_path):
