@@ -22,11 +22,14 @@ from mcap.writer import CompressionType, Writer
 from schemas.messages import (
     MESSAGE_TYPES, EpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart, json_schema,
 )
-from services.bus import open_session, warn_if_alone
+from services.bus import open_session, subscribe, warn_if_alone
 from services.runtime import LIVELINESS, Inbox, Outbox, Watch, log_for, stop_on_signals
 
 PROFILE = "amps"
 LIBRARY = "amps-recorder"
+POLL = 0.005
+"""Seconds between drains of the recorder's queue: it takes what arrived in one burst rather than
+waking for each message, off the step's critical path (log time is still taken per message)."""
 
 
 class Recording:
@@ -138,7 +141,7 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
                 if ended.is_set() and not missing_from(expected, reports, seqs):
                     done.set()
 
-        sub = session.declare_subscriber(f"amps/{sid}/**", on_sample)
+        sub = subscribe(session, f"amps/{sid}/**", on_sample, poll=POLL)
         token = session.liveliness().declare_token(LIVELINESS.format(session=sid, service="recorder"))
         watch = Watch(session, sid, expected, log, done, ended.is_set)
         log.info("recording session %s to %s", sid, path)

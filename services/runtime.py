@@ -15,7 +15,7 @@ import zenoh
 
 from amps.lockstep import OWNED, Node
 from schemas.messages import Header, Message, ServiceReport, SessionConfig, SessionEnd, decode, encode, key_expr, type_for_key
-from services.bus import open_session, warn_if_alone
+from services.bus import MAX_PAYLOAD, open_session, pump, subscribe, warn_if_alone
 
 LIVELINESS = "amps/{session}/{service}/alive"
 CONFIG = "amps/{session}/{service}/config"
@@ -66,7 +66,10 @@ class Outbox:
             pub, key = self.pubs[t]
             h = msg.header
             stamped = Header(h.session, h.run, h.episode, h.step, next(self.seq), time.time_ns())
-            pub.put(encode(msgspec.structs.replace(msg, header=stamped)))
+            data = encode(msgspec.structs.replace(msg, header=stamped))
+            if len(data) > MAX_PAYLOAD:
+                raise ValueError(f"a {t.__name__} of {len(data):,} bytes is over the bus's {MAX_PAYLOAD:,}-byte message limit")
+            pub.put(data)
             self.sent[key] += 1
 
     def report(self, dropped: int, recorded: int = -1) -> None:
@@ -194,10 +197,10 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
 
             return on_sample
 
-        subs = [session.declare_subscriber(key_expr(sid, t), on_sample_of(t)) for t in (*node.inputs, SessionEnd)]
+        subs = [subscribe(session, key_expr(sid, t), on_sample_of(t)) for t in (*node.inputs, SessionEnd)]
         own = msgspec.json.encode(node.cfg)
-        queryable = session.declare_queryable(CONFIG.format(session=sid, service=node.name),
-                                              lambda q: q.reply(q.key_expr, own))
+        queryable = session.declare_queryable(CONFIG.format(session=sid, service=node.name), zenoh.handlers.FifoChannel(16))
+        pump(queryable.handler, lambda q: q.reply(q.key_expr, own), "config queryable")
         token = session.liveliness().declare_token(LIVELINESS.format(session=sid, service=node.name))
         watch = Watch(session, sid, [s for s in node.cfg.services if s != node.name], log, done, lambda: node.finished)
         log.info("up in session %s (run %d)", sid, node.cfg.run)
