@@ -183,6 +183,7 @@ def test_interrupting_amps_up_finishes_the_recording(tmp_path):
         (["service", "nobody"], "unknown service"),
         (["service", "learner", "--episodes", "many"], "invalid int value"),
         (["service", "learner", "--goal", "9", "9"], "goal cell"),
+        (["up", "--width", "14", "--depth", "14"], "over the bus's 32,768-byte message limit"),
     ],
 )
 def test_bad_flags_one_line_exit_2(args, needle):
