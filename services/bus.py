@@ -6,7 +6,6 @@ import argparse
 import json
 import logging
 import threading
-import time
 from pathlib import Path
 
 import zenoh
@@ -85,27 +84,16 @@ def open_session(conf: zenoh.Config) -> zenoh.Session:
         raise OSError(f"cannot open the Zenoh session: {first}") from None
 
 
-def pump(handler, on_item, name: str, poll: float | None = None) -> threading.Thread:
+def pump(handler, on_item, name: str) -> threading.Thread:
     """Call `on_item` on every sample (or query) of a FIFO `handler`, in a thread of our own, until
     the channel closes (undeclared, or the session closing). Services take input this way rather
     than by Zenoh callbacks: a callback runs on Zenoh's receiving task, where a put on the
-    low-latency transport can deadlock.
-
-    With `poll`, the thread drains whatever has arrived and then sleeps `poll` seconds instead of
-    waking for every sample: for a consumer off the step's critical path (the recorder), so it
-    takes a CPU in bursts rather than once per message."""
-
-    def take():
-        if poll is None:
-            return handler.recv()
-        while (item := handler.try_recv()) is None:
-            time.sleep(poll)
-        return item
+    low-latency transport can deadlock."""
 
     def loop() -> None:
         while True:
             try:
-                item = take()
+                item = handler.recv()
             except zenoh.ZError:  # channel closed
                 return
             try:
@@ -119,11 +107,11 @@ def pump(handler, on_item, name: str, poll: float | None = None) -> threading.Th
     return t
 
 
-def subscribe(session: zenoh.Session, key: str, on_sample, poll: float | None = None, capacity: int = 1 << 16):
+def subscribe(session: zenoh.Session, key: str, on_sample, capacity: int = 1 << 16):
     """A subscriber whose samples `on_sample` gets, one at a time and in order, in its own thread
     (see `pump`). The FIFO blocks Zenoh when full (back-pressure to a BLOCK publisher): it never drops."""
     sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
-    pump(sub.handler, on_sample, f"sub {key}", poll)
+    pump(sub.handler, on_sample, f"sub {key}")
     return sub
 
 

@@ -20,6 +20,8 @@ from services.bus import MAX_PAYLOAD, open_session, pump, subscribe, warn_if_alo
 LIVELINESS = "amps/{session}/{service}/alive"
 CONFIG = "amps/{session}/{service}/config"
 """Queryable: a service's own SessionConfig (the environment adopts what the attention service owns)."""
+RECORDER_WAIT = 60.0
+"""Seconds a finished service waits for the recorder to leave before it closes its session."""
 PACKAGES = ("amps", "eclipse-zenoh", "mcap", "msgspec", "numpy")
 
 
@@ -142,13 +144,15 @@ def service_config(session: zenoh.Session, sid: str, service: str, timeout: floa
 
 
 class Watch:
-    """Liveliness of a session's services: who is up, and whether one left before the end."""
+    """Liveliness of a session's services: who is up, and who left before the end."""
 
-    def __init__(self, session: zenoh.Session, sid: str, names: list[str], log: logging.Logger, done: threading.Event,
-                 ended=lambda: False):
-        """`ended()` says the session has ended, after which services leaving is normal."""
+    def __init__(self, session: zenoh.Session, sid: str, names: list[str], on_left, ended=lambda: False):
+        """`on_left(name)` is called when a service that was up leaves before `ended()` says the
+        session has ended (after which leaving is normal)."""
         self.left: list[str] = []
         self.seen: set[str] = set()
+        self.gone: set[str] = set()
+        """Services that were up and have left (at any time)."""
         self.ending = False
         names = set(names)
 
@@ -158,10 +162,13 @@ class Watch:
                 return
             if sample.kind == zenoh.SampleKind.PUT:
                 self.seen.add(name)
-            elif name in self.seen and not (self.ending or ended()):
+                self.gone.discard(name)
+                return
+            if name in self.seen:
+                self.gone.add(name)
+            if name in self.seen and not (self.ending or ended()):
                 self.left.append(name)
-                log.error("service %s left the session before it ended; stopping", name)
-                done.set()
+                on_left(name)
 
         self.sub = session.liveliness().declare_subscriber(f"amps/{sid}/*/alive", on_change, history=True)
 
@@ -202,7 +209,11 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         queryable = session.declare_queryable(CONFIG.format(session=sid, service=node.name), zenoh.handlers.FifoChannel(16))
         pump(queryable.handler, lambda q: q.reply(q.key_expr, own), "config queryable")
         token = session.liveliness().declare_token(LIVELINESS.format(session=sid, service=node.name))
-        watch = Watch(session, sid, [s for s in node.cfg.services if s != node.name], log, done, lambda: node.finished)
+        def on_left(name: str) -> None:
+            log.error("service %s left the session before it ended; stopping", name)
+            done.set()
+
+        watch = Watch(session, sid, [s for s in node.cfg.services if s != node.name], on_left, lambda: node.finished)
         log.info("up in session %s (run %d)", sid, node.cfg.run)
         warn_if_alone(session, log)
         if wait_for is not None:
@@ -222,6 +233,11 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         dropped = node.dropped + inbox.dropped
         out.report(dropped)
         log.info("finished: sent %d messages, dropped %d inputs", sum(out.sent.values()), dropped)
+        # Stay until the recorder has it all: it leaves when it holds every service's messages and
+        # report. Closing earlier can lose what a lagging recorder has not yet read off the link.
+        deadline = time.monotonic() + RECORDER_WAIT
+        while "recorder" in watch.seen and "recorder" not in watch.gone and time.monotonic() < deadline:
+            time.sleep(0.02)
         time.sleep(0.1)  # let the report leave before the session closes
         left = watch.left
         del subs, token, queryable, watch
