@@ -191,9 +191,7 @@ class AttentionNode(Node):
     def _publish(self, episode: int, step: int) -> list[Message]:
         truth = self.recorded_truth.get((episode, step), bool(self.truth[episode]))
         h = self.header(episode, step)
-        # Perceived first: the learner waits for it to act; the teacher needs the truth only after the
-        # next transition.
-        return [Attention(header=h, attending=self.perceive(episode, step, truth)), TrueAttention(header=h, attending=truth)]
+        return [TrueAttention(header=h, attending=truth), Attention(header=h, attending=self.perceive(episode, step, truth))]
 
     def on(self, msg: Message) -> list[Message]:
         match msg:

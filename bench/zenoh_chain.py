@@ -15,7 +15,7 @@ import time
 import zenoh
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from services.bus import bus_config, subscribe  # noqa: E402
+from services.bus import bus_config  # noqa: E402
 from services.runtime import publisher  # noqa: E402
 
 NEXT = {"a": "b", "b": "c", "c": "a"}
@@ -37,7 +37,7 @@ def node(role: str, router: str, steps: int) -> None:
             if n >= steps:
                 done.set()
 
-        sub = subscribe(s, f"chain/{role}", on_sample)
+        sub = s.declare_subscriber(f"chain/{role}", on_sample)
         token = s.liveliness().declare_token(f"chain/alive/{role}")
         if role == "a":
             while len([r for r in s.liveliness().get("chain/alive/*", timeout=1.0) if r.ok]) < 3:

@@ -4,21 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
-import threading
 from pathlib import Path
 
 import zenoh
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
-LOW_LATENCY = {"transport/unicast/lowlatency": "true", "transport/unicast/qos/enabled": "false"}
-"""Zenoh's low-latency unicast transport: a put writes to the socket in the caller's thread instead
-of handing over to a batching task, about half the CPU and latency per message here (see the
-README). It cannot fragment: a message must stay under MAX_PAYLOAD. It needs QoS off. A peer
-without it still connects (the transport falls back)."""
-MAX_PAYLOAD = 32 * 1024
-"""Largest message the services publish, in bytes. Measured here: the low-latency transport
-delivers 45,000 bytes, loses 50,000 silently and then the link; 32 KiB leaves a margin."""
 
 
 def add_bus_flags(parser: argparse.ArgumentParser) -> None:
@@ -33,13 +23,8 @@ def add_bus_flags(parser: argparse.ArgumentParser) -> None:
 
 
 def bus_config(connect: list[str], listen: list[str], mode: str = "peer", config_file: Path | None = None) -> zenoh.Config:
-    """A Zenoh Config; with explicit endpoints, multicast scouting is off. Without a config file,
-    the low-latency transport is on (a config file is taken as it is)."""
+    """A Zenoh Config; with explicit endpoints, multicast scouting is off."""
     conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
-    import os
-    if not config_file and not os.environ.get('NOLL'):
-        for key, value in LOW_LATENCY.items():
-            conf.insert_json5(key, value)
     conf.insert_json5("mode", json.dumps(mode))
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
@@ -47,10 +32,6 @@ def bus_config(connect: list[str], listen: list[str], mode: str = "peer", config
         conf.insert_json5("listen/endpoints", json.dumps(listen))
     if connect or listen:
         conf.insert_json5("scouting/multicast/enabled", "false")
-    # Two peers that learn of each other connect once (the one with the greater id dials), not
-    # both at once: with the low-latency transport, the loser of that race could leave a pair
-    # of services deaf to each other (seen here in 3 of 6 sessions).
-    conf.insert_json5("scouting/gossip/autoconnect_strategy", '{ peer: { to_router: "always", to_peer: "greater-zid" } }')
     return conf
 
 
@@ -74,9 +55,7 @@ def bus_argv(args: argparse.Namespace) -> list[str]:
 
 
 def open_session(conf: zenoh.Config) -> zenoh.Session:
-    """zenoh.open, with a failure (endpoint in use, bad config) as an OSError of one short line.
-    Zenoh's own log goes to stderr at level error, or as RUST_LOG says."""
-    zenoh.init_log_from_env_or("error")
+    """zenoh.open, with a failure (endpoint in use, bad config) as an OSError of one short line."""
     try:
         return zenoh.open(conf)
     except zenoh.ZError as e:
@@ -84,39 +63,10 @@ def open_session(conf: zenoh.Config) -> zenoh.Session:
         raise OSError(f"cannot open the Zenoh session: {first}") from None
 
 
-def pump(handler, on_item, name: str) -> threading.Thread:
-    """Call `on_item` on every sample (or query) of a FIFO `handler`, in a thread of our own, until
-    the channel closes (undeclared, or the session closing). Services take input this way rather
-    than by Zenoh callbacks: a callback runs on Zenoh's receiving task, where a put on the
-    low-latency transport can deadlock."""
-
-    def loop() -> None:
-        while True:
-            try:
-                item = handler.recv()
-            except zenoh.ZError:  # channel closed
-                return
-            try:
-                on_item(item)
-            except Exception:  # keep taking input; the handler's owner decides what a failure means
-                logging.getLogger("amps.bus").exception("failed on an input of %s", name)
-            del item  # a query sends its final reply when dropped: not when the next one arrives
-
-    t = threading.Thread(target=loop, name=name, daemon=True)
-    t.start()
-    return t
-
-
-def subscribe(session: zenoh.Session, key: str, on_sample, capacity: int = 1 << 16):
-    """A subscriber whose samples `on_sample` gets, one at a time and in order, in its own thread
-    (see `pump`). The FIFO blocks Zenoh when full (back-pressure to a BLOCK publisher): it never drops."""
-    sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
-    pump(sub.handler, on_sample, f"sub {key}")
-    return sub
-
-
 def warn_if_alone(session: zenoh.Session, log, after: float = 5.0) -> None:
     """Log once, from a timer thread, if no router or peer is connected `after` seconds from now."""
+    import threading
+
     def check() -> None:
         try:
             info = session.info

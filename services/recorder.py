@@ -1,7 +1,7 @@
 """Recorder service: every message of `amps/<session>/**` into an MCAP file, one channel per key.
 
-JSON message encoding with the JSON Schema generated from each Struct; log time at receipt (when
-the recorder takes the message from its queue), publish time from the sender's header; the session start also as a metadata record. A chunk is
+JSON message encoding with the JSON Schema generated from each Struct; log time at receipt,
+publish time from the sender's header; the session start also as a metadata record. A chunk is
 flushed at every episode end; SIGINT/SIGTERM finish the file cleanly. At session end it waits
 until every service's report matches what it recorded from that service.
 """
@@ -9,7 +9,6 @@ until every service's report matches what it recorded from that service.
 from __future__ import annotations
 
 import json
-import os
 import sys
 import threading
 import time
@@ -28,19 +27,6 @@ from services.runtime import LIVELINESS, Inbox, Outbox, Watch, log_for, stop_on_
 
 PROFILE = "amps"
 LIBRARY = "amps-recorder"
-POLL = 0.005
-"""Seconds the recorder sleeps when its queue is empty: it takes what arrived in one burst rather
-than waking for each message. Log time is when a message is taken from the queue: ~POLL after it
-arrived when the recorder keeps up, later when it lags (it then catches up at the session's end)."""
-CAPACITY = 1 << 18
-"""Messages the recorder's queue holds before Zenoh blocks the publishers (it never drops)."""
-LEAVE_GRACE = 1.0
-"""Seconds the recorder keeps draining after a service left before the session ended: its last
-messages may come over another link than the news of its leaving."""
-NICE = 19
-"""The recorder runs at the lowest CPU priority: it never takes a CPU from a service on the step's
-path (its FIFO absorbs the delay, and blocks rather than drops if it ever fills). Measured here
-(bench/bench_bus.py): recorder-on sessions went from ~16% slower than recorder-off to within noise."""
 
 
 class Recording:
@@ -100,19 +86,16 @@ def missing_from(expected: list[str], reports: dict[str, ServiceReport], seqs: d
 def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: float = 10.0) -> int:
     """Record session `cfg.session` to `path` until its end (or a signal); return an exit code."""
     log = log_for("recorder")
-    try:
-        os.nice(NICE)
-    except OSError:
-        pass
     sid = cfg.session
     done = threading.Event()
     stop_on_signals(done)
     rec = Recording(path)
+    lock = threading.Lock()
     # Sequence numbers seen per publishing service: a stray message on a service's key (it is still
     # recorded) cannot make a lost one look delivered unless it also copies a missing seq.
     seqs: dict[str, set[int]] = defaultdict(set)
     reports: dict[str, ServiceReport] = {}
-    ended, left = threading.Event(), threading.Event()
+    ended = threading.Event()
     failed: list[OSError] = []
     expected = [s for s in cfg.services if s != "recorder"]
 
@@ -126,74 +109,65 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
             msg = inbox.decode(sample)
             if msg is None:
                 return
-            try:
-                rec.write(key, msg, data, now)
-                if isinstance(msg, EpisodeEnd):
-                    rec.flush()
-            except OSError as e:  # disk full, file gone: stop the session loudly, not silently
-                failed.append(e)
-                log.error("cannot write %s: %s; stopping", path, e)
-                return
-            match msg:
-                case ServiceReport():
-                    reports[msg.service] = msg
-                case _:
-                    seqs[key.split("/")[2]].add(msg.header.seq)
-            match msg:
-                case SessionStart():
-                    rec.metadata("session_start", {
-                        "config": msgspec.json.encode(msg.config).decode(),
-                        "versions": json.dumps(msg.versions),
-                        "parent_recording": msg.parent_recording, "parent_episode": str(msg.parent_episode),
-                    })
-                case SessionEnd():
-                    ended.set()
+            with lock:
+                if rec.finished or failed:
+                    return
+                try:
+                    rec.write(key, msg, data, now)
+                    if isinstance(msg, EpisodeEnd):
+                        rec.flush()
+                except OSError as e:  # disk full, file gone: stop the session loudly, not silently
+                    failed.append(e)
+                    log.error("cannot write %s: %s; stopping", path, e)
+                    done.set()
+                    return
+                match msg:
+                    case ServiceReport():
+                        reports[msg.service] = msg
+                    case _:
+                        seqs[key.split("/")[2]].add(msg.header.seq)
+                match msg:
+                    case SessionStart():
+                        rec.metadata("session_start", {
+                            "config": msgspec.json.encode(msg.config).decode(),
+                            "versions": json.dumps(msg.versions),
+                            "parent_recording": msg.parent_recording, "parent_episode": str(msg.parent_episode),
+                        })
+                    case SessionEnd():
+                        ended.set()
+                if ended.is_set() and not missing_from(expected, reports, seqs):
+                    done.set()
 
-        sub = session.declare_subscriber(f"amps/{sid}/**", zenoh.handlers.FifoChannel(CAPACITY))
+        sub = session.declare_subscriber(f"amps/{sid}/**", on_sample)
         token = session.liveliness().declare_token(LIVELINESS.format(session=sid, service="recorder"))
-        watch = Watch(session, sid, expected, lambda name: left.set(), ended.is_set)
+        watch = Watch(session, sid, expected, log, done, ended.is_set)
         log.info("recording session %s to %s", sid, path)
         warn_if_alone(session, log)
-        report_deadline = give_up = None
-        # One thread takes every message and makes every decision, and decides only when nothing is
-        # queued: a recorder that lags (it runs at the lowest priority) still records all that
-        # arrived before it acts on a signal, on the session's end or on a service leaving.
-        while not failed:
-            sample = sub.handler.try_recv()
-            if sample is not None:
-                on_sample(sample)
-                continue
-            if done.is_set() or (ended.is_set() and not missing_from(expected, reports, seqs)):
-                break
-            now = time.monotonic()
+        deadline = None
+        while not done.wait(0.2):
             if ended.is_set():
-                report_deadline = report_deadline or now + report_timeout
-                if now > report_deadline:
+                deadline = deadline or time.monotonic() + report_timeout
+                if time.monotonic() > deadline:
                     break
-            elif left.is_set():
-                give_up = give_up or now + LEAVE_GRACE
-                if now > give_up:
-                    log.error("service %s left the session before it ended; stopping", ", ".join(watch.left))
-                    break
-            time.sleep(POLL)
         watch.ending = True
         if failed:
             del sub, token, watch
             return 1
-        missing = missing_from(expected, reports, seqs)
-        complete = ended.is_set() and not missing
-        if missing:
-            log.warning("incomplete: per service, messages reported sent but not recorded: %s", missing)
-        rec.metadata("recorder", {
-            "messages": str(rec.count), "dropped_inputs": str(inbox.dropped),
-            "complete": "true" if complete else "false",
-            "session_ended": "true" if ended.is_set() else "false",
-        })
-        rec.finish()
+        with lock:
+            missing = missing_from(expected, reports, seqs)
+            complete = ended.is_set() and not missing
+            if missing:
+                log.warning("incomplete: per service, messages reported sent but not recorded: %s", missing)
+            rec.metadata("recorder", {
+                "messages": str(rec.count), "dropped_inputs": str(inbox.dropped),
+                "complete": "true" if complete else "false",
+                "session_ended": "true" if ended.is_set() else "false",
+            })
+            rec.finish()
         log.info("wrote %d messages to %s (%s)", rec.count, path, "complete" if complete else "INCOMPLETE")
         out.report(inbox.dropped, recorded=rec.count)
         time.sleep(0.1)
-        del sub, token, watch
+        del sub, token
     # Stopped by a signal: the file is finished cleanly and says it is incomplete; that is not a failure.
     return 0 if complete or not ended.is_set() else 1
 

@@ -15,13 +15,11 @@ import zenoh
 
 from amps.lockstep import OWNED, Node
 from schemas.messages import Header, Message, ServiceReport, SessionConfig, SessionEnd, decode, encode, key_expr, type_for_key
-from services.bus import MAX_PAYLOAD, open_session, pump, subscribe, warn_if_alone
+from services.bus import open_session, warn_if_alone
 
 LIVELINESS = "amps/{session}/{service}/alive"
 CONFIG = "amps/{session}/{service}/config"
 """Queryable: a service's own SessionConfig (the environment adopts what the attention service owns)."""
-RECORDER_WAIT = 60.0
-"""Seconds a finished service waits for the recorder to leave before it closes its session."""
 PACKAGES = ("amps", "eclipse-zenoh", "mcap", "msgspec", "numpy")
 
 
@@ -68,10 +66,7 @@ class Outbox:
             pub, key = self.pubs[t]
             h = msg.header
             stamped = Header(h.session, h.run, h.episode, h.step, next(self.seq), time.time_ns())
-            data = encode(msgspec.structs.replace(msg, header=stamped))
-            if len(data) > MAX_PAYLOAD:
-                raise ValueError(f"a {t.__name__} of {len(data):,} bytes is over the bus's {MAX_PAYLOAD:,}-byte message limit")
-            pub.put(data)
+            pub.put(encode(msgspec.structs.replace(msg, header=stamped)))
             self.sent[key] += 1
 
     def report(self, dropped: int, recorded: int = -1) -> None:
@@ -116,9 +111,18 @@ class Inbox:
 
 
 def stop_on_signals(event: threading.Event) -> None:
-    """SIGINT/SIGTERM set `event` so the service finishes cleanly."""
+    """SIGINT/SIGTERM set `event` so the service finishes cleanly.
+
+    The handler hands the set to another thread: a handler runs in the main thread between two
+    bytecodes, and one that took the event's lock itself deadlocked a service for good when a
+    second SIGTERM came while the first was still inside `event.set()`."""
+
+    def on_signal(*_) -> None:
+        if not event.is_set():
+            threading.Thread(target=event.set, name="stop", daemon=True).start()
+
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: event.set())
+        signal.signal(sig, on_signal)
 
 
 def wait_for_services(session: zenoh.Session, sid: str, names: list[str], timeout: float, log: logging.Logger) -> None:
@@ -144,15 +148,13 @@ def service_config(session: zenoh.Session, sid: str, service: str, timeout: floa
 
 
 class Watch:
-    """Liveliness of a session's services: who is up, and who left before the end."""
+    """Liveliness of a session's services: who is up, and whether one left before the end."""
 
-    def __init__(self, session: zenoh.Session, sid: str, names: list[str], on_left, ended=lambda: False):
-        """`on_left(name)` is called when a service that was up leaves before `ended()` says the
-        session has ended (after which leaving is normal)."""
+    def __init__(self, session: zenoh.Session, sid: str, names: list[str], log: logging.Logger, done: threading.Event,
+                 ended=lambda: False):
+        """`ended()` says the session has ended, after which services leaving is normal."""
         self.left: list[str] = []
         self.seen: set[str] = set()
-        self.gone: set[str] = set()
-        """Services that were up and have left (at any time)."""
         self.ending = False
         names = set(names)
 
@@ -162,13 +164,10 @@ class Watch:
                 return
             if sample.kind == zenoh.SampleKind.PUT:
                 self.seen.add(name)
-                self.gone.discard(name)
-                return
-            if name in self.seen:
-                self.gone.add(name)
-            if name in self.seen and not (self.ending or ended()):
+            elif name in self.seen and not (self.ending or ended()):
                 self.left.append(name)
-                on_left(name)
+                log.error("service %s left the session before it ended; stopping", name)
+                done.set()
 
         self.sub = session.liveliness().declare_subscriber(f"amps/{sid}/*/alive", on_change, history=True)
 
@@ -204,16 +203,12 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
 
             return on_sample
 
-        subs = [subscribe(session, key_expr(sid, t), on_sample_of(t)) for t in (*node.inputs, SessionEnd)]
+        subs = [session.declare_subscriber(key_expr(sid, t), on_sample_of(t)) for t in (*node.inputs, SessionEnd)]
         own = msgspec.json.encode(node.cfg)
-        queryable = session.declare_queryable(CONFIG.format(session=sid, service=node.name), zenoh.handlers.FifoChannel(16))
-        pump(queryable.handler, lambda q: q.reply(q.key_expr, own), "config queryable")
+        queryable = session.declare_queryable(CONFIG.format(session=sid, service=node.name),
+                                              lambda q: q.reply(q.key_expr, own))
         token = session.liveliness().declare_token(LIVELINESS.format(session=sid, service=node.name))
-        def on_left(name: str) -> None:
-            log.error("service %s left the session before it ended; stopping", name)
-            done.set()
-
-        watch = Watch(session, sid, [s for s in node.cfg.services if s != node.name], on_left, lambda: node.finished)
+        watch = Watch(session, sid, [s for s in node.cfg.services if s != node.name], log, done, lambda: node.finished)
         log.info("up in session %s (run %d)", sid, node.cfg.run)
         warn_if_alone(session, log)
         if wait_for is not None:
@@ -233,11 +228,6 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         dropped = node.dropped + inbox.dropped
         out.report(dropped)
         log.info("finished: sent %d messages, dropped %d inputs", sum(out.sent.values()), dropped)
-        # Stay until the recorder has it all: it leaves when it holds every service's messages and
-        # report. Closing earlier can lose what a lagging recorder has not yet read off the link.
-        deadline = time.monotonic() + RECORDER_WAIT
-        while "recorder" in watch.seen and "recorder" not in watch.gone and time.monotonic() < deadline:
-            time.sleep(0.02)
         time.sleep(0.1)  # let the report leave before the session closes
         left = watch.left
         del subs, token, queryable, watch

@@ -9,10 +9,8 @@ import textwrap
 
 import msgspec
 
-from amps.cup import N_ACTIONS
 from amps.lockstep import validate_config
-from schemas.messages import Checkpoint, Header, SessionConfig, encode
-from services.bus import MAX_PAYLOAD
+from schemas.messages import SessionConfig
 
 _SKIP: set[str] = set()
 # Flags named as in the issue text; the rest follow the field names.
@@ -70,28 +68,7 @@ def session_config(args: argparse.Namespace, **overrides) -> SessionConfig:
     values["services"] = tuple(values["services"])
     for k in ("start", "goal"):
         values[k] = tuple(values[k])
-    return fits_the_bus(validate_config(SessionConfig(**values)))
-
-
-def largest_message(cfg: SessionConfig) -> int:
-    """Bytes of the largest message a session of `cfg` can publish: its checkpoint at the end, with
-    every number at its longest (17-digit floats with exponents, counts of every step)."""
-    cells = cfg.width * cfg.depth * N_ACTIONS
-    most = cfg.episodes * cfg.max_pushes
-    worst = Checkpoint(header=Header(cfg.session, cfg.run, cfg.episodes, 0, 2**63 - 1, 2**63 - 1),
-                       algorithm=cfg.algorithm, n_states=cfg.width * cfg.depth, q=[-1.2345678901234567e-100] * cells,
-                       positive=[most] * cells, negative=[most] * cells, seen=[False] * cells, tau=1.2345678901234567e-100,
-                       next_episode=cfg.episodes, seed=cfg.seed)
-    return len(encode(worst))
-
-
-def fits_the_bus(cfg: SessionConfig) -> SessionConfig:
-    """`cfg`, or ValueError if its checkpoint could be over the bus's message limit."""
-    size = largest_message(cfg)
-    if size > MAX_PAYLOAD:
-        raise ValueError(f"a {cfg.width}x{cfg.depth} table's checkpoint can reach {size:,} bytes, over the bus's "
-                         f"{MAX_PAYLOAD:,}-byte message limit; use a smaller table")
-    return cfg
+    return validate_config(SessionConfig(**values))
 
 
 def session_argv(cfg: SessionConfig, exclude: tuple[str, ...] = ()) -> list[str]:

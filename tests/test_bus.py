@@ -183,7 +183,6 @@ def test_interrupting_amps_up_finishes_the_recording(tmp_path):
         (["service", "nobody"], "unknown service"),
         (["service", "learner", "--episodes", "many"], "invalid int value"),
         (["service", "learner", "--goal", "9", "9"], "goal cell"),
-        (["up", "--width", "14", "--depth", "14"], "over the bus's 32,768-byte message limit"),
     ],
 )
 def test_bad_flags_one_line_exit_2(args, needle):
@@ -301,3 +300,18 @@ def test_a_recorder_that_cannot_write_stops_the_session_loudly(tmp_path):
     assert "No space left on device" in out.stderr and "service recorder exited with code 1" in out.stderr
     bad = amps("up", "--record", tmp_path, "--episodes", 2)
     assert bad.returncode == 2 and "is a directory" in bad.stderr
+
+
+def test_a_burst_of_signals_stops_a_service():
+    """SIGTERM after SIGTERM (a launcher and an operator both stopping it) must not hang a service."""
+    port = free_port()
+    for _ in range(3):
+        p = amps_popen("service", "learner", "--session", "sig", "--listen", f"tcp/127.0.0.1:{port}")
+        time.sleep(1.5)  # up, waiting for its peers
+        for _ in range(300):
+            p.send_signal(signal.SIGTERM)
+        try:
+            p.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            raise AssertionError("the service hung after a burst of SIGTERMs") from None
