@@ -69,15 +69,19 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
     def to_learner(msg: Message) -> None:
         pending.extend(m for m in learner.handle(msg) if isinstance(m, Action))
 
+    def to_tracker_and_learner(msg: Message) -> None:
+        """The tracker and the learner see `msg`; a replaced tracker's perceived attention, not the
+        recorded one, goes on to the learner."""
+        perceived = [m for m in att.handle(msg) if isinstance(m, Attention)]
+        to_learner(msg)
+        if replaced_attention:
+            for m in perceived:
+                to_learner(m)
+
     for msg in mine:
         match msg:
             case Observation():
-                att_out = att.handle(msg)
-                to_learner(msg)
-                if replaced_attention:
-                    for m in att_out:
-                        if isinstance(m, Attention):
-                            to_learner(m)
+                to_tracker_and_learner(msg)
             case Attention() if not replaced_attention:
                 to_learner(msg)
             case Attention():
@@ -103,13 +107,8 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
                     return out
                 env.handle(msg)
             case Transition():
-                att_out = att.handle(msg)
                 teacher.handle(msg)
-                to_learner(msg)
-                if replaced_attention:
-                    for m in att_out:
-                        if isinstance(m, Attention):
-                            to_learner(m)
+                to_tracker_and_learner(msg)
             case Feedback():
                 to_learner(msg)
     out.returns = list(out.recorded_returns)
