@@ -191,7 +191,9 @@ class AttentionNode(Node):
     def _publish(self, episode: int, step: int) -> list[Message]:
         truth = self.recorded_truth.get((episode, step), bool(self.truth[episode]))
         h = self.header(episode, step)
-        return [TrueAttention(header=h, attending=truth), Attention(header=h, attending=self.perceive(episode, step, truth))]
+        # Perceived first: the learner's next action waits for it, the teacher needs the truth only
+        # when the next transition comes.
+        return [Attention(header=h, attending=self.perceive(episode, step, truth)), TrueAttention(header=h, attending=truth)]
 
     def on(self, msg: Message) -> list[Message]:
         match msg:

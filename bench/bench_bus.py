@@ -1,6 +1,6 @@
 """Benchmark: steps per second of a whole `amps up` session with the recorder on, against the same
-session with the recorder off, with `--pin`, and the raw 3-hop Zenoh chain, all measured in one run
-(interleaved, medians of --repeats).
+session with the recorder off, with `--pin`, the raw 3-hop Zenoh chain and the raw message pattern
+of a step (bench/zenoh_chain.py), all measured in one run (interleaved, medians of --repeats).
 
     .venv/bin/python bench/bench_bus.py [--episodes 500] [--repeats 3]
 """
@@ -42,6 +42,9 @@ def main() -> None:
         "amps up --pin, recorder on": lambda p: session(args.episodes, p, "--pin"),
         "raw 3-hop chain": lambda p: chain(args.chain_steps, False, p),
         "raw 3-hop chain, one CPU": lambda p: chain(args.chain_steps, True, p),
+        "raw step pattern, 4 processes": lambda p: chain(args.chain_steps, False, p, "step"),
+        "raw step pattern + recorder-like sink": lambda p: chain(args.chain_steps, False, p, "step", sink=True),
+        "raw step pattern + sink, one CPU": lambda p: chain(args.chain_steps, True, p, "step", sink=True),
     }
     got: dict[str, list[float]] = {k: [] for k in cases}
     port = 7600
@@ -60,7 +63,8 @@ def main() -> None:
         print(f"| {k} | {v:,.0f} | {runs} | {v / on:.2f} |")
     print(f"recorder cost: {(1 - on / med['amps up, recorder off']) * 100:.1f}% of steps/s; "
           f"--pin gain: {(med['amps up --pin, recorder on'] / on - 1) * 100:+.1f}%; "
-          f"session / raw chain: {on / med['raw 3-hop chain']:.2f}")
+          f"session / raw chain: {on / med['raw 3-hop chain']:.2f}; "
+          f"session / raw step pattern + sink: {on / med['raw step pattern + recorder-like sink']:.2f}")
 
 
 if __name__ == "__main__":

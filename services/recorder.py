@@ -1,7 +1,7 @@
 """Recorder service: every message of `amps/<session>/**` into an MCAP file, one channel per key.
 
-JSON message encoding with the JSON Schema generated from each Struct; log time at receipt,
-publish time from the sender's header; the session start also as a metadata record. A chunk is
+JSON message encoding with the JSON Schema generated from each Struct; log time at receipt (when
+the recorder takes the message from its queue), publish time from the sender's header; the session start also as a metadata record. A chunk is
 flushed at every episode end; SIGINT/SIGTERM finish the file cleanly. At session end it waits
 until every service's report matches what it recorded from that service.
 """
@@ -9,6 +9,7 @@ until every service's report matches what it recorded from that service.
 from __future__ import annotations
 
 import json
+import os
 import sys
 import threading
 import time
@@ -27,6 +28,18 @@ from services.runtime import LIVELINESS, Inbox, Outbox, Watch, log_for, stop_on_
 
 PROFILE = "amps"
 LIBRARY = "amps-recorder"
+POLL = 0.005
+"""Seconds the recorder sleeps when its queue is empty: it takes what arrived in one burst rather
+than waking for every message. Log time is when a message is taken from the queue: within ~POLL of
+its arrival while the recorder keeps up."""
+CAPACITY = 1 << 20
+"""Messages the recorder's queue holds before Zenoh holds back the publishers (it never drops)."""
+NICE = 19
+"""The recorder runs at the lowest CPU priority: it never takes a CPU from a service on the step's
+path; its queue absorbs the delay and it catches up when the session ends."""
+LEAVE_GRACE = 1.0
+"""Seconds the recorder keeps taking messages after a service left before the session ended: a
+lagging recorder hears of the leaving before it has read all that service sent."""
 
 
 class Recording:
@@ -86,16 +99,19 @@ def missing_from(expected: list[str], reports: dict[str, ServiceReport], seqs: d
 def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: float = 10.0) -> int:
     """Record session `cfg.session` to `path` until its end (or a signal); return an exit code."""
     log = log_for("recorder")
+    try:
+        os.nice(NICE)
+    except OSError:
+        pass
     sid = cfg.session
     done = threading.Event()
     stop_on_signals(done)
     rec = Recording(path)
-    lock = threading.Lock()
     # Sequence numbers seen per publishing service: a stray message on a service's key (it is still
     # recorded) cannot make a lost one look delivered unless it also copies a missing seq.
     seqs: dict[str, set[int]] = defaultdict(set)
     reports: dict[str, ServiceReport] = {}
-    ended = threading.Event()
+    ended, left = threading.Event(), threading.Event()
     failed: list[OSError] = []
     expected = [s for s in cfg.services if s != "recorder"]
 
@@ -109,61 +125,70 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
             msg = inbox.decode(sample)
             if msg is None:
                 return
-            with lock:
-                if rec.finished or failed:
-                    return
-                try:
-                    rec.write(key, msg, data, now)
-                    if isinstance(msg, EpisodeEnd):
-                        rec.flush()
-                except OSError as e:  # disk full, file gone: stop the session loudly, not silently
-                    failed.append(e)
-                    log.error("cannot write %s: %s; stopping", path, e)
-                    done.set()
-                    return
-                match msg:
-                    case ServiceReport():
-                        reports[msg.service] = msg
-                    case _:
-                        seqs[key.split("/")[2]].add(msg.header.seq)
-                match msg:
-                    case SessionStart():
-                        rec.metadata("session_start", {
-                            "config": msgspec.json.encode(msg.config).decode(),
-                            "versions": json.dumps(msg.versions),
-                            "parent_recording": msg.parent_recording, "parent_episode": str(msg.parent_episode),
-                        })
-                    case SessionEnd():
-                        ended.set()
-                if ended.is_set() and not missing_from(expected, reports, seqs):
-                    done.set()
+            try:
+                rec.write(key, msg, data, now)
+                if isinstance(msg, EpisodeEnd):
+                    rec.flush()
+            except OSError as e:  # disk full, file gone: stop the session loudly, not silently
+                failed.append(e)
+                log.error("cannot write %s: %s; stopping", path, e)
+                return
+            match msg:
+                case ServiceReport():
+                    reports[msg.service] = msg
+                case _:
+                    seqs[key.split("/")[2]].add(msg.header.seq)
+            match msg:
+                case SessionStart():
+                    rec.metadata("session_start", {
+                        "config": msgspec.json.encode(msg.config).decode(),
+                        "versions": json.dumps(msg.versions),
+                        "parent_recording": msg.parent_recording, "parent_episode": str(msg.parent_episode),
+                    })
+                case SessionEnd():
+                    ended.set()
 
-        sub = session.declare_subscriber(f"amps/{sid}/**", on_sample)
+        sub = session.declare_subscriber(f"amps/{sid}/**", zenoh.handlers.FifoChannel(CAPACITY))
         token = session.liveliness().declare_token(LIVELINESS.format(session=sid, service="recorder"))
-        watch = Watch(session, sid, expected, log, done, ended.is_set)
+        watch = Watch(session, sid, expected, None, left, ended.is_set)
         log.info("recording session %s to %s", sid, path)
         warn_if_alone(session, log)
-        deadline = None
-        while not done.wait(0.2):
+        deadline = give_up = None
+        # This one loop takes every message and makes every decision, and decides only when its
+        # queue is empty: a recorder that lags (it runs at the lowest priority) records everything
+        # that arrived before it acts on a signal, on the session's end or on a service leaving.
+        while not failed:
+            sample = sub.try_recv()
+            if sample is not None:
+                on_sample(sample)
+                continue
+            if done.is_set() or (ended.is_set() and not missing_from(expected, reports, seqs)):
+                break
+            now = time.monotonic()
             if ended.is_set():
-                deadline = deadline or time.monotonic() + report_timeout
-                if time.monotonic() > deadline:
+                deadline = deadline or now + report_timeout
+                if now > deadline:
                     break
+            elif left.is_set():
+                give_up = give_up or now + LEAVE_GRACE
+                if now > give_up:
+                    log.error("service %s left the session before it ended; stopping", ", ".join(watch.left))
+                    break
+            time.sleep(POLL)
         watch.ending = True
         if failed:
             del sub, token, watch
             return 1
-        with lock:
-            missing = missing_from(expected, reports, seqs)
-            complete = ended.is_set() and not missing
-            if missing:
-                log.warning("incomplete: per service, messages reported sent but not recorded: %s", missing)
-            rec.metadata("recorder", {
-                "messages": str(rec.count), "dropped_inputs": str(inbox.dropped),
-                "complete": "true" if complete else "false",
-                "session_ended": "true" if ended.is_set() else "false",
-            })
-            rec.finish()
+        missing = missing_from(expected, reports, seqs)
+        complete = ended.is_set() and not missing
+        if missing:
+            log.warning("incomplete: per service, messages reported sent but not recorded: %s", missing)
+        rec.metadata("recorder", {
+            "messages": str(rec.count), "dropped_inputs": str(inbox.dropped),
+            "complete": "true" if complete else "false",
+            "session_ended": "true" if ended.is_set() else "false",
+        })
+        rec.finish()
         log.info("wrote %d messages to %s (%s)", rec.count, path, "complete" if complete else "INCOMPLETE")
         out.report(inbox.dropped, recorded=rec.count)
         time.sleep(0.1)

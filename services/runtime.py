@@ -150,9 +150,10 @@ def service_config(session: zenoh.Session, sid: str, service: str, timeout: floa
 class Watch:
     """Liveliness of a session's services: who is up, and whether one left before the end."""
 
-    def __init__(self, session: zenoh.Session, sid: str, names: list[str], log: logging.Logger, done: threading.Event,
+    def __init__(self, session: zenoh.Session, sid: str, names: list[str], log: logging.Logger | None, done: threading.Event,
                  ended=lambda: False):
-        """`ended()` says the session has ended, after which services leaving is normal."""
+        """`ended()` says the session has ended, after which services leaving is normal; with `log`
+        None, the owner says it (the recorder, which may hear of a leaving before its last messages)."""
         self.left: list[str] = []
         self.seen: set[str] = set()
         self.ending = False
@@ -166,7 +167,8 @@ class Watch:
                 self.seen.add(name)
             elif name in self.seen and not (self.ending or ended()):
                 self.left.append(name)
-                log.error("service %s left the session before it ended; stopping", name)
+                if log is not None:
+                    log.error("service %s left the session before it ended; stopping", name)
                 done.set()
 
         self.sub = session.liveliness().declare_subscriber(f"amps/{sid}/*/alive", on_change, history=True)
