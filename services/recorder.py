@@ -35,8 +35,11 @@ its arrival while the recorder keeps up."""
 CAPACITY = 1 << 20
 """Messages the recorder's queue holds before Zenoh holds back the publishers (it never drops)."""
 NICE = 19
-"""The recorder runs at the lowest CPU priority: it never takes a CPU from a service on the step's
-path; its queue absorbs the delay and it catches up when the session ends."""
+"""The recorder, Zenoh's threads in it included, runs at the lowest CPU priority: it never takes a CPU
+from a service on the step's path; the queues absorb the delay, it catches up when the session ends,
+and the services stay until it has left (services.runtime.RECORDER_WAIT), so nothing is lost.
+Measured (400-episode sessions, median of 4, same run): +10% steps/s with the recorder on; niceing
+only the thread that writes gained nothing, nor did the queue alone."""
 LEAVE_GRACE = 1.0
 """Seconds the recorder keeps taking messages after a service left before the session ended: a
 lagging recorder hears of the leaving before it has read all that service sent."""
@@ -99,10 +102,7 @@ def missing_from(expected: list[str], reports: dict[str, ServiceReport], seqs: d
 def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: float = 10.0) -> int:
     """Record session `cfg.session` to `path` until its end (or a signal); return an exit code."""
     log = log_for("recorder")
-    try:
-        os.nice(NICE)
-    except OSError:
-        pass
+    os.nice(NICE)  # before Zenoh starts its threads, so they run at this priority too
     sid = cfg.session
     done = threading.Event()
     stop_on_signals(done)

@@ -21,6 +21,10 @@ LIVELINESS = "amps/{session}/{service}/alive"
 CONFIG = "amps/{session}/{service}/config"
 """Queryable: a service's own SessionConfig (the environment adopts what the attention service owns)."""
 PACKAGES = ("amps", "eclipse-zenoh", "mcap", "msgspec", "numpy")
+RECORDER_WAIT = 20.0
+"""Seconds a finished service waits for the recorder to leave (it has 10 s for the last reports)."""
+RECORDER_WAIT_STOPPED = 5.0
+"""The same for a service stopped early (a signal, a peer gone)."""
 
 
 def versions() -> dict[str, str]:
@@ -156,6 +160,9 @@ class Watch:
         None, the owner says it (the recorder, which may hear of a leaving before its last messages)."""
         self.left: list[str] = []
         self.seen: set[str] = set()
+        self.gone: set[str] = set()
+        """Services seen and then gone, whenever they went."""
+        self.changed = threading.Condition()
         self.ending = False
         names = set(names)
 
@@ -163,15 +170,27 @@ class Watch:
             name = str(sample.key_expr).split("/")[2]
             if name not in names:
                 return
+            with self.changed:
+                if sample.kind == zenoh.SampleKind.PUT:
+                    self.seen.add(name)
+                    self.gone.discard(name)
+                elif name in self.seen:
+                    self.gone.add(name)
+                self.changed.notify_all()
             if sample.kind == zenoh.SampleKind.PUT:
-                self.seen.add(name)
-            elif name in self.seen and not (self.ending or ended()):
+                return
+            if name in self.seen and not (self.ending or ended()):
                 self.left.append(name)
                 if log is not None:
                     log.error("service %s left the session before it ended; stopping", name)
                 done.set()
 
         self.sub = session.liveliness().declare_subscriber(f"amps/{sid}/*/alive", on_change, history=True)
+
+    def wait_gone(self, name: str, timeout: float) -> bool:
+        """Block until service `name`, once seen, is gone (True), or `timeout` seconds pass."""
+        with self.changed:
+            return self.changed.wait_for(lambda: name not in self.seen or name in self.gone, timeout)
 
 
 def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, ready_timeout: float = 60.0) -> int:
@@ -230,6 +249,11 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         dropped = node.dropped + inbox.dropped
         out.report(dropped)
         log.info("finished: sent %d messages, dropped %d inputs", sum(out.sent.values()), dropped)
+        # Stay until the recorder has left: it lags at the lowest priority, and what a closing session
+        # still holds for it would be lost. It leaves once it has every report (or gives up).
+        wait = RECORDER_WAIT if node.finished else RECORDER_WAIT_STOPPED
+        if not watch.wait_gone("recorder", wait):
+            log.warning("the recorder did not finish within %.0f s; leaving anyway", wait)
         time.sleep(0.1)  # let the report leave before the session closes
         left = watch.left
         del subs, token, queryable, watch

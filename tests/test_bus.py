@@ -37,8 +37,8 @@ def test_bus_session_is_run_0_of_the_experiment(tmp_path, algorithm):
     assert np.array_equal(np.array(last.q).reshape(sim.q[0].shape), sim.q[0])  # bit for bit
 
 
-def test_recording_holds_exactly_what_every_service_sent(tmp_path):
-    summary, rec, out = up(tmp_path, "--episodes", 20, "--seed", 3, session="count")
+def _holds_exactly_what_was_sent(rec, summary: dict) -> list:
+    """The recording's messages, checked against what every service reported sending."""
     msgs = read_messages(rec)
     per_key = Counter(topic for topic, m, _ in msgs if not isinstance(m, ServiceReport))
     reports = {m.service: m for _, m, _ in msgs if isinstance(m, ServiceReport)}
@@ -49,6 +49,12 @@ def test_recording_holds_exactly_what_every_service_sent(tmp_path):
         assert r.dropped == 0
     assert per_key == sent
     assert summary["messages_recorded"] == len(msgs)
+    return msgs
+
+
+def test_recording_holds_exactly_what_every_service_sent(tmp_path):
+    summary, rec, out = up(tmp_path, "--episodes", 20, "--seed", 3, session="count")
+    msgs = _holds_exactly_what_was_sent(rec, summary)
     with open(rec, "rb") as f:
         reader = make_reader(f)
         s = reader.get_summary()
@@ -64,6 +70,32 @@ def test_recording_holds_exactly_what_every_service_sent(tmp_path):
     for _, m, raw in msgs:
         assert raw.publish_time == m.header.stamp_ns and raw.log_time >= raw.publish_time - 1_000_000_000
     assert f"{len(msgs)} messages recorded" in out.stdout and "steps/s" in out.stdout
+
+
+def test_a_recorder_that_falls_behind_loses_nothing(tmp_path):
+    """The recorder runs at the lowest priority and may lag: frozen (SIGSTOP) while the session runs
+    on and ends, then thawed, it still records every message and finishes the file complete."""
+    rec, js = tmp_path / "lag.mcap", tmp_path / "lag.json"
+    p = amps_popen("up", "--session", "lag", "--router", f"tcp/127.0.0.1:{free_port()}", "--episodes", 150,
+                   "--record", rec, "--json", js, "--timeout", 100)
+    deadline = time.time() + 30
+    while time.time() < deadline and not rec.exists():
+        time.sleep(0.05)
+    time.sleep(0.5)
+    recorder = int(subprocess.run(["pgrep", "-f", "service recorder .*--session lag"], capture_output=True,
+                                  text=True).stdout.split()[0])
+    os.kill(recorder, signal.SIGSTOP)
+    try:  # the session (~2 s) ends meanwhile; well within Zenoh's 10 s lease
+        time.sleep(3.5)
+    finally:
+        os.kill(recorder, signal.SIGCONT)
+    _, err = p.communicate(timeout=90)
+    assert p.returncode == 0, err[-3000:]
+    summary = json.loads(js.read_text())
+    _holds_exactly_what_was_sent(rec, summary)
+    with open(rec, "rb") as f:
+        assert {m.name: m.metadata for m in make_reader(f).iter_metadata()}["recorder"]["complete"] == "true"
+    assert "left the session before it ended" not in err
 
 
 def test_same_seed_same_recording_content(tmp_path):
