@@ -12,7 +12,6 @@ import msgspec
 from amps.lockstep import validate_config
 from schemas.messages import SessionConfig
 
-_SKIP: set[str] = set()
 # Flags named as in the issue text; the rest follow the field names.
 _FLAG = {"algorithm": "--algorithm", "schedule": "--schedule", "episodes": "--episodes", "seed": "--seed"}
 
@@ -47,8 +46,6 @@ def add_session_flags(parser: argparse.ArgumentParser, defaults: SessionConfig =
     g = parser.add_argument_group("session")
     docs = _docs()
     for f in msgspec.structs.fields(SessionConfig):
-        if f.name in _SKIP:
-            continue
         default = getattr(defaults, f.name)
         if f.name == "services":
             g.add_argument("--services", type=lambda t: tuple(x for x in t.split(",") if x), default=default,
@@ -63,7 +60,7 @@ def add_session_flags(parser: argparse.ArgumentParser, defaults: SessionConfig =
 
 def session_config(args: argparse.Namespace, **overrides) -> SessionConfig:
     """The validated SessionConfig of parsed flags (ValueError with a clear sentence otherwise)."""
-    values = {f.name: getattr(args, f.name) for f in msgspec.structs.fields(SessionConfig) if f.name not in _SKIP}
+    values = {f.name: getattr(args, f.name) for f in msgspec.structs.fields(SessionConfig)}
     values.update(overrides)
     values["services"] = tuple(values["services"])
     for k in ("start", "goal"):
@@ -77,7 +74,7 @@ def session_argv(cfg: SessionConfig, exclude: tuple[str, ...] = ()) -> list[str]
     out: list[str] = []
     default = SessionConfig()
     for f in msgspec.structs.fields(SessionConfig):
-        if f.name in _SKIP or f.name in exclude:
+        if f.name in exclude:
             continue
         v = getattr(cfg, f.name)
         if f.name != "session" and v == getattr(default, f.name):
