@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Diagnostic (not a test): ROUNDS rounds of two `amps up --connect` sessions started at once on one
 # `amps router`; prints STUCK for a session that has not finished after 8 s and dumps its services'
-# Python stacks (py-spy, if installed) to /tmp/stuck_<session>.txt. Main: 0 of 48 stuck here; the
-# backed-out transport change of issue #3: about 4 of 24.
+# Python stacks (py-spy, if installed) to /tmp/stuck_<session>.txt. Main with the niced recorder
+# and services that wait for it: 0 of 48 stuck here; the backed-out low-latency transport change of
+# issue #3 (services' own input threads): about 4 of 24.
 #     bash bench/concurrent_start.sh [ROUNDS]
 set -u
 cd "$(dirname "$0")/.."
