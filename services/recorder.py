@@ -1,8 +1,8 @@
 """Recorder service: every message of `amps/<session>/**` into an MCAP file, one channel per key.
 
 JSON message encoding with the JSON Schema generated from each Struct; log time at receipt (when
-the recorder takes the message from its queue), publish time from the sender's header; the session start also as a metadata record. A chunk is
-flushed at every episode end; SIGINT/SIGTERM finish the file cleanly. At session end it waits
+the recorder takes the message from its queue), publish time from the sender's header; the session
+start also as a metadata record. A chunk is flushed at every episode end; SIGINT/SIGTERM finish the file cleanly. At session end it waits
 until every service's report matches what it recorded from that service.
 """
 
@@ -40,6 +40,8 @@ from a service on the step's path; the queues absorb the delay, it catches up wh
 and the services stay until it has left (services.runtime.RECORDER_WAIT), so nothing is lost.
 Measured (400-episode sessions, median of 4, same run): +10% steps/s with the recorder on; niceing
 only the thread that writes gained nothing, nor did the queue alone."""
+SIGNAL_DRAIN = 2.0
+"""Seconds the recorder keeps taking what is queued after SIGINT/SIGTERM before it finishes the file."""
 LEAVE_GRACE = 1.0
 """Seconds the recorder keeps taking messages after a service left before the session ended: a
 lagging recorder hears of the leaving before it has read all that service sent."""
@@ -153,18 +155,25 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
         watch = Watch(session, sid, expected, None, left, ended.is_set)
         log.info("recording session %s to %s", sid, path)
         warn_if_alone(session, log)
-        deadline = give_up = None
+        deadline = give_up = stop_by = None
         # This one loop takes every message and makes every decision, and decides only when its
         # queue is empty: a recorder that lags (it runs at the lowest priority) records everything
-        # that arrived before it acts on a signal, on the session's end or on a service leaving.
+        # that arrived before it acts on the session's end or on a service leaving, and what is
+        # queued for up to SIGNAL_DRAIN seconds after a signal.
         while not failed:
             sample = sub.try_recv()
             if sample is not None:
                 on_sample(sample)
-                continue
-            if done.is_set() or (ended.is_set() and not missing_from(expected, reports, seqs)):
-                break
+                if not done.is_set():
+                    continue
             now = time.monotonic()
+            if done.is_set():
+                stop_by = stop_by or now + SIGNAL_DRAIN
+                if sample is None or now > stop_by:
+                    break
+                continue
+            if ended.is_set() and not missing_from(expected, reports, seqs):
+                break
             if ended.is_set():
                 deadline = deadline or now + report_timeout
                 if now > deadline:
