@@ -54,8 +54,16 @@ def bus_argv(args: argparse.Namespace) -> list[str]:
     return out
 
 
+_LOGGING = []
+
+
 def open_session(conf: zenoh.Config) -> zenoh.Session:
-    """zenoh.open, with a failure (endpoint in use, bad config) as an OSError of one short line."""
+    """zenoh.open, with a failure (endpoint in use, bad config) as an OSError of one short line.
+    Zenoh's own errors (a link lost, a message it could not send) go to stderr; RUST_LOG=warn or
+    =debug shows more."""
+    if not _LOGGING:
+        zenoh.init_log_from_env_or("error")
+        _LOGGING.append(True)
     try:
         return zenoh.open(conf)
     except zenoh.ZError as e:
