@@ -2,7 +2,7 @@
 session with the recorder off, with `--pin`, the raw 3-hop Zenoh chain and the raw message pattern
 of a step (bench/zenoh_chain.py), all measured in one run (interleaved, medians of --repeats).
 
-    .venv/bin/python bench/bench_bus.py [--episodes 500] [--repeats 3]
+    .venv/bin/python bench/bench_bus.py [--episodes 500] [--repeats 3] [--json F] [--plot F.png]
 """
 
 from __future__ import annotations
@@ -30,11 +30,19 @@ def session(episodes: int, port: int, *flags: str) -> float:
         return json.loads(js.read_text())["steps_per_second"]
 
 
+def replot(json_path: Path, path: Path) -> Path:
+    """The figure again from a --json file."""
+    doc = json.loads(json_path.read_text())
+    return plot(doc["runs"], path, f"{doc['episodes']}-episode sessions, median of {doc['repeats']}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=500)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--chain-steps", type=int, default=3000)
+    ap.add_argument("--json", type=Path, help="write every run's steps/s per case")
+    ap.add_argument("--plot", type=Path, help="draw the cases as bars (medians) with every run")
     args = ap.parse_args()
     cases = {
         "amps up, recorder on": lambda p: session(args.episodes, p),
@@ -65,6 +73,42 @@ def main() -> None:
           f"--pin gain: {(med['amps up --pin, recorder on'] / on - 1) * 100:+.1f}%; "
           f"session / raw chain: {on / med['raw 3-hop chain']:.2f}; "
           f"session / raw step pattern + sink: {on / med['raw step pattern + recorder-like sink']:.2f}")
+    pairs = statistics.median(a / b for a, b in zip(got["amps up, recorder on"], got["amps up, recorder off"]))
+    print(f"recorder cost, median of the {args.repeats} on/off pairs (run back to back): {(1 - pairs) * 100:.1f}%")
+    if args.json:
+        args.json.write_text(json.dumps({"episodes": args.episodes, "repeats": args.repeats, "runs": got}, indent=1))
+    if args.plot:
+        print(f"figure: {plot(got, args.plot, f'{args.episodes}-episode sessions, median of {args.repeats}')}")
+
+
+TARGET = 1500.0
+"""Issue #3's target for `amps up` with the recorder on, unpinned."""
+
+
+def plot(got: dict[str, list[float]], path: Path, subtitle: str) -> Path:
+    """Horizontal bars of the median steps/s per case, every run as a dot, the target as a line;
+    the axis stops at 3,000; each bar says its median."""
+    from amps.plots import _pyplot, save
+
+    plt = _pyplot()
+    names = list(got)[::-1]
+    top = 3000.0
+    fig, ax = plt.subplots(figsize=(8, 0.42 * len(names) + 1.3))
+    for i, name in enumerate(names):
+        med = statistics.median(got[name])
+        ax.barh(i, min(med, top), color="#bbbbbb" if name.startswith("raw") else "#1b7837", height=0.6)
+        ax.plot([min(x, top) for x in got[name]], [i] * len(got[name]), "k.", markersize=4)
+        raw = name.startswith("raw")
+        ax.text(25, i, f"{med:,.0f}" + (" (bar off the axis)" if med > top else ""), va="center", ha="left",
+                fontsize=8, color="black" if raw else "white", fontweight="bold")
+    ax.axvline(TARGET, color="#b2182b", linestyle="--", linewidth=1)
+    ax.text(TARGET + 30, -0.75, f"target {TARGET:,.0f}", color="#b2182b", fontsize=8, va="center")
+    ax.set_yticks(range(len(names)), names, fontsize=8)
+    ax.set_xlim(0, top)
+    ax.set_ylim(-1.1, len(names) - 0.5)
+    ax.set_xlabel("steps per second (bars: median, dots: runs)")
+    ax.set_title(f"The bus on this machine: {subtitle}", fontsize=10)
+    return save(fig, path)
 
 
 if __name__ == "__main__":
