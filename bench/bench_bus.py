@@ -3,6 +3,8 @@ session with the recorder off, with `--pin`, the raw 3-hop Zenoh chain and the r
 of a step (bench/zenoh_chain.py), all measured in one run (interleaved, medians of --repeats).
 
     .venv/bin/python bench/bench_bus.py [--episodes 500] [--repeats 3] [--json F] [--plot F.png]
+    .venv/bin/python bench/bench_bus.py --only "amps up, recorder" --repeats 10 --episodes 400
+        (only the recorder on/off pairs: the recorder's cost with less noise)
 """
 
 from __future__ import annotations
@@ -41,6 +43,8 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=500)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--chain-steps", type=int, default=3000)
+    ap.add_argument("--only", action="append", default=[], metavar="TEXT",
+                    help="run only the cases whose name contains TEXT (repeatable)")
     ap.add_argument("--json", type=Path, help="write every run's steps/s per case")
     ap.add_argument("--plot", type=Path, help="draw the cases as bars (medians) with every run")
     args = ap.parse_args()
@@ -54,6 +58,10 @@ def main() -> None:
         "raw step pattern + recorder-like sink": lambda p: chain(args.chain_steps, False, p, "step", sink=True),
         "raw step pattern + sink, one CPU": lambda p: chain(args.chain_steps, True, p, "step", sink=True),
     }
+    if args.only:
+        cases = {k: v for k, v in cases.items() if any(t in k for t in args.only)}
+        if not cases:
+            ap.error(f"no case matches {args.only}")
     got: dict[str, list[float]] = {k: [] for k in cases}
     port = 7600
     for _ in range(args.repeats):
@@ -62,19 +70,24 @@ def main() -> None:
             got[name].append(fn(port))
             print(f"  {name}: {got[name][-1]:,.0f} steps/s", file=sys.stderr, flush=True)
     med = {k: statistics.median(v) for k, v in got.items()}
-    on = med["amps up, recorder on"]
+    on = med.get("amps up, recorder on")
     print(f"{args.episodes} episodes per session, median of {args.repeats}, cpus {sorted(os.sched_getaffinity(0))}")
     print("| case | steps/s (median) | runs | ratio to recorder-on session |")
     print("| --- | ---: | --- | ---: |")
     for k, v in med.items():
         runs = ", ".join(f"{x:,.0f}" for x in got[k])
-        print(f"| {k} | {v:,.0f} | {runs} | {v / on:.2f} |")
-    print(f"recorder cost: {(1 - on / med['amps up, recorder off']) * 100:.1f}% of steps/s; "
-          f"--pin gain: {(med['amps up --pin, recorder on'] / on - 1) * 100:+.1f}%; "
-          f"session / raw chain: {on / med['raw 3-hop chain']:.2f}; "
-          f"session / raw step pattern + sink: {on / med['raw step pattern + recorder-like sink']:.2f}")
-    pairs = statistics.median(a / b for a, b in zip(got["amps up, recorder on"], got["amps up, recorder off"]))
-    print(f"recorder cost, median of the {args.repeats} on/off pairs (run back to back): {(1 - pairs) * 100:.1f}%")
+        print(f"| {k} | {v:,.0f} | {runs} | {f'{v / on:.2f}' if on else '-'} |")
+    ratios = {
+        "--pin gain": ("amps up --pin, recorder on", "amps up, recorder on"),
+        "recorder on / raw chain": ("amps up, recorder on", "raw 3-hop chain"),
+        "recorder on / raw step pattern + sink": ("amps up, recorder on", "raw step pattern + recorder-like sink"),
+        "recorder on / off": ("amps up, recorder on", "amps up, recorder off"),
+    }
+    for label, (a, b) in ratios.items():
+        if a in got and b in got:
+            pairs = statistics.median(x / y for x, y in zip(got[a], got[b]))
+            print(f"{label}: {med[a] / med[b]:.3f} (ratio of medians), {pairs:.3f} (median of the {args.repeats} "
+                  "back-to-back pairs)")
     if args.json:
         args.json.write_text(json.dumps({"episodes": args.episodes, "repeats": args.repeats, "runs": got}, indent=1))
     if args.plot:

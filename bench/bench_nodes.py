@@ -1,0 +1,66 @@
+"""Benchmark: the work of a step without the bus: the four pure cores of amps.lockstep fed each
+other's messages in one process, each message encoded, decoded and stamped as the services do.
+
+    .venv/bin/python bench/bench_nodes.py [--episodes 300] [--repeats 5]
+        (prints microseconds per step per core, median of the repeats)
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from collections import deque
+from pathlib import Path
+
+import msgspec
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from amps.lockstep import NODES  # noqa: E402
+from schemas.messages import Header, SessionConfig, Transition, decode, encode  # noqa: E402
+
+CORES = ("environment", "attention", "teacher", "learner")
+
+
+def one_session(episodes: int) -> dict[str, float]:
+    """Seconds each core spent (decode, handle, stamp and encode what it publishes) per step."""
+    cfg = SessionConfig(session="bench", episodes=episodes)
+    nodes = {n: NODES[n](cfg) for n in CORES}
+    routes: dict[type, list[str]] = {}
+    for name, node in nodes.items():
+        for t in node.inputs:
+            routes.setdefault(t, []).append(name)
+    spent = dict.fromkeys(CORES, 0.0)
+    queue, steps = deque(nodes["environment"].start()), 0
+    while queue:
+        msg = queue.popleft()
+        steps += isinstance(msg, Transition)
+        data = encode(msg)
+        for name in routes.get(type(msg), ()):
+            t0 = time.perf_counter()
+            out = nodes[name].handle(decode(data))
+            for m in out:
+                h = m.header
+                encode(msgspec.structs.replace(m, header=Header(h.session, h.run, h.episode, h.step, 0, time.time_ns())))
+            spent[name] += time.perf_counter() - t0
+            queue.extend(out)
+    return {n: s / steps for n, s in spent.items()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=300)
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+    runs = [one_session(args.episodes) for _ in range(args.repeats)]
+    print(f"{args.episodes}-episode AMPS session in one process, median of {args.repeats}")
+    print("| core | us per step |")
+    print("| --- | ---: |")
+    for n in CORES:
+        print(f"| {n} | {statistics.median(r[n] for r in runs) * 1e6:.0f} |")
+    print(f"| all four | {statistics.median(sum(r.values()) for r in runs) * 1e6:.0f} |")
+
+
+if __name__ == "__main__":
+    main()
