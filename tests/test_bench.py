@@ -1,0 +1,28 @@
+"""The benchmarks still run (no timing is asserted: speed is reported by bench/, never tested)."""
+
+from __future__ import annotations
+
+import json
+
+from bench.bench_bus import replot
+from bench.bench_nodes import CORES, one_session
+from bench.zenoh_chain import chain
+from helpers import free_port
+
+
+def test_raw_chain_and_step_pattern_run_to_the_end():
+    assert chain(200, False, free_port()) > 0
+    assert chain(200, False, free_port(), "step", sink=True) > 0
+
+
+def test_cores_alone_cost_something_each():
+    cost = one_session(5)
+    assert set(cost) == set(CORES) and all(c > 0 for c in cost.values())
+
+
+def test_bus_figure_from_json(tmp_path):
+    runs = {"amps up, recorder on": [600.0, 620.0], "raw 3-hop chain": [2300.0, 2400.0],
+            "raw 3-hop chain, one CPU": [7000.0, 7500.0]}
+    (tmp_path / "bus.json").write_text(json.dumps({"episodes": 10, "repeats": 2, "runs": runs}))
+    png = replot(tmp_path / "bus.json", tmp_path / "bus.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
