@@ -104,7 +104,8 @@ def missing_from(expected: list[str], reports: dict[str, ServiceReport], seqs: d
 def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: float = 10.0) -> int:
     """Record session `cfg.session` to `path` until its end (or a signal); return an exit code."""
     log = log_for("recorder")
-    os.nice(NICE)  # before Zenoh starts its threads, so they run at this priority too
+    if hasattr(os, "nice"):  # POSIX; before Zenoh starts its threads, so they run at this priority too
+        os.nice(NICE)
     sid = cfg.session
     done = threading.Event()
     stop_on_signals(done)
