@@ -14,11 +14,10 @@ import time
 from collections import deque
 from pathlib import Path
 
-import msgspec
-
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from amps.lockstep import NODES  # noqa: E402
-from schemas.messages import Header, SessionConfig, Transition, decode, encode  # noqa: E402
+from schemas.messages import SessionConfig, Transition, decode, encode  # noqa: E402
+from services.runtime import stamped  # noqa: E402
 
 CORES = ("environment", "attention", "teacher", "learner")
 
@@ -41,8 +40,7 @@ def one_session(episodes: int) -> dict[str, float]:
             t0 = time.perf_counter()
             out = nodes[name].handle(decode(data))
             for m in out:
-                h = m.header
-                encode(msgspec.structs.replace(m, header=Header(h.session, h.run, h.episode, h.step, 0, time.time_ns())))
+                encode(stamped(m, 0))
             spent[name] += time.perf_counter() - t0
             queue.extend(out)
     return {n: s / steps for n, s in spent.items()}

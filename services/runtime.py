@@ -51,6 +51,12 @@ def publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
                                      allowed_destination=zenoh.Locality.REMOTE)
 
 
+def stamped(msg: Message, seq: int) -> Message:
+    """`msg` with its publisher's sequence number and the publish time in its header."""
+    h = msg.header
+    return msgspec.structs.replace(msg, header=Header(h.session, h.run, h.episode, h.step, seq, time.time_ns()))
+
+
 class Outbox:
     """Stamps and publishes messages of one service, counting what it sent per topic."""
 
@@ -68,9 +74,7 @@ class Outbox:
                 key = key_expr(self.sid, t, self.service)
                 self.pubs[t] = (publisher(self.session, key), key)
             pub, key = self.pubs[t]
-            h = msg.header
-            stamped = Header(h.session, h.run, h.episode, h.step, next(self.seq), time.time_ns())
-            pub.put(encode(msgspec.structs.replace(msg, header=stamped)))
+            pub.put(encode(stamped(msg, next(self.seq))))
             self.sent[key] += 1
 
     def report(self, dropped: int, recorded: int = -1) -> None:
