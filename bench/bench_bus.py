@@ -108,10 +108,9 @@ def plot(got: dict[str, list[float]], path: Path, subtitle: str) -> Path:
     top = 3000.0
     fig, ax = plt.subplots(figsize=(8, 0.42 * len(names) + 1.3))
     for i, name in enumerate(names):
-        med = statistics.median(got[name])
-        ax.barh(i, min(med, top), color="#bbbbbb" if name.startswith("raw") else "#1b7837", height=0.6)
+        med, raw = statistics.median(got[name]), name.startswith("raw")
+        ax.barh(i, min(med, top), color="#bbbbbb" if raw else "#1b7837", height=0.6)
         ax.plot([min(x, top) for x in got[name]], [i] * len(got[name]), "k.", markersize=4)
-        raw = name.startswith("raw")
         ax.text(25, i, f"{med:,.0f}" + (" (bar off the axis)" if med > top else ""), va="center", ha="left",
                 fontsize=8, color="black" if raw else "white", fontweight="bold")
     ax.axvline(TARGET, color="#b2182b", linestyle="--", linewidth=1)

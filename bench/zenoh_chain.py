@@ -35,7 +35,7 @@ STEP_INPUTS = {
     "learner": ("transition", "feedback", "attention"), "environment": ("action",),
     "attention": ("transition",), "teacher": ("transition", "true"), "sink": ("**",),
 }
-"""What each process of the `step` shape subscribes to (under `raw/<run>/`)."""
+"""What each process of the `step` shape subscribes to (under `raw/step/`)."""
 
 
 def _chain_node(s: zenoh.Session, role: str, steps: int, done: threading.Event):
@@ -60,8 +60,6 @@ def _step_node(s: zenoh.Session, role: str, steps: int, done: threading.Event, p
     pubs = {t: publisher(s, f"{prefix}/{t}") for t in ("action", "transition", "true", "attention", "feedback")}
     have: dict[str, set[int]] = {t: set() for t in ("transition", "feedback", "attention", "true")}
     lock = threading.Lock()
-    count = [0]
-    """Sink: messages heard (the recorder's deliveries)."""
 
     def on_sample(sample: zenoh.Sample) -> None:
         topic = str(sample.key_expr).rsplit("/", 1)[1]
@@ -73,9 +71,7 @@ def _step_node(s: zenoh.Session, role: str, steps: int, done: threading.Event, p
                 if role != "sink" or topic == "transition":
                     done.set()
                 return
-            if role == "sink":
-                count[0] += 1
-            elif role == "environment":
+            if role == "environment":  # (the sink only hears)
                 pubs["transition"].put(str(n).encode())
             elif role == "attention":
                 pubs["true"].put(str(n + 1).encode())
@@ -83,14 +79,16 @@ def _step_node(s: zenoh.Session, role: str, steps: int, done: threading.Event, p
             elif role == "teacher":
                 have[topic].add(n)
                 if n in have["transition"] and (n == 0 or n in have["true"]):
-                    have["transition"].discard(n), have["true"].discard(n)
+                    have["transition"].discard(n)
+                    have["true"].discard(n)
                     pubs["feedback"].put(str(n).encode())
-            else:  # learner: act on step n + 1 once step n is answered and n + 1 is perceived
+            elif role == "learner":  # act on step n + 1 once step n is answered and n + 1 is perceived
                 have[topic].add(n)
                 k = max(have["feedback"], default=-1)
                 if k >= 0 and k in have["transition"] and k + 1 in have["attention"]:
-                    for t in ("transition", "feedback", "attention"):
-                        have[t].discard(k if t != "attention" else k + 1)
+                    have["transition"].discard(k)
+                    have["feedback"].discard(k)
+                    have["attention"].discard(k + 1)
                     pubs["action"].put(str(k + 1).encode())
                     if k + 1 >= steps:
                         done.set()
