@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 from pathlib import Path
 
@@ -54,16 +55,16 @@ def bus_argv(args: argparse.Namespace) -> list[str]:
     return out
 
 
-_LOGGING = []
+@functools.cache
+def _zenoh_log() -> None:
+    """Zenoh's own errors (a link lost, a message it could not send) to stderr, once per process;
+    RUST_LOG=warn or =debug shows more."""
+    zenoh.init_log_from_env_or("error")
 
 
 def open_session(conf: zenoh.Config) -> zenoh.Session:
-    """zenoh.open, with a failure (endpoint in use, bad config) as an OSError of one short line.
-    Zenoh's own errors (a link lost, a message it could not send) go to stderr; RUST_LOG=warn or
-    =debug shows more."""
-    if not _LOGGING:
-        zenoh.init_log_from_env_or("error")
-        _LOGGING.append(True)
+    """zenoh.open, with a failure (endpoint in use, bad config) as an OSError of one short line."""
+    _zenoh_log()
     try:
         return zenoh.open(conf)
     except zenoh.ZError as e:
