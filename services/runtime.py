@@ -181,9 +181,7 @@ class Watch:
                 elif name in self.seen:
                     self.gone.add(name)
                 self.changed.notify_all()
-            if sample.kind == zenoh.SampleKind.PUT:
-                return
-            if name in self.seen and not (self.ending or ended()):
+            if name in self.gone and not (self.ending or ended()):
                 self.left.append(name)
                 if log is not None:
                     log.error("service %s left the session before it ended; stopping", name)
