@@ -2,8 +2,9 @@
 
 JSON message encoding with the JSON Schema generated from each Struct; log time at receipt (when
 the recorder takes the message from its queue), publish time from the sender's header; the session
-start also as a metadata record. A chunk is flushed at every episode end; SIGINT/SIGTERM finish the file cleanly. At session end it waits
-until every service's report matches what it recorded from that service.
+start also as a metadata record. A chunk is flushed at every episode end; SIGINT/SIGTERM finish the
+file cleanly. At session end it waits until every service's report matches what it recorded from
+that service.
 """
 
 from __future__ import annotations
