@@ -1,4 +1,4 @@
-"""Attention schedules of SPEC section 5: which episodes the teacher truly watches."""
+"""Attention schedules (docs/design.md, "Attention"): which episodes the teacher truly watches."""
 
 from __future__ import annotations
 
@@ -6,11 +6,13 @@ import re
 
 import numpy as np
 
+from amps.errors import ConfigError
+
 SCHEDULES = ("two-sessions", "half", "always", "never", "study")
 _RANGES = re.compile(r"^\s*\d+\s*(-\s*\d+\s*)?(,\s*\d+\s*(-\s*\d+\s*)?)*$")
 
 
-class ScheduleError(ValueError):
+class ScheduleError(ConfigError):
     """A schedule name or range list that cannot be parsed."""
 
 

@@ -1,10 +1,12 @@
-"""The cup-pushing table of SPEC section 2: a small pure grid, vectorised over lanes."""
+"""The cup-pushing table (docs/design.md, "The task"): a small pure grid, vectorised over lanes."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+
+from amps.errors import ConfigError
 
 ACTIONS = ("north", "south", "east", "west", "end")
 N_ACTIONS = len(ACTIONS)
@@ -36,12 +38,12 @@ class Table:
 
     def __post_init__(self) -> None:
         if self.width < 1 or self.depth < 1:
-            raise ValueError(f"table must be at least 1x1, got {self.width}x{self.depth}")
+            raise ConfigError(f"table must be at least 1x1, got {self.width}x{self.depth}")
         for name, (x, y) in (("start", self.start), ("goal", self.goal)):
             if not (0 <= x < self.width and 0 <= y < self.depth):
-                raise ValueError(f"{name} cell {(x, y)} is off the {self.width}x{self.depth} table")
+                raise ConfigError(f"{name} cell {(x, y)} is off the {self.width}x{self.depth} table")
         if self.max_pushes < 1:
-            raise ValueError(f"max_pushes must be >= 1, got {self.max_pushes}")
+            raise ConfigError(f"max_pushes must be >= 1, got {self.max_pushes}")
 
     @property
     def n_states(self) -> int:
@@ -73,10 +75,13 @@ class Push:
     """True if the episode ended by `end` or by a fall."""
     fell: np.ndarray
     """True if the cup was pushed off the table."""
+    truncated: np.ndarray
+    """True if the episode was cut off: not terminated, and this was its last allowed push."""
 
 
-def push(table: Table, x: np.ndarray, y: np.ndarray, action: np.ndarray) -> Push:
-    """Apply `action` to the cup at (x, y) with the exact reward rules of SPEC section 2."""
+def push(table: Table, x: np.ndarray, y: np.ndarray, action: np.ndarray, step=0) -> Push:
+    """Apply `action` to the cup at (x, y), the push number `step` (0-based) of its episode, with the
+    reward rules of docs/design.md; the one place the truncation rule is written."""
     x = np.asarray(x, dtype=np.int64)
     y = np.asarray(y, dtype=np.int64)
     action = np.asarray(action, dtype=np.int64)
@@ -94,4 +99,6 @@ def push(table: Table, x: np.ndarray, y: np.ndarray, action: np.ndarray) -> Push
     reward = np.where(at_goal & ~onto_goal & ~fell & ~is_end, LEAVE_GOAL_REWARD, reward)
     reward = np.where(fell, FALL_REWARD, reward)
     reward = np.where(is_end, END_REWARD, reward)
-    return Push(x=nx, y=ny, reward=reward, terminated=is_end | fell, fell=fell)
+    terminated = is_end | fell
+    truncated = ~terminated & (np.asarray(step) + 1 >= table.max_pushes)
+    return Push(x=nx, y=ny, reward=reward, terminated=terminated, fell=fell, truncated=truncated)

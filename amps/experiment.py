@@ -1,30 +1,17 @@
-"""Paper-style experiments of SPEC section 6: conditions over many runs, AUC statistics, reports."""
+"""Paper-style experiments (docs/design.md, "Experiments"): conditions over many runs, AUC statistics, reports."""
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any, Sequence
 
-import numpy as np
-from scipy import stats
 
 from amps.sensor import SensorConfig
 from amps.simulation import Condition, SimConfig, SimResult, simulate
+from amps.stats import welch
 
 PAPER_SCHEDULES = ("two-sessions", "half", "always")
 PAPER_ALGORITHMS = ("amps", "ps")
-
-
-@dataclass(frozen=True)
-class Welch:
-    """Welch's unequal-variance t test of AUC, a against b."""
-
-    increase_pct: float
-    """Percent increase of the mean AUC of a over b, relative to |mean b|."""
-    t: float
-    df: float
-    p: float
 
 
 def _finite(v: float) -> float | None:
@@ -48,15 +35,6 @@ def summarise(result: SimResult, condition: Condition) -> dict[str, Any]:
         "dropped_mean": float(dropped.sum(axis=1).mean()),
         "returns": returns.tolist(),
     }
-
-
-def welch(a: Sequence[float], b: Sequence[float]) -> Welch:
-    """Welch's t test of a against b, with the Welch-Satterthwaite degrees of freedom."""
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    res = stats.ttest_ind(a, b, equal_var=False)
-    mb = b.mean()
-    inc = (a.mean() - mb) / abs(mb) * 100.0 if mb != 0 else float("nan")
-    return Welch(increase_pct=float(inc), t=float(res.statistic), df=float(res.df), p=float(res.pvalue))
 
 
 def run_schedules(

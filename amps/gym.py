@@ -1,4 +1,5 @@
-"""The cup table as a Gymnasium environment: `gymnasium.make("amps.gym:CupTable-v0")`."""
+"""The cup table as a Gymnasium environment: `gymnasium.make("amps/CupTable-v0")` after `import amps.gym`
+(or `gymnasium.make("amps.gym:amps/CupTable-v0")`, which imports it)."""
 
 from __future__ import annotations
 
@@ -31,11 +32,10 @@ class CupTableEnv(gym.Env):
         return int(self.table.state(np.int64(self._x), np.int64(self._y))), {"x": self._x, "y": self._y}
 
     def step(self, action):
-        p = push(self.table, np.array([self._x]), np.array([self._y]), np.array([int(action)]))
+        p = push(self.table, np.array([self._x]), np.array([self._y]), np.array([int(action)]), self._pushes)
         x, y = int(p.x[0]), int(p.y[0])
         self._pushes += 1
-        terminated = bool(p.terminated[0])
-        truncated = not terminated and self._pushes >= self.table.max_pushes
+        terminated, truncated = bool(p.terminated[0]), bool(p.truncated[0])
         info = {"x": x, "y": y, "fell": bool(p.fell[0])}
         if not p.fell[0]:
             self._x, self._y = x, y
@@ -54,9 +54,7 @@ class CupTableEnv(gym.Env):
 
 
 def register_envs() -> None:
-    """Register CupTable-v0 (idempotent); also the `gymnasium.envs` plugin entry point."""
-    if "CupTable-v0" not in gym.registry:
-        gym.register(id="CupTable-v0", entry_point="amps.gym:CupTableEnv")
+    """Register amps/CupTable-v0 (idempotent)."""
     if ENV_ID not in gym.registry:
         gym.register(id=ENV_ID, entry_point="amps.gym:CupTableEnv")
 

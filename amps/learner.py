@@ -10,13 +10,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from amps.errors import ConfigError
+
 from amps.cup import N_ACTIONS
 from amps.shaping import action_probs, candidate_sets, row_max, sample
 
 
 @dataclass(frozen=True)
 class LearnerConfig:
-    """Hyper-parameters of SPEC section 3."""
+    """Hyper-parameters (docs/design.md, "The learner")."""
 
     alpha: float = 0.1
     """Learning rate of the Q update."""
@@ -33,15 +35,15 @@ class LearnerConfig:
 
     def __post_init__(self) -> None:
         if not 0.0 < self.alpha <= 1.0:
-            raise ValueError(f"alpha must be in (0, 1], got {self.alpha}")
+            raise ConfigError(f"alpha must be in (0, 1], got {self.alpha}")
         if not 0.0 <= self.gamma <= 1.0:
-            raise ValueError(f"gamma must be in [0, 1], got {self.gamma}")
+            raise ConfigError(f"gamma must be in [0, 1], got {self.gamma}")
         if not self.tau > 0.0 or not 0.0 < self.tau_decay <= 1.0:
-            raise ValueError(f"tau must be > 0 and tau_decay in (0, 1], got {self.tau}, {self.tau_decay}")
+            raise ConfigError(f"tau must be > 0 and tau_decay in (0, 1], got {self.tau}, {self.tau_decay}")
         if not 0.5 < self.confidence < 1.0:
-            raise ValueError(f"confidence must be in (0.5, 1), got {self.confidence}")
+            raise ConfigError(f"confidence must be in (0.5, 1), got {self.confidence}")
         if not 0.0 <= self.unseen_prob <= 1.0:
-            raise ValueError(f"unseen_prob must be in [0, 1], got {self.unseen_prob}")
+            raise ConfigError(f"unseen_prob must be in [0, 1], got {self.unseen_prob}")
 
 
 @dataclass(frozen=True)

@@ -7,28 +7,21 @@ from typing import Any
 
 import numpy as np
 
+from amps.stats import ci95
+
 COLORS = {"amps": "#1b7837", "ps": "#2166ac", "q": "#b2182b"}
 LABELS = {"amps": "AMPS", "ps": "Policy shaping", "q": "Q-learning"}
 
 
 def _pyplot():
-    import matplotlib
+    """matplotlib.pyplot on the Agg backend; imported on first use (lazy: ~0.5 s of start-up that
+    only a command drawing a figure should pay)."""
+    import matplotlib  # lazy: start-up
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: start-up
 
     return plt
-
-
-def ci95(values: np.ndarray) -> np.ndarray:
-    """Half-width of the 95% confidence interval of the mean over axis 0 (t distribution); 0 for one run."""
-    from scipy import stats
-
-    values = np.asarray(values, dtype=float)
-    n = values.shape[0]
-    if n < 2:
-        return np.zeros(values.shape[1:])
-    return stats.t.ppf(0.975, n - 1) * values.std(axis=0, ddof=1) / np.sqrt(n)
 
 
 def mean_band(returns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -73,11 +66,10 @@ def learning_curves(doc: dict[str, Any], path: str | Path, title: str | None = N
     return save(fig, path)
 
 
-def save(fig, path: str | Path) -> Path:
-    """Lay out, write (creating the folder) and close a figure."""
-    import matplotlib.pyplot as plt
-
-    fig.tight_layout()
+def save(fig, path: str | Path, bottom: float = 0.0) -> Path:
+    """Lay out (keeping `bottom` of the height free, for a caption), write (creating the folder) and close a figure."""
+    plt = _pyplot()
+    fig.tight_layout(rect=(0, bottom, 1, 1))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)

@@ -1,4 +1,4 @@
-"""Counter-based randomness of SPEC section 8: every uniform is a function of
+"""Counter-based randomness (docs/design.md, "Randomness"): every uniform is a function of
 (seed, run, stream, episode, step, purpose), so batched runs, services, replay and
 resume draw the same numbers without sharing generator state."""
 
@@ -7,6 +7,8 @@ from __future__ import annotations
 from typing import Sequence
 
 import numpy as np
+
+from amps.errors import ConfigError
 
 BLOCK_EPISODES = 64
 """Episodes per generator block: one SeedSequence per (seed, run, stream, block)."""
@@ -36,9 +38,9 @@ class Uniforms:
 
     def __init__(self, seed: int, runs: Sequence[int], stream: str, steps: int):
         if seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {seed}")
+            raise ConfigError(f"seed must be a non-negative integer, got {seed}")
         if stream not in STREAMS:
-            raise ValueError(f"unknown random stream {stream!r}; known: {', '.join(STREAMS)}")
+            raise ConfigError(f"unknown random stream {stream!r}; known: {', '.join(STREAMS)}")
         self.seed = int(seed)
         self.runs = [int(r) for r in runs]
         self.stream = stream

@@ -1,4 +1,4 @@
-"""The noisy attention sensor of SPEC section 5: the true attention, delayed and corrupted.
+"""The noisy attention sensor (docs/design.md, "Attention"): the true attention, delayed and corrupted.
 
 Errors come from a two-state Markov chain per lane (error / no error) whose long-run error rate is
 the false-negative rate while the (delayed) truth is "attending" and the false-positive rate while
@@ -11,6 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from amps.errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -30,14 +32,14 @@ class SensorConfig:
         for name in ("false_negative", "false_positive"):
             v = getattr(self, name)
             if not 0.0 <= v < 1.0:
-                raise ValueError(f"{name.replace('_', '-')} must be in [0, 1), got {v}")
+                raise ConfigError(f"{name.replace('_', '-')} must be in [0, 1), got {v}")
         if self.latency < 0:
-            raise ValueError(f"latency must be >= 0 steps, got {self.latency}")
+            raise ConfigError(f"latency must be >= 0 steps, got {self.latency}")
         if self.flicker < 0 or 0 < self.flicker < 1:
-            raise ValueError(f"flicker is a mean error-run length: 0 (independent) or >= 1 step, got {self.flicker}")
+            raise ConfigError(f"flicker is a mean error-run length: 0 (independent) or >= 1 step, got {self.flicker}")
         worst = max(self.false_negative, self.false_positive)
         if self.flicker and worst / (1 - worst) > self.flicker:
-            raise ValueError(f"flicker {self.flicker} is too short for an error rate of {worst}: "
+            raise ConfigError(f"flicker {self.flicker} is too short for an error rate of {worst}: "
                              f"runs must average at least {worst / (1 - worst):.2f} steps")
 
 

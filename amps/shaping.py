@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from amps.errors import ConfigError
+
 ALGORITHMS = ("q", "ps", "amps")
 """Plain Q-learning, policy shaping, attention-modified policy shaping; index = algorithm code."""
 Q, PS, AMPS = range(3)
@@ -14,7 +16,7 @@ def algorithm_code(name: str) -> int:
     try:
         return ALGORITHMS.index(name)
     except ValueError:
-        raise ValueError(f"unknown algorithm {name!r}; choose from {', '.join(ALGORITHMS)}") from None
+        raise ConfigError(f"unknown algorithm {name!r}; choose from {', '.join(ALGORITHMS)}") from None
 
 
 def log_confidence(delta: np.ndarray, confidence: float) -> np.ndarray:
@@ -58,7 +60,7 @@ def candidate_sets(
     algorithm: np.ndarray, attended: np.ndarray, seen: np.ndarray, good: np.ndarray,
     u_coin: np.ndarray, unseen_prob: float = 0.5,
 ) -> np.ndarray:
-    """Candidate actions per lane (bool, shape (lanes, actions)) by the rules of SPEC 3.2.
+    """Candidate actions per lane (bool, shape (lanes, actions)) by the rules of AMPS (docs/design.md, "PS and AMPS").
 
     Q and PS lanes always get every action. AMPS lanes: attended -> with probability
     `unseen_prob` the unseen actions, else the approved ones; unattended -> the approved ones;

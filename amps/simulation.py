@@ -1,24 +1,23 @@
-"""In-process runner: many independent lanes (condition x run) stepped together with numpy.
+"""The in-process runner: many independent lanes (condition x run) stepped together with numpy.
 
-It calls the same cores the services call (cup.push, Learner, teacher.feedback_for), with the
-same counter-based uniforms, so lane (condition, run r) is exactly what a bus session of run r does.
+This is the one step loop (docs/design.md, "One step loop"): it calls the parts of amps.lanes in
+the order of a step; the bus nodes call the same parts, so lane (condition, run r) is exactly what
+a bus session of run r does.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from types import SimpleNamespace
-from typing import Sequence
+from dataclasses import dataclass, field, replace
+from typing import Callable, Sequence
 
 import numpy as np
 
-from amps.attention import attended_episodes
 from amps.cup import Table, push
-from amps.learner import Learner, LearnerConfig
-from amps.randomness import Uniforms, purpose
-from amps.sensor import NoisySensor, SensorConfig
-from amps.shaping import algorithm_code
-from amps.teacher import OracleConfig, feedback_for, true_label
+from amps.lanes import Agent, Lane, Oracle, Tracker
+from amps.learner import LearnerConfig
+from amps.progress import progress_bar
+from amps.sensor import SensorConfig
+from amps.teacher import OracleConfig
 
 
 @dataclass(frozen=True)
@@ -44,7 +43,7 @@ class SimConfig:
     """Everything a simulated run depends on besides its condition and run index."""
 
     seed: int = 0
-    """Session seed S of SPEC section 8."""
+    """Session seed S (docs/design.md, "Randomness")."""
     episodes: int = 100
     """Episodes per run."""
     table: Table = field(default_factory=Table)
@@ -89,90 +88,78 @@ class SimResult:
         return slice(c * n, (c + 1) * n)
 
 
+def lanes_of(conditions: Sequence[Condition], runs: Sequence[int], config: SimConfig) -> list[Lane]:
+    """The lanes of a batch, condition-major: lane = c * len(runs) + i."""
+    return [Lane(c.algorithm, c.schedule, int(r), c.sensor,
+                 config.oracle if c.accuracy is None else replace(config.oracle, accuracy=c.accuracy))
+            for c in conditions for r in runs]
+
+
 def simulate(
     conditions: Sequence[Condition], runs: Sequence[int], config: SimConfig, progress: bool = False,
     learner_state: dict[str, np.ndarray] | None = None, first_episode: int = 0,
+    warm: Callable[[Tracker], None] | None = None,
 ) -> SimResult:
     """Run every condition for every run index, all lanes at once.
 
     `learner_state` (one lane's Learner.state_dict, e.g. a recorded checkpoint) starts every lane
-    from that state, playing episodes `first_episode` .. config.episodes - 1.
+    from that state, playing episodes `first_episode` .. config.episodes - 1; `warm` brings the
+    attention tracker to its state at that episode (a noisy sensor carries state across episodes).
     """
     conditions = list(conditions)
     runs = [int(r) for r in runs]
     table, episodes, steps = config.table, config.episodes, config.table.max_pushes
-    n_runs = len(runs)
-    lanes = len(conditions) * n_runs
-    algorithms = np.repeat([algorithm_code(c.algorithm) for c in conditions], n_runs)
-    truth_by_episode = np.repeat(np.stack([attended_episodes(c.schedule, episodes) for c in conditions]), n_runs, axis=0)
-    row = np.tile(np.arange(n_runs), len(conditions))  # lane -> row of the per-run uniforms
-
-    learner = Learner(algorithms, table.n_states, config.learner)
-    if learner_state is not None:
-        learner.load_state_dict({k: np.broadcast_to(v, getattr(learner, k).shape) for k, v in learner_state.items()})
     if not 0 <= first_episode <= episodes:
         raise ValueError(f"first episode {first_episode} is outside 0..{episodes}")
+    lanes = lanes_of(conditions, runs, config)
+    n = len(lanes)
+    tracker = Tracker(config.seed, episodes, steps, lanes)
+    oracle = Oracle(config.seed, table, lanes)
+    agent = Agent(config.seed, table, config.learner, lanes)
+    if learner_state is not None:
+        agent.learner.load_state_dict({k: np.broadcast_to(v, getattr(agent.learner, k).shape)
+                                       for k, v in learner_state.items()})
+    if warm is not None:
+        warm(tracker)
     n_eps = episodes - first_episode
-    learner_u = Uniforms(config.seed, runs, "learner", steps)
-    teacher_u = Uniforms(config.seed, runs, "teacher", steps)
-    noisy = any(c.sensor is not None for c in conditions)
-    sensor = NoisySensor([c.sensor or SensorConfig() for c in conditions for _ in runs]) if noisy else None
-    sensor_u = Uniforms(config.seed, runs, "sensor", steps) if noisy else None
-    # Per-lane oracle parameters (a sweep of the teacher's accuracy runs as one batch).
-    oracle = SimpleNamespace(
-        feedback_prob=np.full(lanes, config.oracle.feedback_prob),
-        accuracy=np.repeat([config.oracle.accuracy if c.accuracy is None else c.accuracy for c in conditions], n_runs),
-    )
-    coin, draw = purpose("learner", "amps_coin"), purpose("learner", "action")
-    give, flip = purpose("teacher", "give"), purpose("teacher", "flip")
-
-    perceived_log = np.zeros((lanes, n_eps, steps), dtype=bool)
-    returns = np.zeros((lanes, n_eps))
-    dropped = np.zeros((lanes, n_eps), dtype=bool)
-    actions = np.full((lanes, n_eps, steps), -1, dtype=np.int8)
-    feedback = np.zeros((lanes, n_eps, steps), dtype=np.int8)
+    perceived_log = np.zeros((n, n_eps, steps), dtype=bool)
+    returns = np.zeros((n, n_eps))
+    dropped = np.zeros((n, n_eps), dtype=bool)
+    actions = np.full((n, n_eps, steps), -1, dtype=np.int8)
+    feedback = np.zeros((n, n_eps, steps), dtype=np.int8)
     total_steps = 0
 
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=n_eps, desc=f"{lanes} lanes", unit="episode", leave=False)
+    bar = progress_bar(n_eps, f"{n} lanes", "episode") if progress else None
     for e in range(first_episode, episodes):
         i = e - first_episode
-        ul = learner_u.episode(e)[row]
-        ut = teacher_u.episode(e)[row]
-        us = sensor_u.episode(e)[row] if sensor is not None else None
-        truth = truth_by_episode[:, e]
-        x = np.full(lanes, table.start[0], dtype=np.int64)
-        y = np.full(lanes, table.start[1], dtype=np.int64)
-        active = np.ones(lanes, dtype=bool)
+        truth = tracker.truth(e)
+        x = np.full(n, table.start[0], dtype=np.int64)
+        y = np.full(n, table.start[1], dtype=np.int64)
+        active = np.ones(n, dtype=bool)
         for t in range(steps):
             s = table.state(x, y)
-            perceived = sensor.perceive(truth, us[:, t, 0], active) if sensor is not None else truth & active
-            d = learner.decide(s, perceived, ul[:, t, coin], ul[:, t, draw])
-            p = push(table, x, y, d.actions)
-            label = true_label(table, x, y, d.actions, p.x, p.y, p.fell)
-            fb = feedback_for(oracle, label, truth & active, ut[:, t, give], ut[:, t, flip])
-            learner.learn(s, d.actions, p.reward, table.state(p.x, p.y), p.terminated, active)
-            learner.hear(s, d.actions, fb)
+            perceived = tracker.perceive(e, t, truth, active)
+            d = agent.decide(e, t, s, perceived)
+            p = push(table, x, y, d.actions, t)
+            fb = oracle.answer(e, t, x, y, d.actions, p, truth & active)
+            agent.learn(s, d.actions, p, fb, active)
             returns[:, i] += np.where(active, p.reward, 0.0)
             dropped[:, i] |= p.fell & active
             actions[active, i, t] = d.actions[active]
             feedback[:, i, t] = fb
             perceived_log[:, i, t] = perceived
             total_steps += int(active.sum())
-            active &= ~p.terminated
+            active &= ~(p.terminated | p.truncated)
             x, y = p.x, p.y
             if not active.any():
                 break
-        learner.end_episode()
+        agent.end_episode()
         if bar is not None:
             bar.update(1)
     if bar is not None:
         bar.close()
     return SimResult(
-        conditions=conditions, runs=runs, returns=returns, attended=truth_by_episode[:, first_episode:],
-        dropped=dropped, actions=actions, feedback=feedback, q=learner.q, steps=total_steps,
-        state=learner.state_dict(), first_episode=first_episode, perceived=perceived_log,
+        conditions=conditions, runs=runs, returns=returns, attended=tracker.truth_table[:, first_episode:],
+        dropped=dropped, actions=actions, feedback=feedback, q=agent.learner.q, steps=total_steps,
+        state=agent.learner.state_dict(), first_episode=first_episode, perceived=perceived_log,
     )

@@ -8,7 +8,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from amps.plots import ci95
+from amps.errors import ConfigError
+
+from amps.plots import COLORS, LABELS, _pyplot, save
+from amps.stats import ci95
 from amps.sensor import SensorConfig
 from amps.simulation import Condition, SimConfig, simulate
 
@@ -21,13 +24,13 @@ def parse_sweep(text: str) -> tuple[str, list]:
     name, sep, values = text.partition("=")
     name = name.strip().replace("_", "-")
     if not sep or name not in SWEEPABLE:
-        raise ValueError(f"--sweep takes NAME=v1,v2,... with NAME one of {', '.join(SWEEPABLE)}; got {text!r}")
+        raise ConfigError(f"--sweep takes NAME=v1,v2,... with NAME one of {', '.join(SWEEPABLE)}; got {text!r}")
     try:
         vals = [SWEEPABLE[name](v) for v in values.split(",") if v.strip()]
     except ValueError:
-        raise ValueError(f"--sweep {name}: values must be numbers, got {values!r}") from None
+        raise ConfigError(f"--sweep {name}: values must be numbers, got {values!r}") from None
     if not vals:
-        raise ValueError(f"--sweep {name}: give at least one value")
+        raise ConfigError(f"--sweep {name}: give at least one value")
     return name, vals
 
 
@@ -94,8 +97,6 @@ def sweep_table(doc: dict[str, Any]) -> str:
 def sweep_figure(doc: dict[str, Any], path) -> None:
     """AUC and cups dropped unattended against the first swept parameter, one line per algorithm
     (95% CI band), one column per value of the second swept parameter."""
-    from amps.plots import COLORS, LABELS, _pyplot, save
-
     plt = _pyplot()
     names = list(doc["sweeps"])
     xname = names[0]

@@ -1,10 +1,12 @@
-"""The simulated teacher (oracle) of SPEC section 4."""
+"""The simulated teacher (oracle) (docs/design.md, "The teacher")."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+
+from amps.errors import ConfigError
 
 from amps.cup import END, Table
 
@@ -22,7 +24,7 @@ class OracleConfig:
         for name in ("feedback_prob", "accuracy"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {v}")
+                raise ConfigError(f"{name} must be in [0, 1], got {v}")
 
 
 def true_label(table: Table, x, y, action, nx, ny, fell) -> np.ndarray:

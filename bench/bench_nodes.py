@@ -1,4 +1,4 @@
-"""Benchmark: the work of a step without the bus: the four pure cores of amps.lockstep fed each
+"""Benchmark: the work of a step without the bus: the four pure cores of amps.nodes fed each
 other's messages in one process, each message encoded, decoded and stamped as the services do.
 
     .venv/bin/python bench/bench_nodes.py [--episodes 300] [--repeats 5]
@@ -15,9 +15,9 @@ from collections import deque
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from amps.lockstep import NODES  # noqa: E402
-from schemas.messages import SessionConfig, Transition, decode, encode  # noqa: E402
-from services.runtime import stamped  # noqa: E402
+from amps.nodes import NODES, routes  # noqa: E402
+from amps.schemas.messages import SessionConfig, Transition, decode, encode  # noqa: E402
+from amps.services.runtime import stamped  # noqa: E402
 
 CORES = ("environment", "attention", "teacher", "learner")
 
@@ -26,17 +26,14 @@ def one_session(episodes: int) -> dict[str, float]:
     """Seconds each core spent (decode, handle, stamp and encode what it publishes) per step."""
     cfg = SessionConfig(session="bench", episodes=episodes)
     nodes = {n: NODES[n](cfg) for n in CORES}
-    routes: dict[type, list[str]] = {}
-    for name, node in nodes.items():
-        for t in node.inputs:
-            routes.setdefault(t, []).append(name)
+    to = {t: [n.name for n in consumers] for t, consumers in routes(nodes.values()).items()}
     spent = dict.fromkeys(CORES, 0.0)
     queue, steps = deque(nodes["environment"].start()), 0
     while queue:
         msg = queue.popleft()
         steps += isinstance(msg, Transition)
         data = encode(msg)
-        for name in routes.get(type(msg), ()):
+        for name in to.get(type(msg), ()):
             t0 = time.perf_counter()
             out = nodes[name].handle(decode(data))
             for m in out:

@@ -16,9 +16,9 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from replay.recording import read  # noqa: E402
-from replay.steps import steps_of  # noqa: E402
-from replay.verify import verify  # noqa: E402
+from amps.storage import read  # noqa: E402
+from amps.replay.steps import steps_of  # noqa: E402
+from amps.replay.verify import verify  # noqa: E402
 
 
 def main() -> None:

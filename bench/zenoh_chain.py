@@ -2,7 +2,7 @@
 messages over Zenoh with the services' publisher settings and callbacks.
 
 - `chain`: one message A -> B -> C -> A (three hops, three processes).
-- `step`: the message pattern of one lockstep step of an `amps up` session (SPEC section 7), four
+- `step`: the message pattern of one lockstep step of an `amps up` session (docs/design.md, "The lockstep protocol"), four
   processes (learner, environment, attention, teacher) plus, with `--sink`, a fifth that subscribes
   to everything like the recorder:
   learner -> action -> environment -> transition -> {learner, teacher, attention};
@@ -26,8 +26,7 @@ import time
 import zenoh
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from services.bus import bus_config  # noqa: E402
-from services.runtime import publisher  # noqa: E402
+from amps.bus import bus_config, publisher  # noqa: E402
 
 NEXT = {"a": "b", "b": "c", "c": "a"}
 STEP_ROLES = ("learner", "environment", "attention", "teacher")

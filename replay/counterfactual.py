@@ -11,11 +11,10 @@ from typing import Any
 
 import msgspec
 
-from amps.lockstep import NODES, SENSOR_FIELDS, validate_config
-from replay.recording import Recording
-from replay.steps import session_of
-from schemas.messages import (
-    Action, Attention, Checkpoint, EpisodeEnd, Feedback, Message, Observation, SessionConfig, SessionEnd, Transition,
+from amps.nodes import NODES, SENSOR_FIELDS, routes, validate_config
+from amps.storage import Recording
+from amps.schemas.messages import (
+    Action, Attention, EpisodeEnd, Feedback, Message, Observation, SessionConfig, SessionEnd, Transition,
     TrueAttention,
 )
 
@@ -31,24 +30,34 @@ class Counterfactual:
     """Steps (before the trajectory changed) where candidates or probabilities differ."""
     diverged_at: tuple[int, int] | None = None
     """(episode, step) of the first different action; None if every action was the same."""
+    configured_episodes: int = 0
+    """Episodes the session was configured to play (from its first episode)."""
     recorded_returns: list[float] = field(default_factory=list)
+    """Returns of the episodes the recording holds, in order from the session's first episode."""
+    recorded_drops: list[bool] = field(default_factory=list)
     returns: list[float] = field(default_factory=list)
-    recorded_dropped: int = 0
-    dropped: int = 0
+    """The counterfactual's returns, to the configured end (simulated after the change)."""
+    drops: list[bool] = field(default_factory=list)
 
     def summary(self) -> dict[str, Any]:
+        """Compares like with like: both sides over the episodes the recording holds (all of them for
+        a complete recording; a cut one holds fewer than the counterfactual plays)."""
+        n = len(self.recorded_returns)
         return {
             "changes": self.changes, "diverged_at": self.diverged_at,
             "decisions_differ": len(self.decisions_differ), "first_decisions_differ": self.decisions_differ[:20],
-            "recorded_auc": sum(self.recorded_returns), "auc": sum(self.returns),
-            "recorded_dropped": self.recorded_dropped, "dropped": self.dropped,
+            "compared_episodes": n, "configured_episodes": self.configured_episodes,
+            "recorded_auc": sum(self.recorded_returns), "auc": sum(self.returns[:n]),
+            "recorded_dropped": sum(self.recorded_drops), "dropped": sum(self.drops[:n]),
             "recorded_returns": self.recorded_returns, "returns": self.returns,
         }
 
 
-def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None = None) -> Counterfactual:
-    """Re-drive the recording with `changes` applied to its SessionConfig."""
-    start = session_of(rec, session)
+def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None = None,
+                   parent: Recording | None = None) -> Counterfactual:
+    """Re-drive the recording with `changes` applied to its SessionConfig (a resumed session's
+    learner starts from its `parent` recording's checkpoint)."""
+    start = rec.session(session)
     cfg0: SessionConfig = start.config
     cfg = validate_config(msgspec.structs.replace(cfg0, **changes))
     out = Counterfactual(changes=changes)
@@ -59,10 +68,16 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
     truth = {(m.header.episode, m.header.step): m.attending for m in mine if isinstance(m, TrueAttention)}
     env, teacher, learner = (NODES[n](cfg) for n in ("environment", "teacher", "learner"))
     att = NODES["attention"](cfg, recorded_truth=truth)
+    if cfg.first_episode > 0:
+        if parent is None:
+            raise ValueError("a resumed session's counterfactual starts from its parent recording")
+        learner.restore(parent.checkpoint_before(cfg.first_episode))
+        att.tracker.warm(*parent.true_attention(cfg.first_episode))
     mine.sort(key=lambda m: (m.header.episode, m.header.step, _RANK[type(m)]))
     ends = rec.episode_ends(cfg0.session)
+    out.configured_episodes = cfg0.episodes - cfg0.first_episode
     out.recorded_returns = [m.ret for m in ends]
-    out.recorded_dropped = sum(int(m.dropped) for m in ends)
+    out.recorded_drops = [m.dropped for m in ends]
 
     pending: list[Message] = []  # the new learner's outputs
 
@@ -101,8 +116,8 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
                                                                     "action": mine_action.action}})
                 if mine_action.action != msg.action:
                     out.diverged_at = key
-                    out.returns = [r for e, r in enumerate(out.recorded_returns) if e < key[0]]
-                    out.dropped = sum(int(m.dropped) for m in ends if m.header.episode < key[0])
+                    out.returns = [m.ret for m in ends if m.header.episode < key[0]]
+                    out.drops = [m.dropped for m in ends if m.header.episode < key[0]]
                     _simulate_from(mine_action, env, att, teacher, learner, out)
                     return out
                 env.handle(msg)
@@ -111,23 +126,21 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
                 to_tracker_and_learner(msg)
             case Feedback():
                 to_learner(msg)
-    out.returns = list(out.recorded_returns)
-    out.dropped = out.recorded_dropped
+    out.returns, out.drops = list(out.recorded_returns), list(out.recorded_drops)
     return out
 
 
 def _simulate_from(action: Action, env, att, teacher, learner, out: Counterfactual) -> None:
     """Continue the session in simulation from the new learner's first different action."""
-    routes = {Action: (env,), Transition: (att, teacher, learner), Observation: (att, learner),
-              Attention: (learner,), TrueAttention: (teacher,), Feedback: (learner,), Checkpoint: (env,)}
+    to = routes((env, att, teacher, learner))
     queue: deque[Message] = deque([action])
     while queue:
         msg = queue.popleft()
         if isinstance(msg, EpisodeEnd):
             out.returns.append(msg.ret)
-            out.dropped += int(msg.dropped)
+            out.drops.append(msg.dropped)
             continue
         if isinstance(msg, SessionEnd):
             break
-        for node in routes.get(type(msg), ()):
+        for node in to.get(type(msg), ()):
             queue.extend(node.handle(msg))

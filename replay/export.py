@@ -8,8 +8,12 @@ import numpy as np
 import pandas as pd
 
 from amps.cup import ACTIONS, MOVES
-from amps.lockstep import table_of
-from replay.steps import Steps
+from matplotlib.colors import LinearSegmentedColormap, TwoSlopeNorm
+from matplotlib.patches import Circle, Polygon
+
+from amps.nodes import table_of
+from amps.plots import _pyplot, save
+from amps.replay.steps import Steps
 
 
 def tables(s: Steps) -> dict[str, pd.DataFrame]:
@@ -51,11 +55,6 @@ def write(s: Steps, out: Path, csv: bool = False) -> list[Path]:
 def heatmap(s: Steps, path: Path) -> Path:
     """Net feedback per cell and action over the table: a triangle per push direction, a disc for
     `end`; green good, red bad, white none."""
-    from matplotlib.colors import LinearSegmentedColormap, TwoSlopeNorm
-    from matplotlib.patches import Circle, Polygon
-
-    from amps.plots import _pyplot, save
-
     plt = _pyplot()
 
     table = table_of(s.config)
@@ -89,4 +88,7 @@ def heatmap(s: Steps, path: Path) -> Path:
     sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
     fig.colorbar(sm, ax=ax, label="good - bad clicks", shrink=0.8)
     ax.legend(loc="upper left", fontsize=7, bbox_to_anchor=(0, 1.0))
-    return save(fig, path)
+    fig.text(0.02, 0.005, "In each cell the triangle on the north side is the push north (south, east and west\n"
+             "likewise: the triangle points the way the cup goes); the circle in the middle is 'end'.",
+             fontsize=7, va="bottom", ha="left", color="0.25")
+    return save(fig, path, bottom=0.06)

@@ -10,12 +10,10 @@ from typing import Sequence
 
 import msgspec
 import zenoh
-from tqdm import tqdm
-
-from replay.recording import Entry, Recording
-from schemas.messages import Message, SessionStart, encode, key_expr
-from services.bus import open_session
-from services.runtime import publisher, stop_on_signals, wait_for_services
+from amps.bus import open_session, publisher, stop_on_signals, wait_for_services
+from amps.progress import progress_bar
+from amps.schemas.messages import Message, SessionStart, encode, key_expr
+from amps.storage import Entry, Recording
 
 log = logging.getLogger("amps.play")
 
@@ -44,18 +42,25 @@ def renamed(msg: Message, session: str) -> Message:
 
 
 def play(entries: list[Entry], conf: zenoh.Config, rate: float | None, session: str | None = None,
-         loop: bool = False, wait_for: Sequence[str] = (), ready_timeout: float = 30.0) -> int:
+         loop: bool = False, wait_for: Sequence[str] = (), ready_timeout: float = 30.0) -> tuple[int, bool]:
     """Publish `entries`; rate None is as fast as possible, else log-time gaps are divided by `rate`.
-    Returns the number of messages published."""
+    Returns the number of messages published and whether any subscriber matched any of them."""
     done = threading.Event()
     stop_on_signals(done)
     sent = 0
+    heard = threading.Event()
+
+    def on_matching(status) -> None:
+        if status.matching:
+            heard.set()
+
     with open_session(conf) as z:
         if wait_for:
             sid = session or entries[0].msg.header.session
-            wait_for_services(z, sid, list(wait_for), ready_timeout, log)
+            wait_for_services(z, sid, list(wait_for), ready_timeout, log, stop=done)
         pubs: dict[str, zenoh.Publisher] = {}
-        bar = tqdm(total=len(entries), unit="msg", desc="play", disable=None, leave=False)
+        listeners = []
+        bar = progress_bar(len(entries), "play", "msg")
         while not done.is_set():
             t0_log, t0 = entries[0].log_time, time.monotonic()
             for e in entries:
@@ -72,12 +77,14 @@ def play(entries: list[Entry], conf: zenoh.Config, rate: float | None, session: 
                     key, data = e.topic, e.data
                 if key not in pubs:
                     pubs[key] = publisher(z, key)
+                    listeners.append(pubs[key].declare_matching_listener(on_matching))
                 pubs[key].put(data)
                 sent += 1
                 bar.update(1)
             if not loop:
                 break
-            bar.reset()
         bar.close()
         time.sleep(0.2)  # let the last messages leave
-    return sent
+        heard_any = heard.is_set() or any(p.matching_status.matching for p in pubs.values())
+        del listeners
+    return sent, heard_any

@@ -9,46 +9,53 @@ import msgspec
 import numpy as np
 
 from amps.attention import attended_episodes
-from amps.lockstep import checkpoint_state, learner_config_of, oracle_of, table_of
+from amps.plots import COLORS, _pyplot, mean_band, save, shade_attended
+from amps.nodes import checkpoint_state, learner_config_of, oracle_of, sensor_of, table_of
+from amps.schemas.messages import SessionConfig
 from amps.simulation import Condition, SimConfig, SimResult, simulate
-from replay.recording import Recording, RecordingError, read
-from replay.steps import session_of
-from schemas.messages import Checkpoint, SessionConfig
-
-
-def checkpoint_before(rec: Recording | str | Path, episode: int, session: str | None = None) -> Checkpoint:
-    """The learner checkpoint taken at the end of episode `episode - 1`."""
-    rec = rec if isinstance(rec, Recording) else read(rec)
-    sid = session_of(rec, session).config.session
-    cps = {m.header.episode: m for m in rec.of(Checkpoint) if m.header.session == sid}
-    if episode - 1 not in cps:
-        have = f"episodes 0..{max(cps)}" if cps else "none"
-        raise RecordingError(f"{rec.path}: no checkpoint at the end of episode {episode - 1} (checkpoints: {have})")
-    return cps[episode - 1]
+from amps.storage import Recording, RecordingError
 
 
 def resume(rec: Recording, from_episode: int, episodes: int, runs: int, schedule: str | None = None,
-           seed: int | None = None, session: str | None = None, progress: bool = False) -> tuple[dict[str, Any], SimResult]:
-    """R simulated runs continuing the recorded learner from the start of `from_episode` to `episodes`."""
-    start = session_of(rec, session)
+           seed: int | None = None, session: str | None = None, progress: bool = False,
+           parent: Recording | None = None) -> tuple[dict[str, Any], SimResult]:
+    """R simulated continuations of the recorded learner from the start of `from_episode` to `episodes`.
+
+    Everything the recording's config says carries over: algorithm, schedule, sensor (brought to
+    its state at `from_episode` with the recorded true attention), oracle, table and learner; the
+    continuations draw the random numbers of runs r, r+1, ..., r+R-1 where r is the recorded run,
+    so continuation 0 on the recorded settings is exactly the rest of the recorded session.
+    `schedule` and `seed` override the recorded ones; the document names what was overridden."""
+    start = rec.session(session)
     cfg = start.config
     if from_episode < 1:
         raise RecordingError("--from-episode must be at least 1 (episode 0 starts from a fresh learner: use amps experiment)")
     if episodes <= from_episode:
         raise RecordingError(f"--episodes {episodes} must be greater than --from-episode {from_episode}")
-    cp = checkpoint_before(rec, from_episode, cfg.session)
+    cp = rec.checkpoint_before(from_episode, cfg.session)
+    overridden = {k: v for k, v in (("schedule", schedule), ("seed", seed)) if v is not None and v != getattr(cfg, k)}
     schedule = schedule or cfg.schedule
     sim = SimConfig(seed=cfg.seed if seed is None else seed, episodes=episodes, table=table_of(cfg),
                     oracle=oracle_of(cfg), learner=learner_config_of(cfg))
-    result = simulate([Condition(cfg.algorithm, schedule)], range(runs), sim, progress=progress,
-                      learner_state=checkpoint_state(cp), first_episode=from_episode)
+    truth = rec.true_attention(from_episode, cfg.session)
+    if cfg.first_episode > 0 and sensor_of(cfg) is not None:  # the sensor's history starts in the parent
+        if parent is None:
+            raise RecordingError(f"{rec.path}: a resumed session with a noisy sensor resumes with its parent recording")
+        before = parent.true_attention(cfg.first_episode)
+        truth = tuple(a + b for a, b in zip(before, truth))
+    run_ids = range(cfg.run, cfg.run + runs)
+    result = simulate([Condition(cfg.algorithm, schedule, sensor_of(cfg))], run_ids, sim, progress=progress,
+                      learner_state=checkpoint_state(cp), first_episode=from_episode,
+                      warm=lambda tracker: tracker.warm(*truth))
     ends = rec.episode_ends(cfg.session)
     recorded = [m.ret for m in ends if m.header.episode < from_episode]
     auc = result.returns.sum(axis=1)
     unattended = ~result.attended
     doc = {
-        "recording": str(rec.path), "session": cfg.session, "algorithm": cfg.algorithm,
+        "recording": str(rec.path), "session": cfg.session, "algorithm": cfg.algorithm, "run": cfg.run,
         "recorded_schedule": cfg.schedule, "schedule": schedule, "seed": sim.seed, "runs": runs,
+        "run_ids": list(run_ids), "attention": cfg.attention, "sensor": msgspec.to_builtins(sensor_of(cfg)),
+        "overridden": overridden,
         "from_episode": from_episode, "episodes": episodes, "recorded_returns": recorded,
         "recorded_attended": attended_episodes(cfg.schedule, from_episode).tolist(),
         "attended": result.attended[0].tolist(), "returns": result.returns.tolist(),
@@ -62,9 +69,11 @@ def resume(rec: Recording, from_episode: int, episodes: int, runs: int, schedule
 
 def live_config(rec: Recording, from_episode: int, episodes: int, schedule: str | None, seed: int | None,
                 new_session: str | None, session: str | None = None) -> SessionConfig:
-    """The config of a live session that continues the recording on the bus."""
-    cfg = session_of(rec, session).config
-    checkpoint_before(rec, from_episode, cfg.session)  # fail early, with the clear message
+    """The config of a live session that continues the recording on the bus: the recorded config
+    (algorithm, run, sensor, oracle, table, learner) with the new session id, episode range and
+    parent; `schedule` and `seed` override."""
+    cfg = rec.session(session).config
+    rec.checkpoint_before(from_episode, cfg.session)  # fail early, with the clear message
     return msgspec.structs.replace(
         cfg, session=new_session or f"{cfg.session}-from{from_episode}", episodes=episodes,
         schedule=schedule or cfg.schedule, seed=cfg.seed if seed is None else seed,
@@ -74,8 +83,6 @@ def live_config(rec: Recording, from_episode: int, episodes: int, schedule: str 
 
 def plot_resume(doc: dict[str, Any], path: str | Path) -> Path:
     """Recorded returns, then the simulated continuation's mean and 95% band, on one axis."""
-    from amps.plots import COLORS, _pyplot, mean_band, save, shade_attended
-
     plt = _pyplot()
     n0 = doc["from_episode"]
     fig, ax = plt.subplots(figsize=(8, 4.5), dpi=110)

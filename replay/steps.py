@@ -6,10 +6,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from replay.recording import Recording, RecordingError
-from schemas.messages import (
-    Action, Attention, Checkpoint, EpisodeEnd, Feedback, Observation, SessionConfig, SessionStart, Transition,
-    TrueAttention,
+from amps.storage import Recording
+from amps.schemas.messages import (
+    Action, Attention, Checkpoint, EpisodeEnd, Feedback, Observation, SessionConfig, SessionEnd, SessionStart,
+    Transition, TrueAttention,
 )
 
 PER_STEP = (Action, Transition, Feedback, Attention, TrueAttention)
@@ -40,9 +40,12 @@ class Steps:
     checkpoints: dict[int, Checkpoint]
     episode_ends: dict[int, EpisodeEnd]
     missing: tuple[int, int, str] | None
-    """First (episode, step, type) a complete session would have and the recording lacks."""
-    cut: bool
-    """Steps after a gap at the end of a truncated recording were left out."""
+    """A hole: the first (episode, step, type) the recording lacks while later steps are whole."""
+    incomplete_from: tuple[int, int] | None
+    """Where the recording stops short of the session's end (a cut file, a killed session): the
+    first (episode, step) it does not hold whole; None when it holds the session to its end."""
+    truncated_file: bool
+    """The file itself was cut or corrupt (read up to its last good chunk)."""
 
     @property
     def config(self) -> SessionConfig:
@@ -52,20 +55,9 @@ class Steps:
         return len(self.episode)
 
 
-def session_of(rec: Recording, session: str | None) -> SessionStart:
-    sessions = rec.sessions
-    if session is None:
-        if len(sessions) > 1:
-            raise RecordingError(f"{rec.path}: holds sessions {', '.join(sessions)}; choose one with --session")
-        return next(iter(sessions.values()))
-    if session not in sessions:
-        raise RecordingError(f"{rec.path}: no session {session!r} (it holds {', '.join(sessions)})")
-    return sessions[session]
-
-
 def steps_of(rec: Recording, session: str | None = None) -> Steps:
     """The per-step table of one session of a recording."""
-    start = session_of(rec, session)
+    start = rec.session(session)
     sid, run = start.config.session, start.config.run
     by: dict[type, dict[tuple[int, int], object]] = {t: {} for t in (*PER_STEP, Observation, Checkpoint, EpisodeEnd)}
     for e in rec.entries:
@@ -74,21 +66,34 @@ def steps_of(rec: Recording, session: str | None = None) -> Steps:
         if t in by and m.header.session == sid and m.header.run == run:
             by[t].setdefault((m.header.episode, m.header.step), m)
     keys = sorted(set(by[Action]) | set(by[Transition]) | set(by[Feedback]) | set(by[Attention]))
-    missing = None
-    complete_keys = []
     observed = {kk[0] for kk in by[Observation]}
-    for k in keys:
-        lacks = [t.__name__ for t in PER_STEP if k not in by[t]]
-        if k[1] == 0 and k[0] not in observed:
-            lacks.insert(0, "Observation")
-        if lacks:
-            missing = (k[0], k[1], lacks[0])
+
+    def lacks(k: tuple[int, int]) -> list[str]:
+        out = [t.__name__ for t in PER_STEP if k not in by[t]]
+        return (["Observation"] if k[1] == 0 and k[0] not in observed else []) + out
+
+    missing = incomplete_from = None
+    complete_keys = []
+    for i, k in enumerate(keys):
+        gap = lacks(k)
+        if gap:
+            # A hole with complete steps after it is a removed message; a gap at the end is where
+            # the recording stops (a cut file, a session killed mid-step).
+            if any(not lacks(later) for later in keys[i + 1:]):
+                missing = (k[0], k[1], gap[0])
+            else:
+                incomplete_from = k
             break
         complete_keys.append(k)
-    cut = False
-    if missing is not None and rec.truncated:
-        # A truncated file ends mid-step: verify what was recovered, up to the first gap.
-        cut, missing = True, None
+    cfg = start.config
+    ended = any(isinstance(m, SessionEnd) and m.header.session == sid for m in rec.of(SessionEnd))
+    if missing is None and incomplete_from is None and not ended:
+        if not complete_keys:
+            incomplete_from = (cfg.first_episode, 0)
+        else:
+            e, t = complete_keys[-1]
+            last = by[Transition][(e, t)]
+            incomplete_from = (e + 1, 0) if last.terminated or last.truncated else (e, t + 1)
     n = len(complete_keys)
 
     def col(t, f, dtype):
@@ -109,5 +114,5 @@ def steps_of(rec: Recording, session: str | None = None) -> Steps:
         truncated=col(Transition, "truncated", bool), fell=col(Transition, "fell", bool),
         feedback=col(Feedback, "value", np.int64), probs=probs, candidates=cand, tau=col(Action, "tau", np.float64),
         checkpoints={k[0]: v for k, v in by[Checkpoint].items()}, episode_ends={k[0]: v for k, v in by[EpisodeEnd].items()},
-        missing=missing, cut=cut,
+        missing=missing, incomplete_from=incomplete_from, truncated_file=rec.truncated,
     )

@@ -9,14 +9,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from amps.attention import attended_episodes
-from amps.cup import push
+from amps.cup import Push, push
+from amps.lanes import COIN, DRAW, Agent, Oracle, Tracker
 from amps.learner import Learner
-from amps.lockstep import AttentionNode, checkpoint_fields, learner_config_of, oracle_of, table_of
-from amps.randomness import Uniforms, purpose
+from amps.nodes import checkpoint_fields, checkpoint_state, lane_of, learner_config_of, table_of
+from amps.replay.steps import Steps
 from amps.shaping import algorithm_code, sample
-from amps.teacher import feedback_for, true_label
-from replay.steps import Steps
+from amps.storage import Recording
 
 
 @dataclass(frozen=True)
@@ -37,21 +36,36 @@ class Divergence:
 
 @dataclass
 class Verdict:
+    """One of three: identical (the whole session); identical for what is recorded, the recording
+    stopping short at `incomplete_from`; or diverging at the first real difference."""
+
     session: str
     steps: int
     actions: int
     checkpoints: int
     checked: list[str]
     divergence: Divergence | None
+    incomplete_from: tuple[int, int] | None = None
+    recovered: str = ""
+    """What the recording holds of the session, said for people (when it is incomplete)."""
 
     @property
     def identical(self) -> bool:
         return self.divergence is None
 
+    @property
+    def complete(self) -> bool:
+        return self.incomplete_from is None
 
-def uniforms_at(cfg, stream: str, episodes: np.ndarray, steps: np.ndarray) -> np.ndarray:
-    """The (seed, run, stream) uniforms of every recorded (episode, step), shape (K, purposes)."""
-    return Uniforms(cfg.seed, [cfg.run], stream, cfg.max_pushes).gather(episodes, steps)[0]
+    def line(self) -> str:
+        """The verdict of an identical session, for people."""
+        what = (f"session {self.session}, {self.steps} steps, {self.actions} actions and {self.checkpoints} checkpoints "
+                f"recomputed bit for bit ({', '.join(self.checked)})")
+        if self.complete:
+            return f"identical: {what}"
+        e, t = self.incomplete_from
+        return (f"identical for what is recorded: {what}; the recording is incomplete from episode {e}, step {t} "
+                f"({self.recovered})")
 
 
 def _first(mask: np.ndarray) -> int | None:
@@ -70,12 +84,11 @@ def _fmt(v) -> str:
 def check_environment(s: Steps) -> list[tuple[int, str, str, str]]:
     """Transitions recomputed from the recorded cells and actions (batched over steps)."""
     table = table_of(s.config)
-    p = push(table, s.x, s.y, s.action)
-    trunc = ~p.terminated & (s.step + 1 >= table.max_pushes)
+    p = push(table, s.x, s.y, s.action, s.step)
     out = []
     for name, rec, got in (("transition next_x", s.next_x, p.x), ("transition next_y", s.next_y, p.y),
                            ("transition reward", s.reward, p.reward), ("transition terminated", s.terminated, p.terminated),
-                           ("transition truncated", s.truncated, trunc), ("transition fell", s.fell, p.fell)):
+                           ("transition truncated", s.truncated, p.truncated), ("transition fell", s.fell, p.fell)):
         k = _first(rec != got)
         if k is not None:
             out.append((k, name, _fmt(rec[k]), _fmt(got[k])))
@@ -90,17 +103,19 @@ def check_environment(s: Steps) -> list[tuple[int, str, str, str]]:
 
 def check_attention(s: Steps) -> list[tuple[int, str, str, str]]:
     """True attention from the schedule; perceived attention from the configured tracker."""
-    truth = attended_episodes(s.config.schedule, s.config.episodes)[s.episode]
+    cfg = s.config
+    tracker = Tracker(cfg.seed, cfg.episodes, cfg.max_pushes, [lane_of(cfg)])
+    truth = tracker.truth_table[0, s.episode]
     out = []
     k = _first(truth != s.truth)
     if k is not None:
         out.append((k, "true attention", _fmt(s.truth[k]), _fmt(truth[k])))
-    if s.config.attention == "scheduled":
+    if tracker.sensor is None:
         perceived = s.truth
     else:  # the tracker's own per-step perception, run over the recorded truth in step order
-        tracker = AttentionNode(s.config)
-        perceived = np.array([tracker.perceive(int(e), int(t), bool(x)) for e, t, x in zip(s.episode, s.step, s.truth)],
-                             dtype=bool)
+        one = np.array([True])
+        perceived = np.array([tracker.perceive(int(e), int(t), np.array([x]), one)[0]
+                              for e, t, x in zip(s.episode, s.step, s.truth)], dtype=bool)
     k = _first(s.perceived != perceived)
     if k is not None:
         out.append((k, "perceived attention", _fmt(s.perceived[k]), _fmt(perceived[k])))
@@ -109,19 +124,19 @@ def check_attention(s: Steps) -> list[tuple[int, str, str, str]]:
 
 def check_teacher(s: Steps) -> list[tuple[int, str, str, str]]:
     """Oracle feedback recomputed from the recorded transitions and true attention."""
-    cfg, table = s.config, table_of(s.config)
-    u = uniforms_at(cfg, "teacher", s.episode, s.step)
-    label = true_label(table, s.x, s.y, s.action, s.next_x, s.next_y, s.fell)
-    fb = feedback_for(oracle_of(cfg), label, s.truth, u[:, purpose("teacher", "give")], u[:, purpose("teacher", "flip")])
+    cfg = s.config
+    oracle = Oracle(cfg.seed, table_of(cfg), [lane_of(cfg)])
+    p = Push(x=s.next_x, y=s.next_y, reward=s.reward, terminated=s.terminated, fell=s.fell, truncated=s.truncated)
+    fb = oracle.feedback(oracle.uniforms.gather(s.episode, s.step), s.x, s.y, s.action, p, s.truth)
     k = _first(fb != s.feedback)
     return [] if k is None else [(k, "feedback", _fmt(s.feedback[k]), _fmt(fb[k]))]
 
 
-def replay_learner(s: Steps, learner: Learner | None = None):
-    """Re-drive one learner lane through the recorded steps: returns the per-step snapshots it decided
-    from (q, positive, negative, seen rows, tau) and the state after every episode."""
-    cfg, table = s.config, table_of(s.config)
-    lr = learner or Learner(np.array([algorithm_code(cfg.algorithm)]), table.n_states, learner_config_of(cfg))
+def replay_learner(s: Steps, agent: Agent):
+    """Re-drive one learner lane through the recorded steps with the learner's own step (what it
+    marks seen when it acts, then Agent.learn, then the episode's end): returns the per-step
+    snapshots it decided from (q, positive, negative, seen rows, tau) and the state after every episode."""
+    lr, table = agent.learner, agent.table
     n = len(s)
     q = np.empty((n, 5))
     pos = np.empty((n, 5), dtype=np.int64)
@@ -129,36 +144,32 @@ def replay_learner(s: Steps, learner: Learner | None = None):
     seen = np.empty((n, 5), dtype=bool)
     tau = np.empty(n)
     states = table.state(s.x, s.y)
-    next_states = table.state(s.next_x, s.next_y)
     after: dict[int, dict[str, np.ndarray]] = {}
-    true1 = np.array([True])
+    one = np.array([True])
     ends = s.terminated | s.truncated
     for k in range(n):
-        st = states[k : k + 1]
-        a = s.action[k : k + 1]
-        q[k], pos[k], neg[k], seen[k] = lr.q[0, st[0]], lr.positive[0, st[0]], lr.negative[0, st[0]], lr.seen[0, st[0]]
+        st, sl = states[k], slice(k, k + 1)
+        q[k], pos[k], neg[k], seen[k] = lr.q[0, st], lr.positive[0, st], lr.negative[0, st], lr.seen[0, st]
         tau[k] = lr.tau[0]
-        if s.perceived[k]:  # mark_seen and hear are no-ops otherwise: skip the calls
-            lr.mark_seen(st, a, s.perceived[k : k + 1])
-        lr.learn(st, a, s.reward[k : k + 1], next_states[k : k + 1], s.terminated[k : k + 1], true1)
-        if s.feedback[k]:
-            lr.hear(st, a, s.feedback[k : k + 1])
+        lr.mark_seen(states[sl], s.action[sl], s.perceived[sl])
+        p = Push(x=s.next_x[sl], y=s.next_y[sl], reward=s.reward[sl], terminated=s.terminated[sl], fell=s.fell[sl],
+                 truncated=s.truncated[sl])
+        agent.learn(states[sl], s.action[sl], p, s.feedback[sl], one)
         if ends[k]:
-            lr.end_episode()
+            agent.end_episode()
             after[int(s.episode[k])] = lr.state_dict()
-    return (q, pos, neg, seen, tau), after, lr
+    return (q, pos, neg, seen, tau), after
 
 
-def initial_learner(s: Steps) -> Learner:
-    """A fresh learner, or for a resumed session the parent recording's checkpoint."""
+def initial_agent(s: Steps, parent: Recording | None = None) -> Agent:
+    """A fresh learner, or for a resumed session the learner of its parent's checkpoint."""
     cfg = s.config
-    lr = Learner(np.array([algorithm_code(cfg.algorithm)]), table_of(cfg).n_states, learner_config_of(cfg))
+    agent = Agent(cfg.seed, table_of(cfg), learner_config_of(cfg), [lane_of(cfg)])
     if cfg.first_episode > 0:
-        from amps.lockstep import checkpoint_state
-        from replay.resume import checkpoint_before
-
-        lr.load_state_dict(checkpoint_state(checkpoint_before(cfg.parent_recording, cfg.first_episode)))
-    return lr
+        if parent is None:
+            raise ValueError("a resumed session is verified from its parent recording")
+        agent.learner.load_state_dict(checkpoint_state(parent.checkpoint_before(cfg.first_episode)))
+    return agent
 
 
 def _checkpoint_difference(cp, state: dict[str, np.ndarray]) -> tuple[str, str, str] | None:
@@ -176,16 +187,17 @@ def _checkpoint_difference(cp, state: dict[str, np.ndarray]) -> tuple[str, str, 
     return None
 
 
-def check_learner(s: Steps) -> tuple[list[tuple[float, str, str, str]], int]:
+def check_learner(s: Steps, parent: Recording | None = None) -> tuple[list[tuple[float, str, str, str]], int]:
     """Every action (candidates, probabilities, choice, tau) and every checkpoint, bit for bit."""
     cfg = s.config
-    (q, pos, neg, seen, tau), after, _ = replay_learner(s, initial_learner(s))
+    agent = initial_agent(s, parent)
+    (q, pos, neg, seen, tau), after = replay_learner(s, agent)
     n = len(s)
     algos = np.full(n, algorithm_code(cfg.algorithm))
-    u = uniforms_at(cfg, "learner", s.episode, s.step)
+    u = agent.uniforms.gather(s.episode, s.step)
     snap = Learner.of_rows(algos, q, pos, neg, seen, tau, learner_config_of(cfg))
-    cand, probs = snap.policy(np.zeros(n, dtype=np.int64), s.perceived, u[:, purpose("learner", "amps_coin")])
-    actions = sample(probs, u[:, purpose("learner", "action")])
+    cand, probs = snap.policy(np.zeros(n, dtype=np.int64), s.perceived, u[:, COIN])
+    actions = sample(probs, u[:, DRAW])
     out: list[tuple[float, str, str, str]] = []
     for name, rec, got in (("action candidates", s.candidates, cand), ("action probabilities", s.probs, probs)):
         k = _first((rec != got).any(axis=1)) if n else None
@@ -197,9 +209,12 @@ def check_learner(s: Steps) -> tuple[list[tuple[float, str, str, str]], int]:
             out.append((k, name, _fmt(rec[k]), _fmt(got[k])))
     last_step = {int(e): k for k, e in enumerate(s.episode)}
     checked = 0
+    final = max(after, default=None)
     for e, state in sorted(after.items()):
         cp = s.checkpoints.get(e)
         k = last_step[e] + 0.5
+        if cp is None and e == final and s.incomplete_from is not None:
+            break  # the recording stops before the last episode's checkpoint: incomplete, not different
         if cp is None:
             out.append((k, "checkpoint", "none", f"checkpoint after episode {e}"))
             break
@@ -211,7 +226,7 @@ def check_learner(s: Steps) -> tuple[list[tuple[float, str, str, str]], int]:
     return out, checked
 
 
-def verify(s: Steps) -> Verdict:
+def verify(s: Steps, parent: Recording | None = None) -> Verdict:
     """Check a recorded session; the verdict names the first divergence in step order."""
     cfg = s.config
     found: list[tuple[float, int, str, str, str]] = []
@@ -225,11 +240,19 @@ def verify(s: Steps) -> Verdict:
     if cfg.teacher == "oracle":
         checked.append("teacher (oracle)")
         found += [(k, 10, *rest) for k, *rest in check_teacher(s)]
-    learner_found, checkpoints = check_learner(s)
+    learner_found, checkpoints = check_learner(s, parent)
     found += [(k, 20 + i, *rest) for i, (k, *rest) in enumerate(learner_found)]
     if not found:
-        return Verdict(cfg.session, len(s), len(s), checkpoints, checked, None)
+        return Verdict(cfg.session, len(s), len(s), checkpoints, checked, None, s.incomplete_from, recovered(s))
     k, _, what, rec, got = min(found, key=lambda f: (f[0], f[1]))
     i = int(k)
     return Verdict(cfg.session, len(s), len(s), checkpoints, checked,
-                   Divergence(cfg.run, int(s.episode[i]), int(s.step[i]), what, rec, got))
+                   Divergence(cfg.run, int(s.episode[i]), int(s.step[i]), what, rec, got), s.incomplete_from, recovered(s))
+
+
+def recovered(s: Steps) -> str:
+    """How much of the session a recording holds, in words."""
+    cfg = s.config
+    done = len(s.episode_ends)
+    file = "a truncated or corrupt file, read up to its last good chunk" if s.truncated_file else "no session end recorded"
+    return f"{file}: {len(s)} whole steps and {done} of {cfg.episodes - cfg.first_episode} episodes recorded"

@@ -11,6 +11,8 @@ from typing import Annotated, ClassVar, Literal, Union
 
 import msgspec
 
+from amps.errors import ConfigError
+
 from amps.cup import Table as _T
 from amps.learner import LearnerConfig as _L
 from amps.sensor import SensorConfig as _S
@@ -23,6 +25,10 @@ Count = Annotated[int, msgspec.Meta(ge=0)]
 Index = Annotated[int, msgspec.Meta(ge=-1)]
 Probability = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 Temperature = Annotated[float, msgspec.Meta(gt=0.0)]
+
+SCHEMA_VERSION = 1
+"""Version of the message definitions below; recorded in every file (amps.storage).
+Raise it when a change would make an older reader misread a message."""
 
 SESSION_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
@@ -269,5 +275,5 @@ def json_schema(msg_type: type[Message]) -> dict:
 def validate_session_id(session: str) -> str:
     """A session id usable as one key-expression segment, or ValueError."""
     if not SESSION_ID.match(session):
-        raise ValueError(f"session id {session!r} must be 1-64 characters of letters, digits, '_' or '-'")
+        raise ConfigError(f"session id {session!r} must be 1-64 characters of letters, digits, '_' or '-'")
     return session

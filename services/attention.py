@@ -1,6 +1,6 @@
-"""The attention service: `python -m services.attention` or `amps service attention`."""
+"""The attention service: `python -m amps.services.attention` or `amps service attention`."""
 
-from services.cli import main_for
+from amps.services.cli import main_for
 
 main = main_for("attention")
 

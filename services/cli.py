@@ -1,4 +1,4 @@
-"""`amps service NAME ...`: parse a service's flags and run it (also `python -m services.NAME`)."""
+"""`amps service NAME ...`: parse a service's flags and run it (also `python -m amps.services.NAME`)."""
 
 from __future__ import annotations
 
@@ -6,21 +6,32 @@ import argparse
 import sys
 from pathlib import Path
 
-SERVICES = ("environment", "attention", "teacher", "learner", "recorder")
+from amps.bus import config_from_args
+from amps.errors import AmpsError
+from amps.flags import Parser, add_bus_flags, output_file, seconds
+from amps.nodes import NODES, SERVICES
+from amps.services.launcher import die_with_parent
+from amps.services.recorder import record
+from amps.services.runtime import serve, versions
+from amps.services.session import add_session_flags, session_config
+from amps.storage import read
+
+READY_TIMEOUT = 60.0
+"""Seconds the environment waits for the other services of its session (--ready-timeout)."""
 
 
 def service_parser(name: str) -> argparse.ArgumentParser:
-    from amps.cli import Parser
-    from services.bus import add_bus_flags
-    from services.session import add_session_flags
-
     p = Parser(prog=f"amps service {name}", description=f"Run the AMPS {name} service.")
     add_session_flags(p)
     add_bus_flags(p)
     if name == "recorder":
-        p.add_argument("--record", type=Path, required=True, help="MCAP file to write")
+        p.add_argument("--record", type=output_file(), required=True, help="MCAP file to write")
     if name == "environment":
-        p.add_argument("--ready-timeout", type=float, default=60.0, help="seconds to wait for the other services")
+        p.add_argument("--ready-timeout", type=seconds, default=READY_TIMEOUT,
+                       help=f"seconds to wait for the other services (default {READY_TIMEOUT:g})")
+    if name in ("learner", "attention"):
+        p.add_argument("--parent", type=Path, metavar="PATH",
+                       help="a resumed session's parent recording, where it is not at the path the session names")
     return p
 
 
@@ -29,51 +40,40 @@ def run_service(name: str, argv: list[str]) -> int:
     if name not in SERVICES:
         print(f"amps service: error: unknown service {name!r}; choose from {', '.join(SERVICES)}", file=sys.stderr)
         return 2
-    parser = service_parser(name)
-    args = parser.parse_args(argv)
-    from services.bus import config_from_args
-    from services.session import session_config
-
+    die_with_parent()
+    args = service_parser(name).parse_args(argv)
     try:
         cfg = session_config(args)
         conf = config_from_args(args)
-    except Exception as e:  # bad flag values, bad Zenoh config: one line, exit 2
+        if name == "recorder":
+            return record(cfg, conf, args.record)
+        if name == "environment":
+            node = NODES[name](cfg, versions=versions())
+            others = [s for s in cfg.services if s != "environment"]
+            return serve(node, conf, wait_for=others, ready_timeout=args.ready_timeout)
+        node = NODES[name](cfg)
+        if cfg.first_episode > 0 and name in ("learner", "attention"):
+            parent = read(parent_path(cfg.parent_recording, args.parent))
+            if name == "learner":
+                node.restore(parent.checkpoint_before(cfg.first_episode))
+            else:
+                node.tracker.warm(*parent.true_attention(cfg.first_episode))
+        return serve(node, conf)
+    except AmpsError as e:
         print(f"amps service {name}: error: {e}", file=sys.stderr)
         return 2
-    try:
-        return _run(name, cfg, conf, args)
-    except OSError as e:  # the Zenoh session could not open, the recording cannot be written, ...
-        print(f"amps service {name}: error: {e}", file=sys.stderr)
-        return 2
 
 
-def _run(name: str, cfg, conf, args) -> int:
-    if name == "recorder":
-        from services.recorder import record
-
-        return record(cfg, conf, args.record)
-    from amps.lockstep import NODES
-    from services.runtime import serve, versions
-
-    if name == "environment":
-        node = NODES[name](cfg, versions=versions())
-        others = [s for s in cfg.services if s != "environment"]
-        return serve(node, conf, wait_for=others, ready_timeout=args.ready_timeout)
-    node = NODES[name](cfg)
-    if name == "learner" and cfg.first_episode > 0:
-        from replay.recording import RecordingError
-        from replay.resume import checkpoint_before
-
-        try:
-            node.restore(checkpoint_before(cfg.parent_recording, cfg.first_episode))
-        except RecordingError as e:
-            print(f"amps service learner: error: {e}", file=sys.stderr)
-            return 2
-    return serve(node, conf)
+def parent_path(stored: str, override: Path | None) -> Path:
+    """A resumed session's parent recording: --parent, else the path its config names."""
+    path = override or Path(stored)
+    if not path.is_file():
+        raise AmpsError(f"the parent recording {path} of this resumed session is missing; point at it with --parent PATH")
+    return path
 
 
 def main_for(name: str):
-    """The `main()` of a service module, so `python -m services.NAME` works."""
+    """The `main()` of a service module, so `python -m amps.services.NAME` works."""
 
     def main(argv: list[str] | None = None) -> int:
         return run_service(name, sys.argv[1:] if argv is None else argv)

@@ -1,6 +1,6 @@
-"""The environment service: `python -m services.environment` or `amps service environment`."""
+"""The environment service: `python -m amps.services.environment` or `amps service environment`."""
 
-from services.cli import main_for
+from amps.services.cli import main_for
 
 main = main_for("environment")
 

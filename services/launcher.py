@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
+import queue
 import signal
 import subprocess
 import sys
@@ -14,11 +16,12 @@ from pathlib import Path
 
 import zenoh
 
-from amps.lockstep import OWNED
-from schemas.messages import EpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart, decode, key_expr
-from services.bus import bus_config, open_session
-from services.runtime import stop_on_signals
-from services.session import session_argv
+from amps.nodes import OWNED
+from amps.schemas.messages import EpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart, decode, key_expr
+from amps.bus import bus_config, open_session, stop_on_signals
+from amps.progress import progress_bar
+from amps.services.runtime import EXIT_PEER_LEFT
+from amps.services.session import session_argv
 
 CRITICAL_PATH = ("environment", "teacher", "learner")
 """--pin puts these on one CPU: learner -> environment -> teacher -> learner is the step's critical
@@ -38,14 +41,24 @@ def service_command(name: str, cfg: SessionConfig, record: Path | None = None) -
     return cmd
 
 
-def _die_with_parent() -> None:
-    """In the child: get SIGTERM if the launcher dies (Linux), so no service outlives `amps up`."""
-    try:
-        import ctypes
+LAUNCHER_PID = "AMPS_LAUNCHER_PID"
+"""Environment variable: the pid of the `amps up` that started this service."""
 
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
+
+def die_with_parent() -> None:
+    """In a service started by `amps up`: get SIGTERM when the launcher dies (Linux), so no service
+    outlives it. Done by the child itself at start, not in a preexec_fn (which Python documents as
+    unsafe in a process with threads, as the launcher's Zenoh session has); if the launcher died
+    before this ran, the child's parent is no longer it, and the child stops at once."""
+    launcher = os.environ.get(LAUNCHER_PID)
+    if not launcher:
+        return
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the launcher stops its children itself
+        return
+    if os.getppid() != int(launcher):
+        os.kill(os.getpid(), signal.SIGTERM)
 
 
 def bus_flags(router: str) -> list[str]:
@@ -96,6 +109,46 @@ def router(listen: list[str]) -> int:
     return 0
 
 
+def watch_children(procs: dict[str, subprocess.Popen], timeout: float | None) -> str | None:
+    """Wait for every child; return None if all ended well, else what went wrong first.
+
+    The first failure is named by when each child exited (a thread waits on each), not by polling
+    order; a child that stopped because a peer left (EXIT_PEER_LEFT) is a consequence, not a cause.
+    Every child still running afterwards gets SIGTERM, then SIGKILL after 10 s."""
+    exits: queue.Queue[tuple[str, int]] = queue.Queue()
+    for name, p in procs.items():
+        threading.Thread(target=lambda n=name, p=p: exits.put((n, p.wait())), name=f"wait-{name}", daemon=True).start()
+    deadline = time.monotonic() + timeout if timeout else None
+    running, stopped, failed = set(procs), [], None
+    try:
+        while running and failed is None:
+            try:
+                name, code = exits.get(timeout=max(0.0, deadline - time.monotonic()) if deadline else None)
+            except queue.Empty:
+                failed = f"session did not finish within {timeout:g} s (still running: {', '.join(sorted(running))})"
+                break
+            running.discard(name)
+            if code == EXIT_PEER_LEFT:
+                stopped.append(name)
+            elif code != 0:
+                failed = f"service {name} exited with code {code}"
+    except KeyboardInterrupt:
+        failed = "interrupted"
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in procs.values():
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+    if failed is None and stopped:
+        failed = f"service {', '.join(stopped)} stopped because a peer left the session"
+    return failed
+
+
 def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | None, pin: bool,
        timeout: float | None = None, external: bool = False) -> int:
     """Run one whole session; return an exit code (non-zero naming a service that died).
@@ -104,10 +157,7 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
     """
     names = list(cfg.services)
     conf = bus_config([router], [], "peer") if external else bus_config([], [router], "router")
-    from tqdm import tqdm
-
-    summary = Summary(bar=tqdm(total=cfg.episodes - cfg.first_episode, desc=f"session {cfg.session}",
-                               unit="episode", disable=None, leave=False))
+    summary = Summary(bar=progress_bar(cfg.episodes - cfg.first_episode, f"session {cfg.session}", "episode"))
     procs: dict[str, subprocess.Popen] = {}
     cpus = sorted(os.sched_getaffinity(0))
     with open_session(conf) as session:
@@ -118,39 +168,12 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
         for name in order:
             cmd = service_command(name, cfg, record) + bus_flags(router)
             procs[name] = subprocess.Popen([sys.executable, "-m", "amps.cli", *cmd[1:]], stdin=subprocess.DEVNULL,
-                                           preexec_fn=_die_with_parent)
+                                           env={**os.environ, LAUNCHER_PID: str(os.getpid())})
             if pin and len(cpus) >= 2:
                 os.sched_setaffinity(procs[name].pid, {cpus[0]} if name in CRITICAL_PATH else set(cpus[1:]))
         if pin and len(cpus) >= 2:
             os.sched_setaffinity(0, set(cpus[1:]))
-        started = time.monotonic()
-        failed = None
-        try:
-            while any(p.poll() is None for p in procs.values()):
-                for name, p in procs.items():
-                    if p.poll() not in (None, 0):
-                        failed = f"service {name} exited with code {p.returncode}"
-                        break
-                if failed:
-                    break
-                if timeout and time.monotonic() - started > timeout:
-                    failed = f"session did not finish within {timeout:.0f} s"
-                    break
-                time.sleep(0.05)
-            else:
-                bad = [f"{n} (code {p.returncode})" for n, p in procs.items() if p.returncode != 0]
-                failed = f"service {', '.join(bad)} failed" if bad else None
-        except KeyboardInterrupt:
-            failed = "interrupted"
-        finally:
-            for p in procs.values():
-                if p.poll() is None:
-                    p.send_signal(signal.SIGTERM)
-            for p in procs.values():
-                try:
-                    p.wait(10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+        failed = watch_children(procs, timeout)
         time.sleep(0.05)
         del subs
     summary.bar.close()

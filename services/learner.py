@@ -1,6 +1,6 @@
-"""The learner service: `python -m services.learner` or `amps service learner`."""
+"""The learner service: `python -m amps.services.learner` or `amps service learner`."""
 
-from services.cli import main_for
+from amps.services.cli import main_for
 
 main = main_for("learner")
 

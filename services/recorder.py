@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import threading
 import time
 from collections import defaultdict
@@ -19,16 +18,12 @@ from pathlib import Path
 
 import msgspec
 import zenoh
-from mcap.writer import CompressionType, Writer
 
-from schemas.messages import (
-    MESSAGE_TYPES, EpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart, json_schema,
-)
-from services.bus import open_session, warn_if_alone
-from services.runtime import LIVELINESS, Inbox, Outbox, Watch, log_for, stop_on_signals
+from amps.bus import LIVELINESS, open_session, stop_on_signals, warn_if_alone
+from amps.schemas.messages import EpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart
+from amps.services.runtime import Inbox, Outbox, Watch, log_for
+from amps.storage import RecordingWriter, parent_reference
 
-PROFILE = "amps"
-LIBRARY = "amps-recorder"
 POLL = 0.005
 """Seconds the recorder sleeps when its queue is empty: it takes what arrived in one burst rather
 than waking for every message. Log time is when a message is taken from the queue: within ~POLL of
@@ -38,7 +33,7 @@ CAPACITY = 1 << 20
 NICE = 19
 """The recorder, Zenoh's threads in it included, runs at the lowest CPU priority: it never takes a CPU
 from a service on the step's path; the queues absorb the delay, it catches up when the session ends,
-and the services stay until it has left (services.runtime.RECORDER_WAIT), so nothing is lost.
+and the services stay until it has left (amps.services.runtime.RECORDER_WAIT), so nothing is lost.
 Measured (400-episode sessions, median of 4, same run): +10% steps/s with the recorder on; niceing
 only the thread that writes gained nothing, nor did the queue alone."""
 SIGNAL_DRAIN = 2.0
@@ -46,46 +41,6 @@ SIGNAL_DRAIN = 2.0
 LEAVE_GRACE = 1.0
 """Seconds the recorder keeps taking messages after a service left before the session ended: a
 lagging recorder hears of the leaving before it has read all that service sent."""
-
-
-class Recording:
-    """An MCAP file being written: schemas per message type, channels per key expression."""
-
-    def __init__(self, path: Path):
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self.path = path
-        self._file = open(path, "wb")
-        self.writer = Writer(self._file, chunk_size=256 * 1024, compression=CompressionType.ZSTD)
-        self.writer.start(profile=PROFILE, library=LIBRARY)
-        self.schemas = {
-            t.__name__: self.writer.register_schema(name=f"amps.{t.__name__}", encoding="jsonschema",
-                                                    data=json.dumps(json_schema(t)).encode())
-            for t in MESSAGE_TYPES
-        }
-        self.channels: dict[str, int] = {}
-        self.count = 0
-        self.finished = False
-
-    def write(self, key: str, msg, data: bytes, log_time: int) -> None:
-        name = type(msg).__name__
-        if key not in self.channels:
-            self.channels[key] = self.writer.register_channel(topic=key, message_encoding="json",
-                                                              schema_id=self.schemas[name])
-        self.writer.add_message(channel_id=self.channels[key], log_time=log_time, data=data,
-                                publish_time=msg.header.stamp_ns or log_time, sequence=msg.header.seq & 0xFFFFFFFF)
-        self.count += 1
-
-    def metadata(self, name: str, data: dict[str, str]) -> None:
-        self.writer.add_metadata(name, data)
-
-    def flush(self) -> None:
-        self.writer.flush()
-
-    def finish(self) -> None:
-        if not self.finished:
-            self.writer.finish()
-            self._file.close()
-            self.finished = True
 
 
 def missing_from(expected: list[str], reports: dict[str, ServiceReport], seqs: dict[str, set[int]]) -> dict[str, object]:
@@ -110,7 +65,7 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
     sid = cfg.session
     done = threading.Event()
     stop_on_signals(done)
-    rec = Recording(path)
+    rec = RecordingWriter(path)
     # Sequence numbers seen per publishing service: a stray message on a service's key (it is still
     # recorded) cannot make a lost one look delivered unless it also copies a missing seq.
     seqs: dict[str, set[int]] = defaultdict(set)
@@ -148,6 +103,7 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
                         "config": msgspec.json.encode(msg.config).decode(),
                         "versions": json.dumps(msg.versions),
                         "parent_recording": msg.parent_recording, "parent_episode": str(msg.parent_episode),
+                        "parent_relative": parent_reference(Path(msg.parent_recording), path) if msg.parent_recording else "",
                     })
                 case SessionEnd():
                     ended.set()
@@ -207,8 +163,3 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
     # Stopped by a signal: the file is finished cleanly and says it is incomplete; that is not a failure.
     return 0 if complete or not ended.is_set() else 1
 
-
-if __name__ == "__main__":
-    from services.cli import main_for
-
-    sys.exit(main_for("recorder")())

@@ -5,7 +5,6 @@ from __future__ import annotations
 import importlib.metadata
 import itertools
 import logging
-import signal
 import threading
 import time
 from collections import Counter
@@ -13,11 +12,11 @@ from collections import Counter
 import msgspec
 import zenoh
 
-from amps.lockstep import OWNED, Node
-from schemas.messages import Header, Message, ServiceReport, SessionConfig, SessionEnd, decode, encode, key_expr, type_for_key
-from services.bus import open_session, warn_if_alone
+from amps.nodes import OWNED, Node, config_differences
+from amps.schemas.messages import Header, Message, ServiceReport, SessionConfig, SessionEnd, decode, encode, key_expr, type_for_key
+from amps.bus import LIVELINESS, BusError, open_session, publisher, stop_on_signals, wait_for_services, warn_if_alone
+from amps.errors import AmpsError, ConfigError
 
-LIVELINESS = "amps/{session}/{service}/alive"
 CONFIG = "amps/{session}/{service}/config"
 """Queryable: a service's own SessionConfig (the environment adopts what the attention service owns)."""
 PACKAGES = ("amps", "eclipse-zenoh", "mcap", "msgspec", "numpy")
@@ -25,6 +24,9 @@ RECORDER_WAIT = 20.0
 """Seconds a finished service waits for the recorder to leave (it has 10 s for the last reports)."""
 RECORDER_WAIT_STOPPED = 5.0
 """The same for a service stopped early (a signal, a peer gone)."""
+EXIT_PEER_LEFT = 3
+"""Exit code of a service that stopped because another left the session early: a consequence,
+which `amps up` does not name as the cause."""
 
 
 def versions() -> dict[str, str]:
@@ -41,14 +43,6 @@ def versions() -> dict[str, str]:
 def log_for(name: str) -> logging.Logger:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     return logging.getLogger(f"amps.{name}")
-
-
-def publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
-    """Reliable, blocking (never drops under load), express (no batching delay on the lockstep path),
-    remote only (a service never hears itself)."""
-    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
-                                     reliability=zenoh.Reliability.RELIABLE, express=True,
-                                     allowed_destination=zenoh.Locality.REMOTE)
 
 
 def stamped(msg: Message, seq: int) -> Message:
@@ -118,41 +112,12 @@ class Inbox:
         return msg
 
 
-def stop_on_signals(event: threading.Event) -> None:
-    """SIGINT/SIGTERM set `event` so the service finishes cleanly.
-
-    The handler hands the set to another thread: a handler runs in the main thread between two
-    bytecodes, and one that took the event's lock itself deadlocked a service for good when a
-    second SIGTERM came while the first was still inside `event.set()`."""
-
-    def on_signal(*_) -> None:
-        if not event.is_set():
-            threading.Thread(target=event.set, name="stop", daemon=True).start()
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, on_signal)
-
-
-def wait_for_services(session: zenoh.Session, sid: str, names: list[str], timeout: float, log: logging.Logger) -> None:
-    """Block until every named service has declared its liveliness token."""
-    deadline = time.monotonic() + timeout
-    want = {LIVELINESS.format(session=sid, service=n) for n in names}
-    while True:
-        have = {str(r.ok.key_expr) for r in session.liveliness().get(f"amps/{sid}/*/alive", timeout=1.0) if r.ok}
-        if want <= have:
-            return
-        if time.monotonic() > deadline:
-            missing = sorted(k.split("/")[2] for k in want - have)
-            raise TimeoutError(f"services did not come up within {timeout:.0f} s: {', '.join(missing)}")
-        time.sleep(0.05)
-
-
 def service_config(session: zenoh.Session, sid: str, service: str, timeout: float = 5.0) -> SessionConfig:
     """Ask a running service for its own SessionConfig."""
     for reply in session.get(CONFIG.format(session=sid, service=service), timeout=timeout):
         if reply.ok:
             return msgspec.json.decode(reply.ok.payload.to_bytes(), type=SessionConfig)
-    raise TimeoutError(f"service {service} did not answer for its config")
+    raise BusError(f"service {service} did not answer for its config within {timeout:g} s")
 
 
 class Watch:
@@ -236,10 +201,16 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         warn_if_alone(session, log)
         if wait_for is not None:
             try:
-                wait_for_services(session, sid, wait_for, ready_timeout, log)
-                for name in OWNED.keys() & set(wait_for):
-                    node.adopt(name, service_config(session, sid, name))
-            except (TimeoutError, ValueError) as e:
+                wait_for_services(session, sid, wait_for, ready_timeout, log, stop=done)
+                for name in (n for n in wait_for if n != "recorder"):
+                    theirs = service_config(session, sid, name)
+                    differ = config_differences(node.cfg, theirs)
+                    if differ:
+                        raise ConfigError(f"service {name} runs another session config ({'; '.join(differ)}); "
+                                          "start every service with the same session flags")
+                    if name in OWNED:
+                        node.adopt(name, theirs)
+            except AmpsError as e:
                 log.error("%s", e)
                 return 1
             with lock:
@@ -259,4 +230,6 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         time.sleep(0.1)  # let the report leave before the session closes
         left = watch.left
         del subs, token, queryable, watch
-    return 1 if failed or (left and not node.finished) else 0
+    if failed:
+        return 1
+    return EXIT_PEER_LEFT if left and not node.finished else 0

@@ -9,15 +9,15 @@ import textwrap
 
 import msgspec
 
-from amps.lockstep import validate_config
-from schemas.messages import SessionConfig
-
-# Flags named as in the issue text; the rest follow the field names.
-_FLAG = {"algorithm": "--algorithm", "schedule": "--schedule", "episodes": "--episodes", "seed": "--seed"}
-
+from amps.cup import Table
+from amps.learner import LearnerConfig
+from amps.nodes import validate_config
+from amps.schemas.messages import SessionConfig
+from amps.sensor import SensorConfig
+from amps.teacher import OracleConfig
 
 def _flag(name: str) -> str:
-    return _FLAG.get(name, "--" + name.replace("_", "-"))
+    return "--" + name.replace("_", "-")
 
 
 def field_docs(*classes: type) -> dict[str, str]:
@@ -33,11 +33,6 @@ def field_docs(*classes: type) -> dict[str, str]:
 
 
 def _docs() -> dict[str, str]:
-    from amps.cup import Table
-    from amps.learner import LearnerConfig
-    from amps.sensor import SensorConfig
-    from amps.teacher import OracleConfig
-
     return field_docs(SessionConfig, Table, LearnerConfig, OracleConfig, SensorConfig)
 
 

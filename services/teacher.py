@@ -1,6 +1,6 @@
-"""The teacher service: `python -m services.teacher` or `amps service teacher`."""
+"""The teacher service: `python -m amps.services.teacher` or `amps service teacher`."""
 
-from services.cli import main_for
+from amps.services.cli import main_for
 
 main = main_for("teacher")
 

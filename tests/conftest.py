@@ -8,7 +8,7 @@ def zenoh_peer():
     """Open a Zenoh peer session (in this test process) connected to `endpoint`."""
     import zenoh
 
-    from services.bus import bus_config
+    from amps.bus import bus_config
 
     sessions = []
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
-from schemas.messages import decode
+from amps.schemas.messages import decode
 
 
 def free_port() -> int:
@@ -38,6 +38,7 @@ def read_messages(path: Path) -> list[tuple[str, object, object]]:
 
 def up(tmp_path: Path, *args: str, session: str = "t", timeout: float = 120) -> tuple[dict, Path, subprocess.CompletedProcess]:
     """`amps up` on a free port; returns (summary JSON, recording path, process result)."""
+    tmp_path.mkdir(parents=True, exist_ok=True)
     rec, js = tmp_path / f"{session}.mcap", tmp_path / f"{session}.json"
     out = amps("up", "--session", session, "--router", f"tcp/127.0.0.1:{free_port()}", "--record", rec,
                "--json", js, "--timeout", str(timeout - 10), *args, timeout=timeout)
@@ -50,7 +51,7 @@ def rewrite(src: Path, dst: Path, transform) -> None:
     the message to write (possibly changed) or None to drop it."""
     from mcap.writer import Writer
 
-    from schemas.messages import encode
+    from amps.schemas.messages import encode
 
     with open(src, "rb") as f, open(dst, "wb") as g:
         reader = make_reader(f)

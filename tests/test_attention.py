@@ -1,4 +1,4 @@
-"""Every attention schedule of SPEC section 5, custom ranges and bad specs."""
+"""Every attention schedule (docs/design.md, "Attention"), custom ranges and bad specs."""
 
 import numpy as np
 import pytest

@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from amps.services.runtime import EXIT_PEER_LEFT
 from amps.simulation import Condition, SimConfig, simulate
-from schemas.messages import Action, Checkpoint, Feedback, ServiceReport, SessionStart
+from amps.schemas.messages import Action, Checkpoint, Feedback, ServiceReport, SessionStart
 from helpers import amps, amps_popen, free_port, read_messages, up
 
 EPISODES = 30
@@ -227,7 +228,7 @@ def test_noisy_sensor_swaps_in_by_configuration(tmp_path):
     """Scheduled and noisy sessions: rates from the recording, feedback only when truly attended,
     and the other services ran with the same command lines."""
     from amps.sensor import SensorConfig
-    from schemas.messages import Attention, TrueAttention
+    from amps.schemas.messages import Attention, TrueAttention
     from test_sensor import markov_sd
 
     fn, fp, latency, flicker = 0.2, 0.05, 2, 5.0
@@ -284,7 +285,7 @@ def test_services_stop_when_a_peer_vanishes(tmp_path):
                 p.kill()
         router.send_signal(signal.SIGINT)
         router.wait(10)
-    assert codes["environment"] == codes["teacher"] == codes["attention"] == 1, codes
+    assert codes["environment"] == codes["teacher"] == codes["attention"] == EXIT_PEER_LEFT, codes
     assert "service learner left the session" in procs["environment"].stderr.read()
     with open(rec, "rb") as f:
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}

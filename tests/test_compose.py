@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from schemas.messages import SessionConfig
-from services.launcher import service_command
+from amps.schemas.messages import SessionConfig
+from amps.services.launcher import service_command
 
 ROOT = Path(__file__).resolve().parent.parent
 BUS_FLAGS = {"--connect", "--listen", "--mode", "--config"}
@@ -53,9 +53,9 @@ def test_compose_runs_the_amps_up_command_line(name):
 
 
 def test_noisy_override_swaps_only_the_attention_service():
-    from amps.lockstep import validate_config
-    from services.cli import service_parser
-    from services.session import session_config
+    from amps.nodes import validate_config
+    from amps.services.cli import service_parser
+    from amps.services.session import session_config
 
     base, noisy = compose_config()["services"], compose_config("docker-compose.noisy.yml")["services"]
     for name in ("router", "environment", "teacher", "learner", "recorder"):

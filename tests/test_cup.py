@@ -1,4 +1,4 @@
-"""Every reward rule of SPEC section 2, and the Gymnasium wrapper."""
+"""Every reward rule (docs/design.md, "The task"), and the Gymnasium wrapper."""
 
 import gymnasium
 import numpy as np
@@ -60,7 +60,7 @@ def test_configurable_table_and_bad_cells():
 
 
 def test_gymnasium_env_passes_check_env():
-    env = gymnasium.make("amps.gym:CupTable-v0")
+    env = gymnasium.make("amps.gym:amps/CupTable-v0")
     check_env(env.unwrapped, skip_render_check=True)
     obs, info = env.reset(seed=3)
     assert obs == T.state(np.int64(2), np.int64(1)) and info == {"x": 2, "y": 1}
@@ -69,8 +69,25 @@ def test_gymnasium_env_passes_check_env():
 
 
 def test_gymnasium_env_truncates_after_the_push_cap():
-    env = gymnasium.make("amps.gym:CupTable-v0", max_pushes=4)
+    env = gymnasium.make("amps.gym:amps/CupTable-v0", max_pushes=4)
     env.reset(seed=0)
     outs = [env.step(A[a]) for a in ["north", "south", "north", "south"]]
     assert [o[3] for o in outs] == [False, False, False, True]
     assert not any(o[2] for o in outs)
+
+
+def test_gymnasium_id_is_namespaced_after_import():
+    import amps.gym  # noqa: F401 - registers amps/CupTable-v0
+
+    assert "amps/CupTable-v0" in gymnasium.registry and "CupTable-v0" not in gymnasium.registry
+    env = gymnasium.make("amps/CupTable-v0", max_pushes=3)
+    assert env.unwrapped.table.max_pushes == 3
+
+
+def test_push_truncates_at_the_cap_the_same_for_every_caller():
+    """The truncation rule is written once (cup.push): the last allowed push of an episode is
+    truncated unless it terminated."""
+    t = Table(max_pushes=3)
+    x, y = np.array([2, 2, 2]), np.array([1, 1, 1])
+    p = push(t, x, y, np.array([A["north"], A["end"], A["north"]]), np.array([2, 2, 1]))
+    assert p.truncated.tolist() == [True, False, False] and p.terminated.tolist() == [False, True, False]

@@ -1,4 +1,4 @@
-"""The Q-learning update, tau decay, feedback counts and A_seen (SPEC section 3)."""
+"""The Q-learning update, tau decay, feedback counts and A_seen (docs/design.md, "The learner")."""
 
 import numpy as np
 import pytest

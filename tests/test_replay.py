@@ -13,11 +13,11 @@ import pandas as pd
 import pytest
 from mcap.writer import Writer
 
-from amps.lockstep import checkpoint_state, learner_config_of, oracle_of, table_of
+from amps.nodes import checkpoint_state, learner_config_of, oracle_of, table_of
 from amps.simulation import Condition, SimConfig, simulate
-from replay.recording import read
-from replay.resume import checkpoint_before
-from schemas.messages import Attention, EpisodeEnd, Feedback, SessionStart, Transition
+from amps.storage import read
+
+from amps.schemas.messages import Attention, EpisodeEnd, Feedback, SessionStart, Transition
 from helpers import amps, amps_popen, free_port, read_messages, rewrite
 
 SAMPLE = Path(__file__).parent / "data" / "sample.mcap"  # amps up --episodes 12 --seed 4 --session sample
@@ -88,7 +88,7 @@ def test_counterfactual_algorithm(tmp_path):
 
 
 def test_counterfactual_with_no_change_is_the_recording():
-    from replay.counterfactual import counterfactual
+    from amps.replay.counterfactual import counterfactual
 
     c = counterfactual(read(SAMPLE), {"confidence": 0.9})
     assert c.diverged_at is None and c.decisions_differ == [] and c.returns == c.recorded_returns
@@ -96,7 +96,7 @@ def test_counterfactual_with_no_change_is_the_recording():
 
 def test_resumed_learner_starts_exactly_at_the_checkpoint():
     rec = read(SAMPLE)
-    cp = checkpoint_before(rec, 6)
+    cp = rec.checkpoint_before(6)
     cfg = rec.sessions["sample"].config
     sim = SimConfig(seed=4, episodes=6, table=table_of(cfg), oracle=oracle_of(cfg), learner=learner_config_of(cfg))
     state = checkpoint_state(cp)
@@ -229,11 +229,11 @@ def test_counterfactual_through_a_noisy_sensor(tmp_path):
     assert c["returns"] == sim.returns[0].tolist()
     assert c["decisions_differ"] >= 1
     bad = amps("replay", "verify", SAMPLE, "--replace", "colour=blue")
-    assert bad.returncode == 2 and "--replace takes FIELD=VALUE" in bad.stderr
+    assert bad.returncode == 2 and "--replace colour: not a setting a counterfactual can change" in bad.stderr
 
 
 def test_play_selection_by_topic_and_episode():
-    from replay.play import renamed, select
+    from amps.replay.play import renamed, select
 
     rec = read(SAMPLE)
     only = select(rec, ["learner/*"])

@@ -4,7 +4,7 @@ import jsonschema
 import msgspec
 import pytest
 
-from schemas.messages import (
+from amps.schemas.messages import (
     MESSAGE_TYPES, Action, Attention, Checkpoint, EpisodeEnd, Feedback, Header, Observation, ServiceReport,
     SessionConfig, SessionEnd, SessionStart, Transition, TrueAttention, decode, encode, json_schema, key_expr,
     type_for_key,

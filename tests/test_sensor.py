@@ -79,7 +79,8 @@ def test_ps_ignores_the_sensor_and_amps_sees_it():
 
 
 def test_sweep_cli_grid(tmp_path):
-    out = amps("experiment", "--sweep", "false-negative=0,0.4", "--sweep", "false-positive=0,0.2", "--algorithms", "amps,ps",
+    out = amps("experiment", "--attention", "noisy", "--sweep", "false-negative=0,0.4", "--sweep", "false-positive=0,0.2",
+               "--algorithms", "amps,ps",
                "--runs", 5, "--episodes", 30, "--json", tmp_path / "s.json", "--plot", tmp_path / "s.png", "--no-progress")
     assert out.returncode == 0, out.stderr
     doc = json.loads((tmp_path / "s.json").read_text())

@@ -1,4 +1,4 @@
-"""Pr_c, the renormalised candidate distribution, sampling and every AMPS branch (SPEC 3.1-3.2)."""
+"""Pr_c, the renormalised candidate distribution, sampling and every AMPS branch (docs/design.md, "PS and AMPS")."""
 
 import numpy as np
 import pytest

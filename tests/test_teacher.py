@@ -1,4 +1,4 @@
-"""Every oracle label and the feedback coin and label flip (SPEC section 4)."""
+"""Every oracle label and the feedback coin and label flip (docs/design.md, "The teacher")."""
 
 import numpy as np
 import pytest

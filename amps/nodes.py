@@ -1,7 +1,9 @@
-"""Pure cores of the bus services: the lockstep step protocol of SPEC section 7.
+"""The bus nodes: each service's core, speaking messages (docs/design.md, "The lockstep protocol").
 
-Each node takes decoded messages and returns the messages to publish; no Zenoh, no clock, no
-files. The services wrap them; replay re-drives the LearnerNode from a recording.
+A node takes decoded messages and returns the messages to publish; no Zenoh, no clock, no files.
+Its work is done by its part of the one step loop (amps.lanes), for the lane it carries; the node
+only keys what it waits for by (episode, step) and says what it did. The services wrap the nodes;
+replay re-drives them from a recording.
 """
 
 from __future__ import annotations
@@ -11,17 +13,20 @@ from typing import Iterable
 import msgspec
 import numpy as np
 
-from amps.attention import attended_episodes, validate_schedule
-from amps.cup import Table, push
-from amps.learner import Learner, LearnerConfig
-from amps.randomness import Uniforms, purpose
-from amps.sensor import NoisySensor, SensorConfig
-from amps.shaping import ALGORITHMS, algorithm_code
-from amps.teacher import OracleConfig, feedback_for, true_label
-from schemas.messages import (
+from amps.attention import validate_schedule
+from amps.cup import Push, Table, push
+from amps.errors import ConfigError
+from amps.lanes import Agent, Lane, Oracle, Tracker
+from amps.learner import LearnerConfig
+from amps.schemas.messages import (
     Action, Attention, Checkpoint, EpisodeEnd, Feedback, Header, Message, Observation, SessionConfig,
     SessionEnd, SessionStart, Transition, TrueAttention, validate_session_id,
 )
+from amps.sensor import SensorConfig
+from amps.shaping import ALGORITHMS
+from amps.teacher import OracleConfig
+
+ONE = np.array([True])
 
 
 def table_of(cfg: SessionConfig) -> Table:
@@ -37,6 +42,9 @@ def oracle_of(cfg: SessionConfig) -> OracleConfig:
     return OracleConfig(feedback_prob=cfg.feedback_prob, accuracy=cfg.accuracy)
 
 
+SERVICES = ("environment", "attention", "teacher", "learner", "recorder")
+STEP_SERVICES = SERVICES[:4]
+"""The services every step needs; the recorder is optional."""
 ATTENTION_KINDS = ("scheduled", "noisy")
 SENSOR_FIELDS = ("attention", "false_negative", "false_positive", "latency", "flicker")
 """Settings owned by the attention service: only it gets them as flags."""
@@ -54,23 +62,59 @@ def sensor_of(cfg: SessionConfig) -> SensorConfig | None:
                         latency=cfg.latency, flicker=cfg.flicker)
 
 
+def lane_of(cfg: SessionConfig) -> Lane:
+    """The one lane a session's config describes: algorithm, schedule, run, sensor and oracle."""
+    return Lane(cfg.algorithm, cfg.schedule, cfg.run, sensor_of(cfg), oracle_of(cfg))
+
+
 def validate_config(cfg: SessionConfig) -> SessionConfig:
-    """Check every field (ValueError with one clear sentence) and return the config."""
+    """Check every field (ConfigError with one clear sentence) and return the config."""
     validate_session_id(cfg.session)
     validate_schedule(cfg.schedule)
     if cfg.algorithm not in ALGORITHMS:
-        raise ValueError(f"unknown algorithm {cfg.algorithm!r}; choose from {', '.join(ALGORITHMS)}")
+        raise ConfigError(f"unknown algorithm {cfg.algorithm!r}; choose from {', '.join(ALGORITHMS)}")
     if cfg.seed < 0 or cfg.run < 0 or cfg.episodes < 1:
-        raise ValueError("seed and run must be >= 0 and episodes >= 1")
+        raise ConfigError("seed and run must be >= 0 and episodes >= 1")
     if not 0 <= cfg.first_episode < cfg.episodes:
-        raise ValueError(f"first episode {cfg.first_episode} must be in 0..{cfg.episodes - 1}")
+        raise ConfigError(f"first episode {cfg.first_episode} must be in 0..{cfg.episodes - 1}")
     if cfg.first_episode > 0 and not cfg.parent_recording:
-        raise ValueError("a session that starts after episode 0 needs the parent recording of its checkpoint")
+        raise ConfigError("a session that starts after episode 0 needs the parent recording of its checkpoint")
+    unknown = [s for s in cfg.services if s not in SERVICES]
+    if unknown:
+        raise ConfigError(f"unknown service(s) {', '.join(unknown)} in --services; choose from {', '.join(SERVICES)}")
+    lacking = [s for s in STEP_SERVICES if s not in cfg.services]
+    if lacking:
+        raise ConfigError(f"--services lacks {', '.join(lacking)}: every step needs "
+                          f"{', '.join(STEP_SERVICES)} (the recorder is optional)")
     if cfg.attention not in ATTENTION_KINDS:
-        raise ValueError(f"unknown attention service {cfg.attention!r}; choose from {', '.join(ATTENTION_KINDS)}")
+        raise ConfigError(f"unknown attention service {cfg.attention!r}; choose from {', '.join(ATTENTION_KINDS)}")
+    if cfg.attention == "scheduled" and sensor_settings(cfg):
+        raise ConfigError(f"{', '.join(sensor_settings(cfg))} set for the scheduled tracker, which has no sensor: "
+                          "add --attention noisy")
     table_of(cfg), learner_config_of(cfg), oracle_of(cfg)
     SensorConfig(cfg.false_negative, cfg.false_positive, cfg.latency, cfg.flicker)
     return cfg
+
+
+def sensor_settings(cfg: SessionConfig) -> list[str]:
+    """The noisy-sensor settings of `cfg` that differ from their defaults, as flags."""
+    default = SessionConfig()
+    return [f"--{f.replace('_', '-')} {getattr(cfg, f)}" for f in SENSOR_FIELDS[1:] if getattr(cfg, f) != getattr(default, f)]
+
+
+def config_differences(mine: SessionConfig, theirs: SessionConfig) -> list[str]:
+    """The settings two services of one session disagree on, as `field: mine vs theirs` (the
+    settings a service owns, see OWNED, are its own and are left out)."""
+    owned = {f for fields in OWNED.values() for f in fields}
+    return [f"{f.name}: {getattr(mine, f.name)!r} here, {getattr(theirs, f.name)!r} there"
+            for f in msgspec.structs.fields(SessionConfig)
+            if f.name not in owned and getattr(mine, f.name) != getattr(theirs, f.name)]
+
+
+def push_of(t: Transition) -> Push:
+    """A recorded transition as the environment's Push of one lane."""
+    return Push(x=np.array([t.next_x]), y=np.array([t.next_y]), reward=np.array([t.reward]),
+                terminated=np.array([t.terminated]), fell=np.array([t.fell]), truncated=np.array([t.truncated]))
 
 
 class Node:
@@ -83,7 +127,7 @@ class Node:
         self.cfg = validate_config(cfg)
         self.finished = False
         self.dropped = 0
-        """Inputs ignored: stale, duplicate or from another run."""
+        """Inputs ignored: stale, duplicate, from another session or run, or impossible in this session."""
 
     def header(self, episode: int, step: int) -> Header:
         return Header(session=self.cfg.session, run=self.cfg.run, episode=episode, step=step)
@@ -91,11 +135,21 @@ class Node:
     def start(self) -> list[Message]:
         return []
 
+    def possible(self, h: Header) -> bool:
+        """Whether a header could belong to this session: its id and run, an episode it plays and a
+        step within the push limit (a core never sees one that is not)."""
+        c = self.cfg
+        return (h.session == c.session and h.run == c.run and c.first_episode <= h.episode < c.episodes
+                and 0 <= h.step < c.max_pushes)
+
     def handle(self, msg: Message) -> list[Message]:
         if isinstance(msg, SessionEnd):
-            self.finished = True
+            if msg.header.session == self.cfg.session and msg.header.run == self.cfg.run:
+                self.finished = True
+            else:
+                self.dropped += 1
             return []
-        if msg.header.session != self.cfg.session or msg.header.run != self.cfg.run:
+        if not self.possible(msg.header):
             self.dropped += 1
             return []
         return self.on(msg)
@@ -134,21 +188,20 @@ class EnvironmentNode(Node):
 
     def on(self, msg: Message) -> list[Message]:
         match msg:
-            case Action(header=h) if (h.episode, h.step) == (self.episode, self.step) and self.episode < self.cfg.episodes:
+            case Action(header=h) if (h.episode, h.step) == (self.episode, self.step):
                 return self._act(msg)
-            case Checkpoint(header=h) if h.episode == self.cfg.episodes - 1:
+            case Checkpoint(header=h) if h.episode == self.cfg.episodes - 1 and self.episode == self.cfg.episodes:
                 self.finished = True
                 return [SessionEnd(header=self.header(self.cfg.episodes, 0), episodes=self.cfg.episodes, steps=self.total_steps)]
-            case Checkpoint():
+            case Checkpoint(header=h) if h.episode < self.episode:
                 return []
         self.dropped += 1
         return []
 
     def _act(self, msg: Action) -> list[Message]:
-        p = push(self.table, np.array([self.x]), np.array([self.y]), np.array([msg.action]))
+        p = push(self.table, np.array([self.x]), np.array([self.y]), np.array([msg.action]), self.step)
         nx, ny, r = int(p.x[0]), int(p.y[0]), float(p.reward[0])
-        terminated = bool(p.terminated[0])
-        truncated = not terminated and self.step + 1 >= self.table.max_pushes
+        terminated, truncated = bool(p.terminated[0]), bool(p.truncated[0])
         h = self.header(self.episode, self.step)
         out: list[Message] = [Transition(header=h, x=self.x, y=self.y, action=msg.action, reward=r, next_x=nx,
                                          next_y=ny, terminated=terminated, truncated=truncated, fell=bool(p.fell[0]))]
@@ -175,21 +228,15 @@ class AttentionNode(Node):
 
     def __init__(self, cfg: SessionConfig, recorded_truth: dict[tuple[int, int], bool] | None = None):
         super().__init__(cfg)
-        self.truth = attended_episodes(cfg.schedule, cfg.episodes)
+        self.tracker = Tracker(cfg.seed, cfg.episodes, cfg.max_pushes, [lane_of(cfg)])
         self.recorded_truth = recorded_truth or {}
         """Replay: the true attention a recording holds per (episode, step), used where it has one."""
-        sensor = sensor_of(cfg)
-        self.sensor = NoisySensor([sensor]) if sensor else None
-        self.uniforms = Uniforms(cfg.seed, [cfg.run], "sensor", cfg.max_pushes) if sensor else None
 
     def perceive(self, episode: int, step: int, truth: bool) -> bool:
-        if self.sensor is None:
-            return truth
-        u = self.uniforms.at(episode, step)[:, purpose("sensor", "noise")]
-        return bool(self.sensor.perceive(np.array([truth]), u, np.array([True]))[0])
+        return bool(self.tracker.perceive(episode, step, np.array([truth]), ONE)[0])
 
     def _publish(self, episode: int, step: int) -> list[Message]:
-        truth = self.recorded_truth.get((episode, step), bool(self.truth[episode]))
+        truth = self.recorded_truth.get((episode, step), bool(self.tracker.truth(episode)[0]))
         h = self.header(episode, step)
         # Perceived first: the learner's next action waits for it, the teacher needs the truth only
         # when the next transition comes.
@@ -197,9 +244,9 @@ class AttentionNode(Node):
 
     def on(self, msg: Message) -> list[Message]:
         match msg:
-            case Observation(header=h) if h.episode < self.cfg.episodes:
+            case Observation(header=h) if h.step == 0:
                 return self._publish(h.episode, 0)
-            case Transition(header=h, terminated=False, truncated=False):
+            case Transition(header=h, terminated=False, truncated=False) if h.step + 1 < self.cfg.max_pushes:
                 return self._publish(h.episode, h.step + 1)
             case Transition():
                 return []
@@ -215,9 +262,7 @@ class TeacherNode(Node):
 
     def __init__(self, cfg: SessionConfig):
         super().__init__(cfg)
-        self.table = table_of(cfg)
-        self.oracle = oracle_of(cfg)
-        self.uniforms = Uniforms(cfg.seed, [cfg.run], "teacher", cfg.max_pushes)
+        self.oracle = Oracle(cfg.seed, table_of(cfg), [lane_of(cfg)])
         self.truth: dict[tuple[int, int], bool] = {}
         self.transitions: dict[tuple[int, int], Transition] = {}
 
@@ -234,10 +279,7 @@ class TeacherNode(Node):
         if key not in self.truth or key not in self.transitions:
             return []
         truth, t = self.truth.pop(key), self.transitions.pop(key)
-        u = self.uniforms.at(*key)[0]
-        label = true_label(self.table, t.x, t.y, t.action, t.next_x, t.next_y, t.fell)
-        fb = feedback_for(self.oracle, np.array([label]), np.array([truth]),
-                          u[purpose("teacher", "give")], u[purpose("teacher", "flip")])
+        fb = self.oracle.answer(*key, np.array([t.x]), np.array([t.y]), np.array([t.action]), push_of(t), np.array([truth]))
         return [Feedback(header=t.header, value=int(fb[0]))]
 
 
@@ -251,9 +293,8 @@ class LearnerNode(Node):
     def __init__(self, cfg: SessionConfig):
         super().__init__(cfg)
         self.table = table_of(cfg)
-        self.learner = Learner(np.array([algorithm_code(cfg.algorithm)]), self.table.n_states, learner_config_of(cfg))
-        self.learner.episode[:] = cfg.first_episode
-        self.uniforms = Uniforms(cfg.seed, [cfg.run], "learner", cfg.max_pushes)
+        self.agent = Agent(cfg.seed, self.table, learner_config_of(cfg), [lane_of(cfg)])
+        self.agent.learner.episode[:] = cfg.first_episode
         self.cursor = (cfg.first_episode, 0)
         self.outstanding: Action | None = None
         self.obs: dict[tuple[int, int], tuple[int, int]] = {}
@@ -272,6 +313,10 @@ class LearnerNode(Node):
             case Attention():
                 self.perceived[key] = msg.attending
             case Transition():
+                a = self.outstanding
+                if key == self.cursor and a is not None and (msg.x, msg.y, msg.action) != (a.x, a.y, a.action):
+                    self.dropped += 1  # not the push of the action it answers
+                    return []
                 self.transitions[key] = msg
             case Feedback():
                 self.feedback[key] = msg.value
@@ -283,39 +328,34 @@ class LearnerNode(Node):
     def advance(self) -> Iterable[Message]:
         """Learn and act as far as the inputs received so far allow."""
         while True:
+            key = self.cursor
             if self.outstanding is not None:
-                key = self.cursor
                 if key not in self.transitions or key not in self.feedback:
                     return
                 yield from self._learn(self.transitions.pop(key), self.feedback.pop(key))
             else:
-                key = self.cursor
                 if key[0] >= self.cfg.episodes or key not in self.obs or key not in self.perceived:
                     return
                 yield self._act(key, self.obs.pop(key), self.perceived.pop(key))
 
     def _act(self, key: tuple[int, int], xy: tuple[int, int], attending: bool) -> Action:
-        u = self.uniforms.at(*key)[0]
         s = self.table.state(np.array([xy[0]]), np.array([xy[1]]))
-        d = self.learner.decide(s, np.array([attending]), u[purpose("learner", "amps_coin")][None],
-                                u[purpose("learner", "action")][None])
+        d = self.agent.decide(*key, s, np.array([attending]))
         self.outstanding = Action(
             header=self.header(*key), x=xy[0], y=xy[1], action=int(d.actions[0]), attending=attending,
-            candidates=np.flatnonzero(d.candidates[0]).tolist(), probs=d.probs[0].tolist(), tau=float(self.learner.tau[0]),
+            candidates=np.flatnonzero(d.candidates[0]).tolist(), probs=d.probs[0].tolist(),
+            tau=float(self.agent.learner.tau[0]),
         )
         return self.outstanding
 
     def _learn(self, t: Transition, fb: int) -> Iterable[Message]:
         a = self.outstanding
         s = self.table.state(np.array([a.x]), np.array([a.y]))
-        s2 = self.table.state(np.array([t.next_x]), np.array([t.next_y]))
-        act = np.array([a.action])
-        self.learner.learn(s, act, np.array([t.reward]), s2, np.array([t.terminated]), np.array([True]))
-        self.learner.hear(s, act, np.array([fb]))
+        self.agent.learn(s, np.array([a.action]), push_of(t), np.array([fb]), ONE)
         self.outstanding = None
         e, step = self.cursor
         if t.terminated or t.truncated:
-            self.learner.end_episode()
+            self.agent.end_episode()
             self.cursor = (e + 1, 0)
             yield self.checkpoint(e)
         else:
@@ -324,11 +364,11 @@ class LearnerNode(Node):
 
     def checkpoint(self, episode: int) -> Checkpoint:
         return Checkpoint(header=self.header(episode, 0), algorithm=self.cfg.algorithm, n_states=self.table.n_states,
-                          seed=self.cfg.seed, **checkpoint_fields(self.learner.state_dict()))
+                          seed=self.cfg.seed, **checkpoint_fields(self.agent.learner.state_dict()))
 
     def restore(self, cp: Checkpoint) -> None:
         """Continue from a checkpoint: the learner state and the episode it plays next."""
-        self.learner.load_state_dict(checkpoint_state(cp))
+        self.agent.learner.load_state_dict(checkpoint_state(cp))
         self.cursor = (cp.next_episode, 0)
 
 
@@ -352,3 +392,12 @@ def checkpoint_state(cp: Checkpoint) -> dict[str, np.ndarray]:
 
 
 NODES = {n.name: n for n in (EnvironmentNode, AttentionNode, TeacherNode, LearnerNode)}
+
+
+def routes(nodes) -> dict[type[Message], list]:
+    """Which of `nodes` consume each message type, from their declared inputs (in-process wiring)."""
+    out: dict[type[Message], list] = {}
+    for node in nodes:
+        for t in node.inputs:
+            out.setdefault(t, []).append(node)
+    return out

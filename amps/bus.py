@@ -1,0 +1,130 @@
+"""The Zenoh bus as every process opens it: the session config, publishers, signals, waiting for
+peers. The one place a zenoh.Config is built; services, replay play and the launcher share it."""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import logging
+import signal
+import threading
+import time
+from pathlib import Path
+
+import zenoh
+
+from amps.errors import AmpsError
+
+LIVELINESS = "amps/{session}/{service}/alive"
+"""Liveliness token of a running service (declared once its subscribers are up)."""
+
+
+class BusError(AmpsError):
+    """The Zenoh session could not open (endpoint in use, bad config), or a peer never came."""
+
+
+def bus_config(connect: list[str], listen: list[str], mode: str = "peer", config_file: Path | None = None) -> zenoh.Config:
+    """A Zenoh Config; with explicit endpoints, multicast scouting is off."""
+    try:
+        conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
+        conf.insert_json5("mode", json.dumps(mode))
+        if connect:
+            conf.insert_json5("connect/endpoints", json.dumps(connect))
+        if listen:
+            conf.insert_json5("listen/endpoints", json.dumps(listen))
+        if connect or listen:
+            conf.insert_json5("scouting/multicast/enabled", "false")
+    except zenoh.ZError as e:
+        raise BusError(f"bad Zenoh configuration: {_first_line(e)}") from None
+    return conf
+
+
+def config_from_args(args: argparse.Namespace) -> zenoh.Config:
+    """The Config of parsed bus flags (amps.flags.add_bus_flags)."""
+    return bus_config(args.connect, args.listen, args.mode, args.zenoh_config)
+
+
+def _first_line(e: Exception) -> str:
+    return str(e).split(" at /")[0].split("\n")[0]
+
+
+@functools.cache
+def _zenoh_log() -> None:
+    """Zenoh's own errors (a link lost, a message it could not send) to stderr, once per process;
+    RUST_LOG=warn or =debug shows more."""
+    zenoh.init_log_from_env_or("error")
+
+
+def open_session(conf: zenoh.Config) -> zenoh.Session:
+    """zenoh.open, with a failure (endpoint in use, bad config) as a BusError of one short line."""
+    _zenoh_log()
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as e:
+        raise BusError(f"cannot open the Zenoh session: {_first_line(e)}") from None
+
+
+def warn_if_alone(session: zenoh.Session, log: logging.Logger, after: float = 5.0) -> None:
+    """Log once, from a timer thread, if no router or peer is connected `after` seconds from now."""
+
+    def check() -> None:
+        try:
+            info = session.info
+            if not list(info.routers_zid()) and not list(info.peers_zid()):
+                log.warning("not connected to any Zenoh router or peer after %.0f s; still trying", after)
+        except zenoh.ZError:  # the session may already be closed
+            pass
+
+    t = threading.Timer(after, check)
+    t.daemon = True
+    t.start()
+
+
+def publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """Reliable, blocking (never drops under load), express (no batching delay on the lockstep path),
+    remote only (a service never hears itself)."""
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                     reliability=zenoh.Reliability.RELIABLE, express=True,
+                                     allowed_destination=zenoh.Locality.REMOTE)
+
+
+def stop_on_signals(event: threading.Event) -> None:
+    """SIGINT/SIGTERM set `event` so the process finishes cleanly.
+
+    The handler hands the set to another thread: a handler runs in the main thread between two
+    bytecodes, and one that took the event's lock itself deadlocked a service for good when a
+    second SIGTERM came while the first was still inside `event.set()`."""
+
+    def on_signal(*_) -> None:
+        if not event.is_set():
+            threading.Thread(target=event.set, name="stop", daemon=True).start()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, on_signal)
+
+
+def wait_for_services(session: zenoh.Session, sid: str, names: list[str], timeout: float, log: logging.Logger,
+                      stop: threading.Event | None = None, every: float = 5.0) -> None:
+    """Block until every named service of session `sid` has declared its liveliness token.
+
+    Says what it still waits for every `every` seconds; a set `stop` (a signal) or `timeout` seconds
+    end the wait with a BusError naming the missing services."""
+    deadline = time.monotonic() + timeout
+    next_note = time.monotonic() + every
+    want = {LIVELINESS.format(session=sid, service=n) for n in names}
+    stop = stop or threading.Event()
+    while True:
+        have = {str(r.ok.key_expr) for r in session.liveliness().get(f"amps/{sid}/*/alive", timeout=1.0) if r.ok}
+        missing = sorted(k.split("/")[2] for k in want - have)
+        if not missing:
+            return
+        now = time.monotonic()
+        if stop.is_set():
+            raise BusError(f"stopped while waiting for {', '.join(missing)} of session {sid}")
+        if now > deadline:
+            raise BusError(f"services of session {sid} did not come up within {timeout:g} s: {', '.join(missing)}")
+        if now >= next_note:
+            log.info("waiting for %s of session %s (%.0f s left)", ", ".join(missing), sid, deadline - now)
+            next_note = now + every
+        stop.wait(0.05)

@@ -1,0 +1,263 @@
+"""The recording format: one MCAP file per session (or several), written by the recorder and read
+by every replay tool. One storage layer under both, versioned (docs/design.md, "Recordings").
+
+A file has profile `amps`, a metadata record `amps` naming the format and schema versions, one
+channel per key expression with JSON messages and the JSON Schema of their Struct, and metadata
+records `session_start` and `recorder`. Readers refuse a newer or unknown version in one line;
+files written before versions were recorded (format 0) read as they always did.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import msgspec
+import zstandard
+from mcap.exceptions import McapError
+from mcap.records import Channel, DataEnd, Footer, Header as McapHeader, Message, Metadata
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from amps.errors import AmpsError
+from amps.schemas.messages import (
+    MESSAGE_TYPES, SCHEMA_VERSION, Checkpoint, EpisodeEnd, SessionStart, TrueAttention, json_schema, type_for_key,
+)
+
+PROFILE = "amps"
+"""MCAP profile of every AMPS recording."""
+LIBRARY = "amps-recorder"
+FORMAT_VERSION = 1
+"""Layout of the file (records, channels, metadata). 0: files from before versions were recorded."""
+VERSION_RECORD = "amps"
+"""Name of the metadata record holding format_version and schema_version, written first."""
+_DECODERS = {t: msgspec.json.Decoder(t) for t in MESSAGE_TYPES}
+_CORRUPT = (McapError, struct.error, EOFError, ValueError, KeyError, OSError, zstandard.ZstdError, RuntimeError)
+"""What the MCAP stream reader raises on a cut or corrupt file (RuntimeError: a bad LZ4 frame)."""
+
+
+class RecordingError(AmpsError):
+    """A file that cannot be read as an AMPS recording; the message is one line for people."""
+
+
+class RecordingWriter:
+    """An MCAP file being written: schemas per message type, channels per key expression."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._file = open(path, "wb")
+        self.writer = Writer(self._file, chunk_size=256 * 1024, compression=CompressionType.ZSTD)
+        self.writer.start(profile=PROFILE, library=LIBRARY)
+        self.writer.add_metadata(VERSION_RECORD, {"format_version": str(FORMAT_VERSION),
+                                                  "schema_version": str(SCHEMA_VERSION)})
+        self.schemas = {
+            t.__name__: self.writer.register_schema(name=f"amps.{t.__name__}", encoding="jsonschema",
+                                                    data=json.dumps(json_schema(t)).encode())
+            for t in MESSAGE_TYPES
+        }
+        self.channels: dict[str, int] = {}
+        self.count = 0
+        self.finished = False
+
+    def write(self, key: str, msg, data: bytes, log_time: int) -> None:
+        name = type(msg).__name__
+        if key not in self.channels:
+            self.channels[key] = self.writer.register_channel(topic=key, message_encoding="json",
+                                                              schema_id=self.schemas[name])
+        self.writer.add_message(channel_id=self.channels[key], log_time=log_time, data=data,
+                                publish_time=msg.header.stamp_ns or log_time, sequence=msg.header.seq & 0xFFFFFFFF)
+        self.count += 1
+
+    def metadata(self, name: str, data: dict[str, str]) -> None:
+        self.writer.add_metadata(name, data)
+
+    def flush(self) -> None:
+        self.writer.flush()
+
+    def finish(self) -> None:
+        if not self.finished:
+            self.writer.finish()
+            self._file.close()
+            self.finished = True
+
+
+@dataclass
+class Entry:
+    """One recorded message."""
+
+    topic: str
+    log_time: int
+    publish_time: int
+    msg: object
+    data: bytes
+
+
+@dataclass
+class Recording:
+    """Everything read from one recording file, in file order."""
+
+    path: Path
+    entries: list[Entry] = field(default_factory=list)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    format_version: int = 0
+    schema_version: int = 0
+    finished: bool = False
+    """The file ends with a footer: the writer finished it."""
+    truncated: bool = False
+    recovered_bytes: int = 0
+    total_bytes: int = 0
+    bad_messages: int = 0
+    """Messages whose JSON did not decode as their channel's type (dropped)."""
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def sessions(self) -> dict[str, SessionStart]:
+        return {e.msg.config.session: e.msg for e in self.entries if isinstance(e.msg, SessionStart)}
+
+    def session(self, session: str | None = None) -> SessionStart:
+        """The session start of `session`, or of the only session; RecordingError naming the choices."""
+        sessions = self.sessions
+        if session is None:
+            if len(sessions) > 1:
+                raise RecordingError(f"{self.path}: holds sessions {', '.join(sessions)}; choose one with --session")
+            return next(iter(sessions.values()))
+        if session not in sessions:
+            raise RecordingError(f"{self.path}: no session {session!r} (it holds {', '.join(sessions)})")
+        return sessions[session]
+
+    def of(self, *types: type) -> list:
+        return [e.msg for e in self.entries if isinstance(e.msg, types)]
+
+    def episode_ends(self, session: str) -> list[EpisodeEnd]:
+        """The session's episode ends in episode order."""
+        return sorted((m for m in self.of(EpisodeEnd) if m.header.session == session), key=lambda m: m.header.episode)
+
+    def checkpoint_before(self, episode: int, session: str | None = None) -> Checkpoint:
+        """The learner checkpoint taken at the end of episode `episode - 1` of a session."""
+        sid = self.session(session).config.session
+        cps = {m.header.episode: m for m in self.of(Checkpoint) if m.header.session == sid}
+        if episode - 1 not in cps:
+            have = f"episodes {min(cps)}..{max(cps)}" if cps else "none"
+            raise RecordingError(f"{self.path}: no checkpoint at the end of episode {episode - 1} (checkpoints: {have})")
+        return cps[episode - 1]
+
+    def true_attention(self, before_episode: int, session: str | None = None) -> tuple[list[int], list[int], list[bool]]:
+        """(episodes, steps, attending) of the recorded true attention before `before_episode`, in
+        step order: what a resumed attention tracker is warmed with (Tracker.warm)."""
+        cfg = self.session(session).config
+        keyed = sorted((m.header.episode, m.header.step, m.attending) for m in self.of(TrueAttention)
+                       if m.header.session == cfg.session and m.header.run == cfg.run and m.header.episode < before_episode)
+        return [k[0] for k in keyed], [k[1] for k in keyed], [k[2] for k in keyed]
+
+    @property
+    def complete(self) -> bool:
+        """Finished cleanly and the recorder saw every message the services reported sending."""
+        return self.finished and self.metadata.get("recorder", {}).get("complete") == "true"
+
+
+def _version(path: Path, meta: dict[str, str], name: str, newest: int) -> int:
+    raw = meta.get(name, "")
+    try:
+        v = int(raw)
+    except ValueError:
+        raise RecordingError(f"{path}: unknown recording {name.replace('_', ' ')} {raw!r} (this amps reads 0..{newest})") from None
+    if not 0 <= v <= newest:
+        raise RecordingError(f"{path}: recording {name.replace('_', ' ')} {v} is newer than this amps reads "
+                             f"(0..{newest}); upgrade amps to read it")
+    return v
+
+
+def read(path: str | Path) -> Recording:
+    """Read `path`; RecordingError (one clear line) if it is missing, not MCAP, not from AMPS, or of
+    a newer format. A cut or corrupt file is read up to its last good record, with a warning."""
+    path = Path(path)
+    if not path.exists():
+        raise RecordingError(f"{path}: no such file")
+    if path.is_dir():
+        raise RecordingError(f"{path}: is a directory, not an MCAP file")
+    rec = Recording(path=path, total_bytes=path.stat().st_size)
+    channels: dict[int, tuple[str, type | None]] = {}
+    profile = None
+    with open(path, "rb") as f:
+        head = f.read(8)
+        if head[:5] != b"\x89MCAP":
+            raise RecordingError(f"{path}: not an MCAP file")
+        f.seek(0)
+        reader = StreamReader(f, validate_crcs=True)
+        try:
+            for record in reader.records:
+                match record:
+                    case McapHeader():
+                        profile = record.profile
+                        if profile != PROFILE:
+                            raise RecordingError(
+                                f"{path}: an MCAP file, but not an AMPS recording (profile {profile!r}, library {record.library!r})")
+                    case Channel():
+                        channels[record.id] = (record.topic, type_for_key(record.topic))
+                    case Message():
+                        topic, t = channels.get(record.channel_id, ("?", None))
+                        if t is None:
+                            rec.bad_messages += 1
+                            continue
+                        try:
+                            msg = _DECODERS[t].decode(record.data)
+                        except (msgspec.DecodeError, msgspec.ValidationError):
+                            rec.bad_messages += 1
+                            continue
+                        rec.entries.append(Entry(topic, record.log_time, record.publish_time, msg, record.data))
+                    case Metadata():
+                        rec.metadata[record.name] = dict(record.metadata)
+                        if record.name == VERSION_RECORD:
+                            rec.format_version = _version(path, record.metadata, "format_version", FORMAT_VERSION)
+                            rec.schema_version = _version(path, record.metadata, "schema_version", SCHEMA_VERSION)
+                    case DataEnd():
+                        rec.recovered_bytes = f.tell()
+                    case Footer():
+                        rec.finished = True
+                rec.recovered_bytes = max(rec.recovered_bytes, f.tell())
+        except RecordingError:
+            raise
+        except _CORRUPT as e:
+            if profile is None:
+                raise RecordingError(f"{path}: not a readable MCAP file ({type(e).__name__})") from None
+            rec.truncated = True
+            rec.warnings.append(
+                f"{path}: truncated or corrupt after {rec.recovered_bytes:,} of {rec.total_bytes:,} bytes "
+                f"({type(e).__name__}); recovered {len(rec.entries):,} messages up to the last good chunk")
+    if profile is None:
+        raise RecordingError(f"{path}: not a readable MCAP file (no header)")
+    if not rec.sessions:
+        raise RecordingError(f"{path}: an MCAP file from AMPS, but it holds no session start (nothing to replay)")
+    if rec.bad_messages:
+        rec.warnings.append(f"{path}: {rec.bad_messages} messages did not decode and were skipped")
+    if not rec.finished and not rec.truncated:
+        rec.truncated = True
+        rec.warnings.append(f"{path}: the file was not finished (no footer); read {len(rec.entries):,} messages")
+    return rec
+
+
+def parent_reference(parent: Path, child: Path) -> str:
+    """How a child recording names its parent besides the absolute path: relative to the child's
+    folder, so that the two can move together."""
+    return os.path.relpath(parent.resolve(), child.resolve().parent)
+
+
+def parent_of(child: Recording, start: SessionStart, override: Path | None = None) -> Path:
+    """The parent recording of a resumed session: `override` (--parent), else the path the session
+    recorded, else the same file relative to the child's folder (where the recorder noted it);
+    RecordingError saying that it is the parent that is missing."""
+    stored = start.config.parent_recording
+    if override is not None:
+        if not override.is_file():
+            raise RecordingError(f"--parent {override}: no such file")
+        return override
+    here = child.path.resolve().parent
+    rel = child.metadata.get("session_start", {}).get("parent_relative", "")
+    for p in (Path(stored), here / rel if rel else None, here / Path(stored).name):
+        if p is not None and p.is_file():
+            return p
+    raise RecordingError(f"{child.path}: its parent recording {stored} is missing (also looked beside it); "
+                         "point at it with --parent PATH")
