@@ -18,6 +18,7 @@ from amps.schemas.messages import (
     TrueAttention,
 )
 
+ORACLE_FIELDS = ("feedback_prob", "accuracy")
 _RANK = {Observation: 0, TrueAttention: 1, Attention: 1, Action: 2, Transition: 3, Feedback: 4}
 
 
@@ -62,6 +63,8 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
     cfg = validate_config(msgspec.structs.replace(cfg0, **changes))
     out = Counterfactual(changes=changes)
     replaced_attention = any(getattr(cfg, f) != getattr(cfg0, f) for f in SENSOR_FIELDS)
+    # A changed oracle answers with its own feedback (from the recorded truth and pushes).
+    replaced_teacher = cfg.teacher == "oracle" and any(getattr(cfg, f) != getattr(cfg0, f) for f in ORACLE_FIELDS)
     mine = [e.msg for e in rec.entries
             if type(e.msg) in _RANK and e.msg.header.session == cfg0.session and e.msg.header.run == cfg0.run]
     # The replacement tracker sees the recorded true attention (a person's, a sensor's: whatever ran).
@@ -122,9 +125,12 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
                     return out
                 env.handle(msg)
             case Transition():
-                teacher.handle(msg)
+                answers = teacher.handle(msg)
                 to_tracker_and_learner(msg)
-            case Feedback():
+                if replaced_teacher:
+                    for m in answers:
+                        to_learner(m)
+            case Feedback() if not replaced_teacher:
                 to_learner(msg)
     out.returns, out.drops = list(out.recorded_returns), list(out.recorded_drops)
     return out

@@ -101,10 +101,13 @@ def check_environment(s: Steps) -> list[tuple[int, str, str, str]]:
     return out
 
 
-def check_attention(s: Steps) -> list[tuple[int, str, str, str]]:
-    """True attention from the schedule; perceived attention from the configured tracker."""
+def check_attention(s: Steps, parent: Recording | None = None) -> list[tuple[int, str, str, str]]:
+    """True attention from the schedule; perceived attention from the configured tracker (for a
+    resumed session, its sensor brought to where the parent's was)."""
     cfg = s.config
     tracker = Tracker(cfg.seed, cfg.episodes, cfg.max_pushes, [lane_of(cfg)])
+    if cfg.first_episode > 0 and parent is not None:
+        tracker.warm(*parent.true_attention(cfg.first_episode))
     truth = tracker.truth_table[0, s.episode]
     out = []
     k = _first(truth != s.truth)
@@ -235,8 +238,8 @@ def verify(s: Steps, parent: Recording | None = None) -> Verdict:
         e, t, what = s.missing
         return Verdict(cfg.session, len(s), 0, 0, checked,
                        Divergence(cfg.run, e, t, f"{what} message", "none (missing from the recording)", f"a {what}"))
-    for check in (check_environment, check_attention):
-        found += [(k, i, *rest) for i, (k, *rest) in enumerate(check(s))]
+    for i, (k, *rest) in enumerate(check_environment(s) + check_attention(s, parent)):
+        found.append((k, i, *rest))
     if cfg.teacher == "oracle":
         checked.append("teacher (oracle)")
         found += [(k, 10, *rest) for k, *rest in check_teacher(s)]
