@@ -230,6 +230,9 @@ def read(path: str | Path) -> Recording:
     if profile is None:
         raise RecordingError(f"{path}: not a readable MCAP file (no header)")
     if not rec.sessions:
+        if rec.truncated:
+            raise RecordingError(f"{path}: truncated or corrupt after {rec.recovered_bytes:,} of {rec.total_bytes:,} bytes, "
+                                 "before any session start (nothing to replay)")
         raise RecordingError(f"{path}: an MCAP file from AMPS, but it holds no session start (nothing to replay)")
     if rec.bad_messages:
         rec.warnings.append(f"{path}: {rec.bad_messages} messages did not decode and were skipped")

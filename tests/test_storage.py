@@ -1,0 +1,84 @@
+"""The recording format is versioned: today's and earlier committed samples read, newer or
+unknown versions are refused in one line, corrupt chunks are a warning, not a traceback."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import Writer
+
+from amps.replay.steps import steps_of
+from amps.replay.verify import verify
+from amps.storage import FORMAT_VERSION, VERSION_RECORD, RecordingError, read
+from amps.schemas.messages import SCHEMA_VERSION
+from helpers import amps
+
+DATA = Path(__file__).parent / "data"
+SAMPLE = DATA / "sample.mcap"  # amps up --episodes 12 --seed 4 --session sample (format 1)
+FORMAT0 = DATA / "sample-format0.mcap"  # the same session, recorded before files named their version
+
+
+def test_todays_file_names_its_format_and_schema_version():
+    with open(SAMPLE, "rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert meta[VERSION_RECORD] == {"format_version": str(FORMAT_VERSION), "schema_version": str(SCHEMA_VERSION)}
+    rec = read(SAMPLE)
+    assert (rec.format_version, rec.schema_version) == (FORMAT_VERSION, SCHEMA_VERSION)
+
+
+@pytest.mark.parametrize("path", [SAMPLE, FORMAT0], ids=["format1", "format0"])
+def test_committed_samples_stay_readable_and_verify(path):
+    rec = read(path)
+    assert verify(steps_of(rec)).identical
+    out = amps("info", path)
+    assert out.returncode == 0 and f"format {rec.format_version}" in out.stdout, out.stderr
+
+
+def with_versions(src: Path, dst: Path, versions: dict[str, str]) -> None:
+    """A copy of `src` whose version record says `versions`."""
+    with open(src, "rb") as f, open(dst, "wb") as g:
+        reader = make_reader(f)
+        h = reader.get_header()
+        w = Writer(g)
+        w.start(profile=h.profile, library=h.library)
+        w.add_metadata(VERSION_RECORD, versions)
+        schemas, channels = {}, {}
+        for schema, channel, m in reader.iter_messages(log_time_order=False):
+            if schema.id not in schemas:
+                schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = w.register_channel(channel.topic, channel.message_encoding, schemas[schema.id])
+            w.add_message(channels[channel.id], m.log_time, m.data, m.publish_time, m.sequence)
+        w.finish()
+
+
+@pytest.mark.parametrize("versions, needle", [
+    ({"format_version": str(FORMAT_VERSION + 1), "schema_version": "1"}, f"format version {FORMAT_VERSION + 1} is newer"),
+    ({"format_version": "1", "schema_version": str(SCHEMA_VERSION + 1)}, f"schema version {SCHEMA_VERSION + 1} is newer"),
+    ({"format_version": "two", "schema_version": "1"}, "unknown recording format version 'two'"),
+])
+@pytest.mark.parametrize("command", [["info"], ["replay", "verify"], ["export", "--out", "x"]])
+def test_newer_or_unknown_versions_are_refused_in_one_line(tmp_path, versions, needle, command):
+    bad = tmp_path / "future.mcap"
+    with_versions(SAMPLE, bad, versions)
+    with pytest.raises(RecordingError, match=needle.replace("(", r"\(")):
+        read(bad)
+    args = [*command[:2], bad] if command[0] == "replay" else [command[0], bad, *command[1:]]
+    out = amps(*args, cwd=tmp_path)
+    assert out.returncode == 2 and needle in out.stderr and len(out.stderr.strip().splitlines()) == 1, out.stderr
+
+
+def test_a_corrupt_compressed_chunk_is_a_warning_not_a_traceback(tmp_path):
+    """Flip bytes inside the first zstd chunk: the reader keeps what came before and says so."""
+    data = bytearray(SAMPLE.read_bytes())
+    i = data.index(b"\x28\xb5\x2f\xfd")  # the zstd frame magic of the first compressed chunk
+    data[i + 40:i + 80] = b"\x00" * 40
+    bad = tmp_path / "damaged.mcap"
+    bad.write_bytes(bytes(data))
+    for args in (["info", bad], ["replay", "verify", bad], ["export", bad, "--out", tmp_path / "x"]):
+        out = amps(*args)
+        assert "Traceback" not in out.stderr, out.stderr
+        assert out.returncode in (0, 2), out.stderr
+        assert "truncated or corrupt" in out.stderr and len(out.stderr.strip().splitlines()) <= 2, out.stderr
