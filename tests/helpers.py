@@ -6,6 +6,8 @@ import json
 import socket
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 from mcap.reader import make_reader
@@ -70,3 +72,126 @@ def rewrite(src: Path, dst: Path, transform) -> None:
         for meta in reader.iter_metadata():
             w.add_metadata(meta.name, meta.metadata)
         w.finish()
+
+
+# --- Waiting for events, never for time ---------------------------------------------------------
+
+def children(pid: int) -> dict[str, int]:
+    """The services `amps up` (process `pid`) started, by name, from /proc (the PIDs it started,
+    not a pattern over every process on the machine)."""
+    out = {}
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            kids = (task / "children").read_text().split()
+        except OSError:
+            continue
+        for k in kids:
+            try:
+                argv = Path(f"/proc/{k}/cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"service" in argv:
+                out[argv[argv.index(b"service") + 1].decode()] = int(k)
+    return out
+
+
+def wait_exit(pids, timeout: float = 30.0) -> list[int]:
+    """Wait until every pid has exited (a pidfd becomes readable at exit); return those still alive."""
+    import os
+    import select
+
+    fds = {}
+    for p in pids:
+        try:
+            fds[os.pidfd_open(p)] = p
+        except ProcessLookupError:
+            pass
+    poller = select.poll()
+    for fd in fds:
+        poller.register(fd, select.POLLIN)
+    deadline, alive = time.monotonic() + timeout, dict(fds)
+    try:
+        while alive and time.monotonic() < deadline:
+            for fd, _ in poller.poll(max(0.0, deadline - time.monotonic()) * 1000):
+                poller.unregister(fd)
+                alive.pop(fd, None)
+    finally:
+        for fd in fds:
+            os.close(fd)
+    return sorted(alive.values())
+
+
+class Lines:
+    """The lines of a child's stream, read by a thread: `wait_for(text)` blocks until one contains it."""
+
+    def __init__(self, stream):
+        self.lines: list[str] = []
+        self.cond = threading.Condition()
+        self.closed = False
+        self.thread = threading.Thread(target=self._read, args=(stream,), daemon=True)
+        self.thread.start()
+
+    def _read(self, stream) -> None:
+        for line in stream:
+            with self.cond:
+                self.lines.append(line)
+                self.cond.notify_all()
+        with self.cond:
+            self.closed = True
+            self.cond.notify_all()
+
+    def wait_for(self, *texts: str, timeout: float = 60.0) -> str:
+        """The first line containing every one of `texts`; AssertionError after `timeout` or at EOF."""
+        def found():
+            return next((ln for ln in self.lines if all(t in ln for t in texts)), None)
+
+        with self.cond:
+            ok = self.cond.wait_for(lambda: found() is not None or self.closed, timeout)
+            line = found()
+        assert ok and line is not None, f"no line with {texts} in:\n" + "".join(self.lines[-30:])
+        return line
+
+    def text(self) -> str:
+        self.thread.join(30)
+        return "".join(self.lines)
+
+
+class Listener:
+    """A Zenoh peer of the test, connected to a session's router, collecting what it hears on `keys`."""
+
+    def __init__(self, endpoint: str, keys: str):
+        import zenoh
+
+        from amps.bus import bus_config
+
+        self.session = zenoh.open(bus_config([endpoint], ["tcp/127.0.0.1:0"], "peer"))
+        self.heard: list = []
+        self.cond = threading.Condition()
+
+        def on_sample(sample) -> None:
+            try:
+                msg = decode(sample.payload.to_bytes())
+            except Exception:  # not ours to judge here
+                return
+            with self.cond:
+                self.heard.append(msg)
+                self.cond.notify_all()
+
+        self.sub = self.session.declare_subscriber(keys, on_sample)
+
+    def wait_for(self, predicate, timeout: float = 60.0):
+        """The first message heard for which `predicate` holds; AssertionError after `timeout`."""
+        with self.cond:
+            ok = self.cond.wait_for(lambda: any(predicate(m) for m in self.heard), timeout)
+            assert ok, f"nothing matching heard within {timeout} s ({len(self.heard)} messages heard)"
+            return next(m for m in self.heard if predicate(m))
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.session.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

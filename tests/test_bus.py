@@ -6,7 +6,6 @@ import json
 import os
 import signal
 import subprocess
-import time
 from collections import Counter
 
 import numpy as np
@@ -15,8 +14,8 @@ from mcap.reader import make_reader
 
 from amps.services.runtime import EXIT_PEER_LEFT
 from amps.simulation import Condition, SimConfig, simulate
-from amps.schemas.messages import Action, Checkpoint, Feedback, ServiceReport, SessionStart
-from helpers import amps, amps_popen, free_port, read_messages, up
+from amps.schemas.messages import Action, Checkpoint, EpisodeEnd, Feedback, ServiceReport, SessionEnd, SessionStart
+from helpers import Lines, Listener, amps, amps_popen, children, free_port, read_messages, up, wait_exit
 
 EPISODES = 30
 
@@ -76,20 +75,17 @@ def test_recording_holds_exactly_what_every_service_sent(tmp_path):
 def test_a_recorder_that_falls_behind_loses_nothing(tmp_path):
     """The recorder runs at the lowest priority and may lag: frozen (SIGSTOP) while the session runs
     on and ends, then thawed, it still records every message and finishes the file complete."""
-    rec, js = tmp_path / "lag.mcap", tmp_path / "lag.json"
-    p = amps_popen("up", "--session", "lag", "--router", f"tcp/127.0.0.1:{free_port()}", "--episodes", 150,
+    rec, js, port = tmp_path / "lag.mcap", tmp_path / "lag.json", free_port()
+    p = amps_popen("up", "--session", "lag", "--router", f"tcp/127.0.0.1:{port}", "--episodes", 150,
                    "--record", rec, "--json", js, "--timeout", 100)
-    deadline = time.time() + 30
-    while time.time() < deadline and not rec.exists():
-        time.sleep(0.05)
-    time.sleep(0.5)
-    recorder = int(subprocess.run(["pgrep", "-f", "service recorder .*--session lag"], capture_output=True,
-                                  text=True).stdout.split()[0])
-    os.kill(recorder, signal.SIGSTOP)
-    try:  # the session (~2 s) ends meanwhile; well within Zenoh's 10 s lease
-        time.sleep(3.5)
-    finally:
-        os.kill(recorder, signal.SIGCONT)
+    with Listener(f"tcp/127.0.0.1:{port}", "amps/lag/environment/*") as bus:
+        bus.wait_for(lambda m: isinstance(m, EpisodeEnd) and m.header.episode >= 2)
+        recorder = children(p.pid)["recorder"]
+        os.kill(recorder, signal.SIGSTOP)
+        try:  # the session ends meanwhile; the services then wait for the recorder to leave
+            bus.wait_for(lambda m: isinstance(m, SessionEnd))
+        finally:
+            os.kill(recorder, signal.SIGCONT)
     _, err = p.communicate(timeout=90)
     assert p.returncode == 0, err[-3000:]
     summary = json.loads(js.read_text())
@@ -138,71 +134,69 @@ def test_two_sessions_at_once_on_one_router(tmp_path):
         assert json.loads((tmp_path / f"{sid}.json").read_text())["returns"] == sim.returns[0].tolist()
 
 
-def test_malformed_and_stray_input_is_counted_and_dropped(tmp_path, zenoh_peer):
+def test_malformed_and_stray_input_is_counted_and_dropped(tmp_path):
+    """Strays put while the session runs are dropped, counted and logged by the services they reach;
+    the session's learning is untouched (its returns are those of the clean run)."""
     port = free_port()
     rec = tmp_path / "bad.mcap"
-    p = amps_popen("up", "--session", "bad", "--router", f"tcp/127.0.0.1:{port}", "--episodes", 150, "--seed", 2,
-                   "--record", rec, "--json", tmp_path / "bad.json", "--timeout", 100)
-    time.sleep(1.0)
-    z = zenoh_peer(f"tcp/127.0.0.1:{port}")
+    p = amps_popen("up", "--session", "bad", "--router", f"tcp/127.0.0.1:{port}", "--episodes", 100000, "--seed", 2,
+                   "--record", rec, "--timeout", 100)
+    err = Lines(p.stderr)
     stray = (b'{"type":"Action","header":{"session":"bad","run":0,"episode":100000,"step":0},'
              b'"x":0,"y":0,"action":0,"attending":false,"candidates":[0],"probs":[1,0,0,0,0],"tau":0.5}')
     out_of_range = stray.replace(b'"episode":100000', b'"episode":0').replace(b'"action":0', b'"action":9')
-    sent = 0
-    while p.poll() is None and sent < 40:
-        z.put("amps/bad/learner/action", b"\xff not json")  # to the environment
-        z.put("amps/bad/teacher/feedback", b'{"type":"Feedback","header":{}}')  # to the learner
-        z.put("amps/bad/learner/action", stray)  # well-formed, but for a step that does not exist
-        z.put("amps/bad/learner/action", out_of_range)  # a real step, an action that does not exist
-        sent += 1
-        time.sleep(0.02)
-    _, err = p.communicate(timeout=120)
-    assert p.returncode == 0, err[-2000:]
-    assert sent > 5
+    with Listener(f"tcp/127.0.0.1:{port}", "amps/bad/environment/episode_end") as bus:
+        bus.wait_for(lambda m: isinstance(m, EpisodeEnd))
+        z = bus.session
+        for key, data in (("amps/bad/learner/action", b"\xff not json"),  # to the environment
+                          ("amps/bad/teacher/feedback", b'{"type":"Feedback","header":{}}'),  # to the learner
+                          ("amps/bad/learner/action", stray),  # well-formed, for a step that does not exist
+                          ("amps/bad/learner/action", out_of_range)):  # a real step, an action that does not exist
+            z.put(key, data)
+        err.wait_for("amps.environment WARNING dropped malformed message on amps/bad/learner/action")
+        err.wait_for("amps.learner WARNING dropped malformed message on amps/bad/teacher/feedback")
+    p.send_signal(signal.SIGINT)
+    p.wait(60)
     reports = {m.service: m for _, m, _ in read_messages(rec) if isinstance(m, ServiceReport)}
-    assert reports["environment"].dropped > 0 and reports["learner"].dropped > 0
-    assert "dropped malformed message" in err
-    sim = simulate([Condition("amps", "two-sessions")], [0], SimConfig(seed=2, episodes=150))
-    assert json.loads((tmp_path / "bad.json").read_text())["returns"] == sim.returns[0].tolist()
+    assert reports["environment"].dropped >= 2 and reports["learner"].dropped >= 1, reports
+    returns = [m.ret for _, m, _ in read_messages(rec) if isinstance(m, EpisodeEnd)]
+    sim = simulate([Condition("amps", "two-sessions")], [0], SimConfig(seed=2, episodes=len(returns)))
+    assert len(returns) > 0 and returns == sim.returns[0].tolist()
 
 
-def _children(session: str) -> list[int]:
-    out = subprocess.run(["pgrep", "-f", f"service .*--session {session}"], capture_output=True, text=True)
-    return [int(x) for x in out.stdout.split()]
+def _session_started(port: int, session: str) -> None:
+    """Return once the session's first episode has ended (every service is up and stepping)."""
+    with Listener(f"tcp/127.0.0.1:{port}", f"amps/{session}/environment/episode_end") as bus:
+        bus.wait_for(lambda m: isinstance(m, EpisodeEnd))
 
 
 def test_a_dead_service_stops_the_session_and_is_named(tmp_path):
-    p = amps_popen("up", "--session", "dies", "--router", f"tcp/127.0.0.1:{free_port()}", "--episodes", 100000,
+    port = free_port()
+    p = amps_popen("up", "--session", "dies", "--router", f"tcp/127.0.0.1:{port}", "--episodes", 100000,
                    "--record", tmp_path / "dies.mcap", "--timeout", 100)
-    deadline = time.time() + 30
-    while time.time() < deadline and not (tmp_path / "dies.mcap").exists():
-        time.sleep(0.1)
-    time.sleep(1.5)
-    teacher = subprocess.run(["pgrep", "-f", "service teacher .*--session dies"], capture_output=True, text=True)
-    os.kill(int(teacher.stdout.split()[0]), signal.SIGKILL)
+    _session_started(port, "dies")
+    services = children(p.pid)
+    os.kill(services["teacher"], signal.SIGKILL)
     _, err = p.communicate(timeout=60)
     assert p.returncode != 0
-    assert "service teacher" in err and "stopped the other services" in err
-    assert _children("dies") == []
+    assert "service teacher exited with code -9" in err and "stopped the other services" in err, err[-2000:]
+    assert wait_exit(services.values()) == []
     with open(tmp_path / "dies.mcap", "rb") as f:  # the recorder was stopped cleanly: a finished file
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     assert meta["recorder"]["session_ended"] == "false"
 
 
 def test_interrupting_amps_up_finishes_the_recording(tmp_path):
-    rec = tmp_path / "int.mcap"
-    p = amps_popen("up", "--session", "int", "--router", f"tcp/127.0.0.1:{free_port()}", "--episodes", 100000,
+    rec, port = tmp_path / "int.mcap", free_port()
+    p = amps_popen("up", "--session", "int", "--router", f"tcp/127.0.0.1:{port}", "--episodes", 100000,
                    "--record", rec, "--timeout", 100)
-    deadline = time.time() + 30
-    while time.time() < deadline and not rec.exists():
-        time.sleep(0.1)
-    time.sleep(2.0)
+    _session_started(port, "int")
     p.send_signal(signal.SIGINT)
-    p.communicate(timeout=60)
-    assert p.returncode != 0
+    _, err = p.communicate(timeout=60)
+    assert p.returncode != 0 and "amps up: error: interrupted" in err, err[-2000:]
     with open(rec, "rb") as f:
         reader = make_reader(f)
-        assert reader.get_summary().statistics.message_count > 100
+        assert reader.get_summary().statistics.message_count > 5
         ends = sum(1 for _ in reader.iter_messages(topics=["amps/int/environment/episode_end"]))
     assert ends >= 1
 
@@ -268,15 +262,15 @@ def test_services_stop_when_a_peer_vanishes(tmp_path):
     port = free_port()
     router = amps_popen("router", "--listen", f"tcp/127.0.0.1:{port}")
     bus = ["--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0"]
+    procs = {}
     try:
         assert "listening" in router.stdout.readline()
         rec = tmp_path / "gone.mcap"
         procs = {"recorder": amps_popen("service", "recorder", "--session", "gone", "--episodes", 100000, "--record", rec, *bus)}
         for name in ("environment", "attention", "teacher", "learner"):
             procs[name] = amps_popen("service", name, "--session", "gone", "--episodes", 100000, *bus)
-        deadline = time.time() + 30
-        while time.time() < deadline and not (rec.exists() and rec.stat().st_size > 20000):
-            time.sleep(0.2)
+        err = Lines(procs["environment"].stderr)
+        _session_started(port, "gone")
         procs["learner"].kill()
         codes = {n: p.wait(30) for n, p in procs.items() if n != "learner"}
     finally:
@@ -286,26 +280,22 @@ def test_services_stop_when_a_peer_vanishes(tmp_path):
         router.send_signal(signal.SIGINT)
         router.wait(10)
     assert codes["environment"] == codes["teacher"] == codes["attention"] == EXIT_PEER_LEFT, codes
-    assert "service learner left the session" in procs["environment"].stderr.read()
+    assert "service learner left the session" in err.text()
     with open(rec, "rb") as f:
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     assert meta["recorder"]["complete"] == "false"
 
 
 def test_no_service_outlives_a_killed_launcher(tmp_path):
-    p = amps_popen("up", "--session", "orphan", "--router", f"tcp/127.0.0.1:{free_port()}", "--episodes", 100000,
+    port = free_port()
+    p = amps_popen("up", "--session", "orphan", "--router", f"tcp/127.0.0.1:{port}", "--episodes", 100000,
                    "--record", tmp_path / "o.mcap", "--timeout", 100)
-    deadline = time.time() + 30
-    while time.time() < deadline and len(_children("orphan")) < 5:
-        time.sleep(0.1)
-    assert len(_children("orphan")) == 5
-    time.sleep(1.0)
+    _session_started(port, "orphan")
+    services = children(p.pid)
+    assert set(services) == {"environment", "attention", "teacher", "learner", "recorder"}
     p.kill()
     p.wait(10)
-    deadline = time.time() + 20
-    while time.time() < deadline and _children("orphan"):
-        time.sleep(0.2)
-    assert _children("orphan") == []
+    assert wait_exit(services.values()) == []
 
 
 def test_router_port_in_use_is_one_line(tmp_path):
@@ -340,11 +330,11 @@ def test_a_burst_of_signals_stops_a_service():
     port = free_port()
     for _ in range(3):
         p = amps_popen("service", "learner", "--session", "sig", "--listen", f"tcp/127.0.0.1:{port}")
-        time.sleep(1.5)  # up, waiting for its peers
+        Lines(p.stderr).wait_for("amps.learner INFO up in session sig")  # up, waiting for its peers
         for _ in range(300):
             p.send_signal(signal.SIGTERM)
         try:
-            p.communicate(timeout=30)
+            p.wait(timeout=30)
         except subprocess.TimeoutExpired:
             p.kill()
             raise AssertionError("the service hung after a burst of SIGTERMs") from None
