@@ -344,7 +344,9 @@ def cmd_play(args) -> int:
     from amps.replay.play import play, select  # lazy: Zenoh, only for bus commands
 
     rec = _read(args.recording)
-    episodes = max((e.msg.header.episode for e in rec.entries), default=-1)
+    from amps.schemas.messages import Observation, Transition  # lazy: start-up
+
+    episodes = max((m.header.episode for m in rec.of(Observation, Transition)), default=-1)
     if args.start_episode > episodes:
         raise ConfigError(f"--start-episode {args.start_episode}: the recording holds episodes 0..{episodes}")
     entries = select(rec, args.topics, args.start_episode)

@@ -158,6 +158,13 @@ class Recording:
         return self.finished and self.metadata.get("recorder", {}).get("complete") == "true"
 
 
+def _what(e: Exception) -> str:
+    """What went wrong reading a file, in a few words."""
+    if isinstance(e, (struct.error, EOFError)):
+        return "the file ends mid-record"
+    return type(e).__name__
+
+
 def _version(path: Path, meta: dict[str, str], name: str, newest: int) -> int:
     raw = meta.get(name, "")
     try:
@@ -226,7 +233,7 @@ def read(path: str | Path) -> Recording:
             rec.truncated = True
             rec.warnings.append(
                 f"{path}: truncated or corrupt after {rec.recovered_bytes:,} of {rec.total_bytes:,} bytes "
-                f"({type(e).__name__}); recovered {len(rec.entries):,} messages up to the last good chunk")
+                f"({_what(e)}); recovered {len(rec.entries):,} messages up to the last good chunk")
     if profile is None:
         raise RecordingError(f"{path}: not a readable MCAP file (no header)")
     if not rec.sessions:

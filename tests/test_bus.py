@@ -199,6 +199,10 @@ def test_interrupting_amps_up_finishes_the_recording(tmp_path):
         assert reader.get_summary().statistics.message_count > 5
         ends = sum(1 for _ in reader.iter_messages(topics=["amps/int/environment/episode_end"]))
     assert ends >= 1
+    # a session stopped mid-step is identical for what it recorded, and says where it stops
+    v = amps("replay", "verify", rec)
+    assert v.returncode == 0, v.stdout + v.stderr
+    assert v.stdout.startswith("identical for what is recorded:") and "no session end recorded" in v.stdout, v.stdout
 
 
 @pytest.mark.parametrize(
@@ -338,3 +342,29 @@ def test_a_burst_of_signals_stops_a_service():
         except subprocess.TimeoutExpired:
             p.kill()
             raise AssertionError("the service hung after a burst of SIGTERMs") from None
+
+def test_a_service_with_another_config_is_refused_by_name(tmp_path):
+    """A learner started with --algorithm ps --episodes 40 beside services of the defaults: the
+    environment names the settings that differ and the session does not start."""
+    port = free_port()
+    router = amps_popen("router", "--listen", f"tcp/127.0.0.1:{port}")
+    bus = ["--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0"]
+    procs = {}
+    try:
+        assert "listening" in router.stdout.readline()
+        procs["recorder"] = amps_popen("service", "recorder", "--session", "mixed", "--record", tmp_path / "m.mcap", *bus)
+        for name in ("environment", "attention", "teacher"):
+            procs[name] = amps_popen("service", name, "--session", "mixed", *bus)
+        procs["learner"] = amps_popen("service", "learner", "--session", "mixed", "--algorithm", "ps", "--episodes", "40", *bus)
+        err = Lines(procs["environment"].stderr)
+        assert procs["environment"].wait(60) == 1
+        codes = {n: p.wait(30) for n, p in procs.items()}
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+        router.send_signal(signal.SIGINT)
+        router.wait(10)
+    line = err.wait_for("service learner runs another session config")
+    assert "algorithm: 'amps' here, 'ps' there" in line and "episodes: 100 here, 40 there" in line, line
+    assert all(codes[n] == EXIT_PEER_LEFT for n in ("attention", "teacher", "learner")), codes

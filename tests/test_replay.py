@@ -206,14 +206,23 @@ def test_bad_files_one_line_exit_2(tmp_path, command, case, needle):
 def test_truncated_recording_is_recovered(tmp_path):
     data = SAMPLE.read_bytes()
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[: int(len(data) * 0.6)])
+    cut.write_bytes(data[: int(len(data) * 0.35)])  # past the data of episode 6 of 12
     out = amps("info", cut, "--json")
     assert out.returncode == 0
     doc = json.loads(out.stdout)
     assert doc["truncated"] and not doc["finished_cleanly"] and 0 < doc["messages"] < len(read_messages(SAMPLE))
     assert "truncated or corrupt" in out.stderr and "recovered" in out.stderr
     v = amps("replay", "verify", cut)
-    assert v.returncode == 0 and "identical" in v.stdout and "truncated" in v.stdout
+    assert v.returncode == 0 and v.stdout.startswith("identical for what is recorded:"), v.stdout + v.stderr
+    assert "incomplete from episode" in v.stdout and "truncated or corrupt file" in v.stdout
+    full = read(SAMPLE)
+    assert f"of {len(full.episode_ends('sample'))} episodes recorded" in v.stdout
+    cf = amps("replay", "verify", cut, "--algorithm", "ps", "--json", tmp_path / "cf.json")
+    assert cf.returncode == 0, cf.stderr
+    c = json.loads((tmp_path / "cf.json").read_text())
+    kept = len(read(cut).episode_ends("sample"))
+    assert c["compared_episodes"] == kept < 12 and f"so both cover episodes 0..{kept - 1}" in cf.stdout
+    assert c["auc"] == sum(c["returns"][:kept])
     r = amps("resume", cut, "--from-episode", 2, "--episodes", 6, "--runs", 2, "--no-progress")
     assert r.returncode == 0, r.stderr
 

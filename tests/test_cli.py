@@ -1,0 +1,101 @@
+"""Every flag strict, every error one line: a flag that would be ignored is refused, values are
+checked where they are parsed (before any work), and only a user's error is shown as one."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from helpers import Lines, amps, amps_popen, free_port
+
+SAMPLE = Path(__file__).parent / "data" / "sample.mcap"
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["experiment", "--false-negative", "0.3"], "--false-negative: noisy-sensor settings need --attention noisy"),
+    (["experiment", "--sweep", "false-negative=0,0.2"], "noisy-sensor settings need --attention noisy"),
+    (["up", "--false-negative", "0.3"], "--false-negative: noisy-sensor settings need --attention noisy"),
+    (["experiment", "--paper", "--schedule", "half"], "--schedule: --paper runs its own set"),
+    (["experiment", "--paper", "--algorithms", "q"], "--algorithms: --paper runs its own set"),
+    (["experiment", "--paper", "--sweep", "accuracy=1,0.9"], "--sweep: --paper runs its own set"),
+    (["experiment", "--out", "results/x"], "--out: only --paper writes a folder"),
+    (["experiment", "--plot", "out.txt"], "expected a file name ending in .png"),
+    (["experiment", "--json", "/nonexistent/dir/x.json"], "folder /nonexistent/dir does not exist"),
+    (["resume", SAMPLE, "--from-episode", "4", "--episodes", "8", "--live", "--runs", "5"], "--runs: --live runs one session"),
+    (["resume", SAMPLE, "--from-episode", "4", "--episodes", "8", "--live", "--plot", "x.png"], "--plot: --live runs one"),
+    (["resume", SAMPLE, "--from-episode", "4", "--episodes", "8", "--record", "x.mcap"], "--record: these go with --live"),
+    (["up", "--record", "x.mcap", "--no-record"], "--record: --no-record runs without a recording"),
+    (["up", "--services", "environment,learner"], "--services lacks attention, teacher"),
+    (["up", "--router", "foo"], "expected a Zenoh endpoint"),
+    (["router", "--listen", "foo"], "expected a Zenoh endpoint"),
+    (["up", "--connect", "tcp/127.0.0.1:99999"], "expected a Zenoh endpoint"),
+    (["replay", "play", SAMPLE, "--start-episode", "-3"], "expected a non-negative integer"),
+    (["replay", "play", SAMPLE, "--start-episode", "500"], "--start-episode 500: the recording holds episodes 0..11"),
+    (["replay", "play", SAMPLE, "--rate", "0"], "expected a positive number"),
+    (["replay", "verify", SAMPLE, "--replace", "episodes=50"], "--replace episodes: not a setting a counterfactual can change"),
+    (["replay", "verify", SAMPLE, "--replace", "false_negative=0.3"], "set for the scheduled tracker"),
+    (["replay", "verify", SAMPLE, "--replace", "confidence=high"], "--replace confidence: expected a float"),
+    (["export", SAMPLE, "--out", "README.md"], "README.md exists and is not a folder"),
+    (["service", "learner", "--false-negative", "0.2"], "set for the scheduled tracker, which has no sensor: add --attention noisy"),
+])
+def test_a_flag_that_would_be_ignored_is_one_error_line(args, needle):
+    out = amps(*args, timeout=60, cwd=ROOT)
+    assert out.returncode == 2, out.stdout + out.stderr
+    assert needle in out.stderr and len(out.stderr.strip().splitlines()) == 1, out.stderr
+    assert out.stderr.startswith("amps"), out.stderr
+
+
+def test_replace_takes_comma_joined_settings(tmp_path):
+    out = amps("replay", "verify", SAMPLE, "--replace", "attention=noisy,false_negative=0.3,schedule=0-9,30-39")
+    assert out.returncode == 0, out.stderr
+    assert "counterfactual attention=noisy, false_negative=0.3, schedule=0-9,30-39:" in out.stdout
+
+
+def test_a_counterfactual_shows_what_differs():
+    out = amps("replay", "verify", SAMPLE, "--replace", "confidence=0.8")
+    assert out.returncode == 0, out.stderr
+    lines = [ln for ln in out.stdout.splitlines() if ln.startswith("  episode")]
+    assert lines and all("probabilities" in ln or "candidates" in ln for ln in lines), out.stdout
+    assert all("->" in ln.split("probabilities")[-1] for ln in lines if "probabilities" in ln)
+
+
+def test_a_bug_keeps_its_traceback_and_exits_1():
+    code = ("import sys, amps.cli as c\n"
+            "def boom(args):\n    raise ValueError('a bug, not a user error')\n"
+            f"c.cmd_info = boom\nsys.exit(c.main(['info', {str(SAMPLE)!r}]))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 1 and "Traceback" in out.stderr and "ValueError: a bug" in out.stderr
+
+
+def test_the_environment_says_what_it_waits_for_and_gives_up_in_time():
+    out = amps("service", "environment", "--session", "alone", "--listen", f"tcp/127.0.0.1:{free_port()}",
+               "--ready-timeout", "1", timeout=60)
+    assert out.returncode == 1
+    assert "did not come up within 1 s: attention, learner, recorder, teacher" in out.stderr, out.stderr
+
+
+def test_waiting_for_peers_is_interruptible():
+    p = amps_popen("service", "environment", "--session", "alone", "--listen", f"tcp/127.0.0.1:{free_port()}")
+    Lines(p.stderr).wait_for("amps.environment INFO up in session alone")
+    p.send_signal(signal.SIGINT)
+    assert p.wait(timeout=30) == 1
+
+
+def test_play_with_nobody_listening_says_so():
+    port = free_port()
+    base = ["replay", "play", SAMPLE, "--as-fast-as-possible", "--listen", f"tcp/127.0.0.1:{port}"]
+    out = amps(*base)
+    assert out.returncode == 0 and "no subscriber heard any of them" in out.stderr, out.stderr
+    strict = amps(*base, "--require-listener")
+    assert strict.returncode == 1 and "no subscriber heard" in strict.stderr
+
+
+def test_play_waiting_for_a_service_that_never_comes_gives_up_in_time():
+    out = amps("replay", "play", SAMPLE, "--wait-for", "nosuch", "--wait-timeout", "1", "--listen",
+               f"tcp/127.0.0.1:{free_port()}")
+    assert out.returncode == 2 and "did not come up within 1 s: nosuch" in out.stderr, out.stderr
