@@ -77,6 +77,8 @@ class Push:
     """True if the cup was pushed off the table."""
     truncated: np.ndarray
     """True if the episode was cut off: not terminated, and this was its last allowed push."""
+    state: np.ndarray
+    """State index after the step (a fallen cup's is its last edge cell; the episode is over)."""
 
 
 def push(table: Table, x: np.ndarray, y: np.ndarray, action: np.ndarray, step=0) -> Push:
@@ -100,5 +102,32 @@ def push(table: Table, x: np.ndarray, y: np.ndarray, action: np.ndarray, step=0)
     reward = np.where(fell, FALL_REWARD, reward)
     reward = np.where(is_end, END_REWARD, reward)
     terminated = is_end | fell
-    truncated = ~terminated & (np.asarray(step) + 1 >= table.max_pushes)
-    return Push(x=nx, y=ny, reward=reward, terminated=terminated, fell=fell, truncated=truncated)
+    return Push(x=nx, y=ny, reward=reward, terminated=terminated, fell=fell, truncated=truncated(table, terminated, step),
+                state=table.state(nx, ny))
+
+
+def truncated(table: Table, terminated: np.ndarray, step) -> np.ndarray:
+    """The truncation rule: a push that did not end the episode and was its last allowed one."""
+    return ~terminated & (np.asarray(step) + 1 >= table.max_pushes)
+
+
+class Outcomes:
+    """`push` evaluated once for every (state, action) of a table: the in-process runner's step is
+    then a few lookups, with exactly the values push gives."""
+
+    def __init__(self, table: Table):
+        self.table = table
+        states = np.arange(table.n_states)
+        x, y = np.repeat(states % table.width, N_ACTIONS), np.repeat(states // table.width, N_ACTIONS)
+        action = np.tile(np.arange(N_ACTIONS), table.n_states)
+        self.x, self.y, self.action = x, y, action
+        self.all = push(table, x, y, action)
+        """Every (state, action) pair, index state * N_ACTIONS + action."""
+
+    def at(self, states: np.ndarray, actions: np.ndarray, step) -> Push:
+        """The Push of `actions` from `states`, the push number `step` of its episode."""
+        i = states * N_ACTIONS + actions
+        a = self.all
+        terminated = a.terminated[i]
+        return Push(x=a.x[i], y=a.y[i], reward=a.reward[i], terminated=terminated, fell=a.fell[i],
+                    truncated=truncated(self.table, terminated, step), state=a.state[i])

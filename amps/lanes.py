@@ -1,11 +1,13 @@
 """The four parts of a step, each vectorised over lanes (docs/design.md, "One step loop").
 
 A lane is one independent run of one condition. Each part holds the state and the random streams
-of its lanes and does one phase of the step for all of them at once:
+of its lanes and does one phase of the step for the lanes it is given (an index array: the lanes
+whose episode still runs), with its other arguments aligned to them:
 
     Tracker.perceive    attention: the truth of the schedule, through the sensor if there is one
     Agent.decide        learner: candidates, probabilities, the draw; marks what the teacher saw
     cup.push            environment: the push, its reward, termination and truncation
+                        (cup.Outcomes: the same values, looked up, for many lanes)
     Oracle.answer       teacher: the label of the push and the feedback coin
     Agent.learn         learner: the Q update, then the feedback counts
     Agent.end_episode   learner: tau decays
@@ -24,7 +26,7 @@ from typing import Sequence
 import numpy as np
 
 from amps.attention import attended_episodes
-from amps.cup import Push, Table
+from amps.cup import N_ACTIONS, Outcomes, Push, Table
 from amps.learner import Decision, Learner, LearnerConfig
 from amps.randomness import Uniforms, purpose
 from amps.sensor import NoisySensor, SensorConfig
@@ -61,11 +63,11 @@ class LaneUniforms:
         self.row = np.searchsorted(unique, np.asarray(runs, dtype=np.int64))
         self._episode, self._data = -1, np.empty((0,))
 
-    def at(self, episode: int, step: int) -> np.ndarray:
-        """Uniforms of (episode, step) per lane, shape (lanes, purposes)."""
+    def at(self, episode: int, step: int, lanes: np.ndarray) -> np.ndarray:
+        """Uniforms of (episode, step) for the given lanes, shape (len(lanes), purposes)."""
         if episode != self._episode:
             self._data, self._episode = self.uniforms.episode(episode)[self.row], episode
-        return self._data[:, step]
+        return self._data[lanes, step]
 
     def gather(self, episodes: np.ndarray, steps: np.ndarray) -> np.ndarray:
         """Lane 0's uniforms at many (episode, step) pairs, shape (pairs, purposes) (replay)."""
@@ -86,20 +88,20 @@ class Tracker:
     def truth(self, episode: int) -> np.ndarray:
         return self.truth_table[:, episode]
 
-    def perceive(self, episode: int, step: int, truth: np.ndarray, active: np.ndarray) -> np.ndarray:
-        """Perceived attention of (episode, step) per lane (False where a lane is not active)."""
+    def perceive(self, episode: int, step: int, truth: np.ndarray, lanes: np.ndarray) -> np.ndarray:
+        """Perceived attention of (episode, step) for the given lanes (`truth` aligned with them)."""
         if self.sensor is None:
-            return truth & active
-        return self.sensor.perceive(truth, self.uniforms.at(episode, step)[:, NOISE], active)
+            return truth
+        return self.sensor.perceive(truth, self.uniforms.at(episode, step, lanes)[:, NOISE], lanes)
 
-    def warm(self, episodes: np.ndarray, steps: np.ndarray, truth: np.ndarray) -> None:
+    def warm(self, episodes: Sequence[int], steps: Sequence[int], truth: Sequence[bool]) -> None:
         """Bring a sensor to its state after the recorded steps (episode, step, true attention), in
         step order: a resumed session perceives as the uninterrupted one would have."""
         if self.sensor is None:
             return
-        one = np.ones(len(self.sensor.fn), dtype=bool)
+        every = np.arange(len(self.sensor.fn))
         for e, t, x in zip(episodes, steps, truth):
-            self.perceive(int(e), int(t), np.full(len(one), bool(x)), one)
+            self.perceive(int(e), int(t), np.full(len(every), bool(x)), every)
 
 
 class Oracle:
@@ -107,20 +109,25 @@ class Oracle:
     feedback with its lane's probability, flipped with its lane's error rate."""
 
     def __init__(self, seed: int, table: Table, lanes: Sequence[Lane]):
-        self.table = table
         self.config = SimpleNamespace(  # per-lane parameters: a sweep of the teacher runs as one batch
             feedback_prob=np.array([ln.oracle.feedback_prob for ln in lanes]),
             accuracy=np.array([ln.oracle.accuracy for ln in lanes]))
         self.uniforms = LaneUniforms(seed, [ln.run for ln in lanes], "teacher", table.max_pushes)
+        o = Outcomes(table)
+        self.labels = true_label(table, o.x, o.y, o.action, o.all.x, o.all.y, o.all.fell)
+        """The true label of every (state, action), index state * N_ACTIONS + action."""
 
-    def feedback(self, u: np.ndarray, x, y, action, p: Push, attending: np.ndarray) -> np.ndarray:
-        """Feedback (+1, -1, 0) given the teacher's uniforms `u` (lanes, purposes)."""
-        label = true_label(self.table, x, y, action, p.x, p.y, p.fell)
-        return feedback_for(self.config, label, attending, u[:, GIVE], u[:, FLIP])
+    def feedback(self, u: np.ndarray, states: np.ndarray, actions: np.ndarray, attending: np.ndarray,
+                 lanes: np.ndarray) -> np.ndarray:
+        """Feedback (+1, -1, 0) on `actions` from `states` given the teacher's uniforms `u` (rows aligned)."""
+        label = self.labels[states * N_ACTIONS + actions]
+        params = SimpleNamespace(feedback_prob=self.config.feedback_prob[lanes], accuracy=self.config.accuracy[lanes])
+        return feedback_for(params, label, attending, u[:, GIVE], u[:, FLIP])
 
-    def answer(self, episode: int, step: int, x, y, action, p: Push, attending: np.ndarray) -> np.ndarray:
-        """Feedback on the push (episode, step) of every lane."""
-        return self.feedback(self.uniforms.at(episode, step), x, y, action, p, attending)
+    def answer(self, episode: int, step: int, states: np.ndarray, actions: np.ndarray, attending: np.ndarray,
+               lanes: np.ndarray) -> np.ndarray:
+        """Feedback on the push (episode, step) of the given lanes."""
+        return self.feedback(self.uniforms.at(episode, step, lanes), states, actions, attending, lanes)
 
 
 class Agent:
@@ -131,16 +138,16 @@ class Agent:
         self.learner = Learner(np.array([algorithm_code(ln.algorithm) for ln in lanes]), table.n_states, config)
         self.uniforms = LaneUniforms(seed, [ln.run for ln in lanes], "learner", table.max_pushes)
 
-    def decide(self, episode: int, step: int, states: np.ndarray, perceived: np.ndarray) -> Decision:
-        """Candidates, probabilities and the chosen action per lane; A_seen gains the actions taken
-        while the teacher is believed to attend."""
-        u = self.uniforms.at(episode, step)
-        return self.learner.decide(states, perceived, u[:, COIN], u[:, DRAW])
+    def decide(self, episode: int, step: int, states: np.ndarray, perceived: np.ndarray, lanes: np.ndarray) -> Decision:
+        """Candidates, probabilities and the chosen action of the given lanes; A_seen gains the
+        actions taken while the teacher is believed to attend."""
+        u = self.uniforms.at(episode, step, lanes)
+        return self.learner.decide(states, perceived, u[:, COIN], u[:, DRAW], lanes)
 
-    def learn(self, states: np.ndarray, actions: np.ndarray, p: Push, feedback: np.ndarray, active: np.ndarray) -> None:
+    def learn(self, states: np.ndarray, actions: np.ndarray, p: Push, feedback: np.ndarray, lanes: np.ndarray) -> None:
         """After the push and its feedback: the Q update, then the feedback counts (and A_seen)."""
-        self.learner.learn(states, actions, p.reward, self.table.state(p.x, p.y), p.terminated, active)
-        self.learner.hear(states, actions, feedback)
+        self.learner.learn(states, actions, p.reward, p.state, p.terminated, lanes)
+        self.learner.hear(states, actions, feedback, lanes)
 
     def end_episode(self) -> None:
         self.learner.end_episode()

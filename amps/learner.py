@@ -13,7 +13,7 @@ import numpy as np
 from amps.errors import ConfigError
 
 from amps.cup import N_ACTIONS
-from amps.shaping import action_probs, candidate_sets, row_max, sample
+from amps.shaping import candidate_sets, log_confidence, row_max, sample, shaped_probs
 
 
 @dataclass(frozen=True)
@@ -59,7 +59,12 @@ class Decision:
 
 
 class Learner:
-    """Q-table, feedback counts, A_seen and tau for a batch of independent lanes."""
+    """Q-table, feedback counts, A_seen and tau for a batch of independent lanes.
+
+    Every per-step method takes `lanes`, the indices of the lanes it acts on (None: all of them),
+    with the other arguments aligned to it: the in-process runner passes only the lanes whose
+    episode is still running.
+    """
 
     def __init__(self, algorithms: np.ndarray, n_states: int, config: LearnerConfig = LearnerConfig()):
         self.config = config
@@ -75,30 +80,42 @@ class Learner:
         self.tau = np.full(lanes, config.tau)
         self.episode = np.zeros(lanes, dtype=np.int64)
         self._offset = np.arange(lanes) * n_states
+        self._log_confidence()
+
+    def _log_confidence(self) -> None:
+        """log Pr_c of every (lane, state, action), kept beside the counts (it changes only where
+        feedback is heard), so that choosing an action does not recompute it."""
+        self.logc = log_confidence(self.positive - self.negative, self.config.confidence)
 
     def _flat(self, name: str) -> np.ndarray:
         a = getattr(self, name)
         return a.reshape(-1, N_ACTIONS)
 
-    def policy(self, states: np.ndarray, attended: np.ndarray, u_coin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _rows(self, states: np.ndarray, lanes) -> np.ndarray:
+        return (self._offset if lanes is None else self._offset[lanes]) + states
+
+    def policy(self, states: np.ndarray, attended: np.ndarray, u_coin: np.ndarray, lanes=None) -> tuple[np.ndarray, np.ndarray]:
         """Candidate set and action probabilities per lane in `states`, given the perceived attention."""
-        rows = self._offset + states
-        delta = self._flat("positive").take(rows, axis=0) - self._flat("negative").take(rows, axis=0)
+        rows = self._rows(states, lanes)
+        algorithms = self.algorithms if lanes is None else self.algorithms[lanes]
+        tau = self.tau if lanes is None else self.tau[lanes]
+        good = self._flat("positive").take(rows, axis=0) > self._flat("negative").take(rows, axis=0)
         seen = self._flat("seen").take(rows, axis=0)
-        cand = candidate_sets(self.algorithms, attended, seen, delta > 0, u_coin, self.config.unseen_prob)
-        probs = action_probs(self.algorithms, self._flat("q").take(rows, axis=0), delta, self.tau, cand, self.config.confidence)
+        cand = candidate_sets(algorithms, attended, seen, good, u_coin, self.config.unseen_prob)
+        probs = shaped_probs(algorithms, self._flat("q").take(rows, axis=0), self._flat("logc").take(rows, axis=0), tau, cand)
         return cand, probs
 
-    def mark_seen(self, states: np.ndarray, actions: np.ndarray, attended: np.ndarray) -> None:
+    def mark_seen(self, states: np.ndarray, actions: np.ndarray, attended: np.ndarray, lanes=None) -> None:
         """A_seen gains the actions taken while the teacher is believed to be attending."""
         watched = np.flatnonzero(attended)
-        self._flat("seen")[self._offset[watched] + states[watched], actions[watched]] = True
+        self._flat("seen")[self._rows(states, lanes)[watched], actions[watched]] = True
 
-    def decide(self, states: np.ndarray, attended: np.ndarray, u_coin: np.ndarray, u_action: np.ndarray) -> Decision:
+    def decide(self, states: np.ndarray, attended: np.ndarray, u_coin: np.ndarray, u_action: np.ndarray,
+               lanes=None) -> Decision:
         """Choose an action per lane from the perceived attention and two uniforms (policy, sample, mark seen)."""
-        cand, probs = self.policy(states, attended, u_coin)
+        cand, probs = self.policy(states, attended, u_coin, lanes)
         actions = sample(probs, u_action)
-        self.mark_seen(states, actions, attended)
+        self.mark_seen(states, actions, attended, lanes)
         return Decision(actions=actions, candidates=cand, probs=probs)
 
     @classmethod
@@ -108,27 +125,31 @@ class Learner:
         lr = cls(algorithms, 1, config)
         lr.q[:, 0], lr.positive[:, 0], lr.negative[:, 0], lr.seen[:, 0] = q, positive, negative, seen
         lr.tau = np.asarray(tau, dtype=np.float64).copy()
+        lr._log_confidence()
         return lr
 
-    def learn(self, states, actions, rewards, next_states, terminated, active) -> None:
-        """Q-learning update on the lanes where `active`; a truncated step still bootstraps."""
+    def learn(self, states, actions, rewards, next_states, terminated, lanes=None) -> None:
+        """Q-learning update of the given lanes; a truncated step still bootstraps."""
         c = self.config
         q = self._flat("q")
-        live = slice(None) if np.all(active) else np.flatnonzero(active)  # a slice when every lane is live
-        rows, a = self._offset[live] + states[live], actions[live]
-        best_next = row_max(q.take(self._offset[live] + next_states[live], axis=0))
-        target = rewards[live] + np.where(terminated[live], 0.0, c.gamma * best_next)
-        old = q[rows, a]
-        q[rows, a] = old + c.alpha * (target - old)
+        rows = self._rows(states, lanes)
+        best_next = row_max(q.take(self._rows(next_states, lanes), axis=0))
+        target = rewards + np.where(terminated, 0.0, c.gamma * best_next)
+        old = q[rows, actions]
+        q[rows, actions] = old + c.alpha * (target - old)
 
-    def hear(self, states, actions, feedback) -> None:
+    def hear(self, states, actions, feedback, lanes=None) -> None:
         """Count feedback (+1, -1, 0 for none) on (state, action); feedback also marks it seen."""
         feedback = np.asarray(feedback)
         given = np.flatnonzero(feedback)
-        rows, a, f = self._offset[given] + np.asarray(states)[given], np.asarray(actions)[given], feedback[given]
-        self._flat("positive")[rows, a] += f > 0
-        self._flat("negative")[rows, a] += f < 0
+        if not len(given):
+            return
+        rows, a, f = self._rows(np.asarray(states), lanes)[given], np.asarray(actions)[given], feedback[given]
+        pos, neg = self._flat("positive"), self._flat("negative")
+        pos[rows, a] += f > 0
+        neg[rows, a] += f < 0
         self._flat("seen")[rows, a] = True
+        self._flat("logc")[rows, a] = log_confidence(pos[rows, a] - neg[rows, a], self.config.confidence)
 
     def end_episode(self) -> None:
         """Decay tau and advance the episode counter of every lane."""
@@ -147,3 +168,4 @@ class Learner:
             if v.shape != cur.shape:
                 raise ValueError(f"checkpoint {k} has shape {v.shape}, learner expects {cur.shape}")
             cur[...] = v
+        self._log_confidence()

@@ -26,7 +26,8 @@ from amps.sensor import SensorConfig
 from amps.shaping import ALGORITHMS
 from amps.teacher import OracleConfig
 
-ONE = np.array([True])
+LANE0 = np.array([0])
+"""The lanes a single-run session's node carries: lane 0."""
 
 
 def table_of(cfg: SessionConfig) -> Table:
@@ -111,10 +112,11 @@ def config_differences(mine: SessionConfig, theirs: SessionConfig) -> list[str]:
             if f.name not in owned and getattr(mine, f.name) != getattr(theirs, f.name)]
 
 
-def push_of(t: Transition) -> Push:
+def push_of(t: Transition, table: Table) -> Push:
     """A recorded transition as the environment's Push of one lane."""
-    return Push(x=np.array([t.next_x]), y=np.array([t.next_y]), reward=np.array([t.reward]),
-                terminated=np.array([t.terminated]), fell=np.array([t.fell]), truncated=np.array([t.truncated]))
+    x, y = np.array([t.next_x]), np.array([t.next_y])
+    return Push(x=x, y=y, reward=np.array([t.reward]), terminated=np.array([t.terminated]), fell=np.array([t.fell]),
+                truncated=np.array([t.truncated]), state=table.state(x, y))
 
 
 class Node:
@@ -233,7 +235,7 @@ class AttentionNode(Node):
         """Replay: the true attention a recording holds per (episode, step), used where it has one."""
 
     def perceive(self, episode: int, step: int, truth: bool) -> bool:
-        return bool(self.tracker.perceive(episode, step, np.array([truth]), ONE)[0])
+        return bool(self.tracker.perceive(episode, step, np.array([truth]), LANE0)[0])
 
     def _publish(self, episode: int, step: int) -> list[Message]:
         truth = self.recorded_truth.get((episode, step), bool(self.tracker.truth(episode)[0]))
@@ -262,7 +264,8 @@ class TeacherNode(Node):
 
     def __init__(self, cfg: SessionConfig):
         super().__init__(cfg)
-        self.oracle = Oracle(cfg.seed, table_of(cfg), [lane_of(cfg)])
+        self.table = table_of(cfg)
+        self.oracle = Oracle(cfg.seed, self.table, [lane_of(cfg)])
         self.truth: dict[tuple[int, int], bool] = {}
         self.transitions: dict[tuple[int, int], Transition] = {}
 
@@ -279,7 +282,8 @@ class TeacherNode(Node):
         if key not in self.truth or key not in self.transitions:
             return []
         truth, t = self.truth.pop(key), self.transitions.pop(key)
-        fb = self.oracle.answer(*key, np.array([t.x]), np.array([t.y]), np.array([t.action]), push_of(t), np.array([truth]))
+        state = self.table.state(np.array([t.x]), np.array([t.y]))
+        fb = self.oracle.answer(*key, state, np.array([t.action]), np.array([truth]), LANE0)
         return [Feedback(header=t.header, value=int(fb[0]))]
 
 
@@ -340,7 +344,7 @@ class LearnerNode(Node):
 
     def _act(self, key: tuple[int, int], xy: tuple[int, int], attending: bool) -> Action:
         s = self.table.state(np.array([xy[0]]), np.array([xy[1]]))
-        d = self.agent.decide(*key, s, np.array([attending]))
+        d = self.agent.decide(*key, s, np.array([attending]), LANE0)
         self.outstanding = Action(
             header=self.header(*key), x=xy[0], y=xy[1], action=int(d.actions[0]), attending=attending,
             candidates=np.flatnonzero(d.candidates[0]).tolist(), probs=d.probs[0].tolist(),
@@ -351,7 +355,7 @@ class LearnerNode(Node):
     def _learn(self, t: Transition, fb: int) -> Iterable[Message]:
         a = self.outstanding
         s = self.table.state(np.array([a.x]), np.array([a.y]))
-        self.agent.learn(s, np.array([a.action]), push_of(t), np.array([fb]), ONE)
+        self.agent.learn(s, np.array([a.action]), push_of(t, self.table), np.array([fb]), LANE0)
         self.outstanding = None
         e, step = self.cursor
         if t.terminated or t.truncated:

@@ -64,20 +64,18 @@ class NoisySensor:
         self.error = np.zeros(len(configs), dtype=bool)
         depth = int(self.latency.max()) if len(configs) else 0
         self.line = np.zeros((len(configs), depth + 1), dtype=bool)  # line[:, d] = truth d steps ago
-        self._lanes = np.arange(len(configs))
 
-    def perceive(self, truth: np.ndarray, u: np.ndarray, active: np.ndarray) -> np.ndarray:
-        """Perceived attention of this step for every lane; only active lanes advance."""
-        active = np.asarray(active, dtype=bool)
-        line = self.line.copy()
-        line[:, 1:] = self.line[:, :-1]
+    def perceive(self, truth: np.ndarray, u: np.ndarray, lanes=None) -> np.ndarray:
+        """Perceived attention of this step for the given lanes (None: all); only they advance."""
+        sel = slice(None) if lanes is None else lanes
+        old = self.line[sel]
+        line = np.empty_like(old)
+        line[:, 1:] = old[:, :-1]
         line[:, 0] = truth
-        delayed = line[self._lanes, self.latency]
-        enter, stay = enter_stay(np.where(delayed, self.fn, self.fp), self.flicker)
-        error = np.asarray(u) < np.where(self.error, stay, enter)
-        self.line = np.where(active[:, None], line, self.line)
-        self.error = np.where(active, error, self.error)
-        return np.where(active, delayed ^ error, False)
-
-    def state_dict(self) -> dict[str, np.ndarray]:
-        return {"error": self.error.copy(), "line": self.line.copy()}
+        latency = self.latency[sel]
+        delayed = line[np.arange(len(line)), latency]
+        enter, stay = enter_stay(np.where(delayed, self.fn[sel], self.fp[sel]), self.flicker[sel])
+        error = np.asarray(u) < np.where(self.error[sel], stay, enter)
+        self.line[sel] = line
+        self.error[sel] = error
+        return delayed ^ error

@@ -79,14 +79,18 @@ def action_probs(
     algorithm: np.ndarray, q: np.ndarray, delta: np.ndarray, tau: np.ndarray,
     candidates: np.ndarray, confidence: float,
 ) -> np.ndarray:
-    """Pr(a) proportional to Pr_q(a) * Pr_c(a) over the candidates (Pr_q alone for plain Q).
+    """Pr(a) proportional to Pr_q(a) * Pr_c(a) over the candidates (Pr_q alone for plain Q)."""
+    return shaped_probs(algorithm, q, log_confidence(delta, confidence), tau, candidates)
+
+
+def shaped_probs(algorithm: np.ndarray, q: np.ndarray, logc: np.ndarray, tau: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+    """`action_probs` given log Pr_c already (the learner keeps it beside its counts).
 
     Computed in log space with the maximum subtracted, so large Q / tau and large |delta| are safe.
     """
-    algorithm = np.asarray(algorithm)
     logits = q / np.asarray(tau)[:, None]
-    shaped = algorithm != Q
-    logits = np.where(shaped[:, None], logits + log_confidence(delta, confidence), logits)
+    shaped = np.asarray(algorithm) != Q
+    logits = np.where(shaped[:, None], logits + logc, logits)
     logits = np.where(candidates, logits, -np.inf)
     w = np.exp(logits - row_max(logits)[:, None])
     return w / row_sum(w)[:, None]

@@ -12,7 +12,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from amps.cup import Table, push
+from amps.cup import Outcomes, Table
 from amps.lanes import Agent, Lane, Oracle, Tracker
 from amps.learner import LearnerConfig
 from amps.progress import progress_bar
@@ -130,28 +130,29 @@ def simulate(
     total_steps = 0
 
     bar = progress_bar(n_eps, f"{n} lanes", "episode") if progress else None
+    outcomes = Outcomes(table)
+    start = table.state(np.array(table.start[0]), np.array(table.start[1]))
     for e in range(first_episode, episodes):
         i = e - first_episode
-        truth = tracker.truth(e)
-        x = np.full(n, table.start[0], dtype=np.int64)
-        y = np.full(n, table.start[1], dtype=np.int64)
-        active = np.ones(n, dtype=bool)
+        truth_e = tracker.truth(e)
+        live = np.arange(n)  # the lanes whose episode still runs; the others wait for the slowest
+        s = np.full(n, start, dtype=np.int64)
         for t in range(steps):
-            s = table.state(x, y)
-            perceived = tracker.perceive(e, t, truth, active)
-            d = agent.decide(e, t, s, perceived)
-            p = push(table, x, y, d.actions, t)
-            fb = oracle.answer(e, t, x, y, d.actions, p, truth & active)
-            agent.learn(s, d.actions, p, fb, active)
-            returns[:, i] += np.where(active, p.reward, 0.0)
-            dropped[:, i] |= p.fell & active
-            actions[active, i, t] = d.actions[active]
-            feedback[:, i, t] = fb
-            perceived_log[:, i, t] = perceived
-            total_steps += int(active.sum())
-            active &= ~(p.terminated | p.truncated)
-            x, y = p.x, p.y
-            if not active.any():
+            truth = truth_e[live]
+            perceived = tracker.perceive(e, t, truth, live)
+            d = agent.decide(e, t, s, perceived, live)
+            p = outcomes.at(s, d.actions, t)
+            fb = oracle.answer(e, t, s, d.actions, truth, live)
+            agent.learn(s, d.actions, p, fb, live)
+            returns[live, i] += p.reward
+            dropped[live, i] |= p.fell
+            actions[live, i, t] = d.actions
+            feedback[live, i, t] = fb
+            perceived_log[live, i, t] = perceived
+            total_steps += len(live)
+            going = np.flatnonzero(~(p.terminated | p.truncated))
+            live, s = live[going], p.state[going]
+            if not len(live):
                 break
         agent.end_episode()
         if bar is not None:

@@ -12,7 +12,7 @@ import numpy as np
 from amps.cup import Push, push
 from amps.lanes import COIN, DRAW, Agent, Oracle, Tracker
 from amps.learner import Learner
-from amps.nodes import checkpoint_fields, checkpoint_state, lane_of, learner_config_of, table_of
+from amps.nodes import LANE0, checkpoint_fields, checkpoint_state, lane_of, learner_config_of, table_of
 from amps.replay.steps import Steps
 from amps.shaping import algorithm_code, sample
 from amps.storage import Recording
@@ -116,8 +116,7 @@ def check_attention(s: Steps, parent: Recording | None = None) -> list[tuple[int
     if tracker.sensor is None:
         perceived = s.truth
     else:  # the tracker's own per-step perception, run over the recorded truth in step order
-        one = np.array([True])
-        perceived = np.array([tracker.perceive(int(e), int(t), np.array([x]), one)[0]
+        perceived = np.array([tracker.perceive(int(e), int(t), np.array([x]), LANE0)[0]
                               for e, t, x in zip(s.episode, s.step, s.truth)], dtype=bool)
     k = _first(s.perceived != perceived)
     if k is not None:
@@ -128,9 +127,10 @@ def check_attention(s: Steps, parent: Recording | None = None) -> list[tuple[int
 def check_teacher(s: Steps) -> list[tuple[int, str, str, str]]:
     """Oracle feedback recomputed from the recorded transitions and true attention."""
     cfg = s.config
-    oracle = Oracle(cfg.seed, table_of(cfg), [lane_of(cfg)])
-    p = Push(x=s.next_x, y=s.next_y, reward=s.reward, terminated=s.terminated, fell=s.fell, truncated=s.truncated)
-    fb = oracle.feedback(oracle.uniforms.gather(s.episode, s.step), s.x, s.y, s.action, p, s.truth)
+    table = table_of(cfg)
+    oracle = Oracle(cfg.seed, table, [lane_of(cfg)])
+    fb = oracle.feedback(oracle.uniforms.gather(s.episode, s.step), table.state(s.x, s.y), s.action, s.truth,
+                         np.zeros(len(s), dtype=np.int64))
     k = _first(fb != s.feedback)
     return [] if k is None else [(k, "feedback", _fmt(s.feedback[k]), _fmt(fb[k]))]
 
@@ -148,16 +148,16 @@ def replay_learner(s: Steps, agent: Agent):
     tau = np.empty(n)
     states = table.state(s.x, s.y)
     after: dict[int, dict[str, np.ndarray]] = {}
-    one = np.array([True])
+    next_states = table.state(s.next_x, s.next_y)
     ends = s.terminated | s.truncated
     for k in range(n):
         st, sl = states[k], slice(k, k + 1)
         q[k], pos[k], neg[k], seen[k] = lr.q[0, st], lr.positive[0, st], lr.negative[0, st], lr.seen[0, st]
         tau[k] = lr.tau[0]
-        lr.mark_seen(states[sl], s.action[sl], s.perceived[sl])
+        lr.mark_seen(states[sl], s.action[sl], s.perceived[sl], LANE0)
         p = Push(x=s.next_x[sl], y=s.next_y[sl], reward=s.reward[sl], terminated=s.terminated[sl], fell=s.fell[sl],
-                 truncated=s.truncated[sl])
-        agent.learn(states[sl], s.action[sl], p, s.feedback[sl], one)
+                 truncated=s.truncated[sl], state=next_states[sl])
+        agent.learn(states[sl], s.action[sl], p, s.feedback[sl], LANE0)
         if ends[k]:
             agent.end_episode()
             after[int(s.episode[k])] = lr.state_dict()

@@ -10,17 +10,16 @@ from amps.shaping import AMPS, PS, Q
 def test_q_update_terminal_and_bootstrapped():
     lr = Learner(np.array([Q, Q]), n_states=4)
     lr.q[:, 2] = [[1.0, 5.0, 2.0, 0.0, 0.0]] * 2
-    lr.learn(np.array([0, 0]), np.array([1, 1]), np.array([-1.0, -1.0]), np.array([2, 2]),
-             np.array([False, True]), np.array([True, True]))
+    lr.learn(np.array([0, 0]), np.array([1, 1]), np.array([-1.0, -1.0]), np.array([2, 2]), np.array([False, True]))
     # bootstrapped: 0 + 0.1 * (-1 + 0.9 * 5 - 0) = 0.35; terminal: 0.1 * (-1) = -0.1
     assert lr.q[0, 0, 1] == pytest.approx(0.35)
     assert lr.q[1, 0, 1] == pytest.approx(-0.1)
 
 
-def test_inactive_lanes_do_not_learn():
-    lr = Learner(np.array([PS]), n_states=2)
-    lr.learn(np.array([0]), np.array([0]), np.array([100.0]), np.array([1]), np.array([True]), np.array([False]))
-    assert lr.q.sum() == 0.0
+def test_only_the_given_lanes_learn():
+    lr = Learner(np.array([PS, PS, PS]), n_states=2)
+    lr.learn(np.array([0]), np.array([0]), np.array([100.0]), np.array([1]), np.array([True]), lanes=np.array([2]))
+    assert lr.q[:2].sum() == 0.0 and lr.q[2, 0, 0] == pytest.approx(10.0)
 
 
 def test_tau_decays_after_every_episode():
@@ -51,6 +50,16 @@ def test_amps_unattended_keeps_to_approved_actions():
     for u in np.linspace(0, 0.999, 7):
         d = lr.decide(np.array([0]), np.array([False]), np.array([0.1]), np.array([u]))
         assert d.actions[0] == 3 and d.candidates[0].tolist() == [False, False, False, True, False]
+
+
+def test_hearing_keeps_the_log_confidence_of_its_counts():
+    from amps.shaping import log_confidence
+
+    lr = Learner(np.array([PS, PS]), n_states=2)
+    lr.hear(np.array([1, 0]), np.array([4, 2]), np.array([1, -1]), lanes=np.array([1, 0]))
+    lr.hear(np.array([1]), np.array([4]), np.array([1]), lanes=np.array([1]))
+    assert lr.positive[1, 1, 4] == 2 and lr.negative[0, 0, 2] == 1
+    assert np.array_equal(lr.logc, log_confidence(lr.positive - lr.negative, lr.config.confidence))
 
 
 def test_state_dict_round_trip():

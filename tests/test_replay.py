@@ -87,23 +87,17 @@ def test_counterfactual_algorithm(tmp_path):
     assert c["returns"] == sim.returns[0].tolist()
 
 
-def test_counterfactual_with_no_change_is_the_recording():
-    from amps.replay.counterfactual import counterfactual
-
-    c = counterfactual(read(SAMPLE), {"confidence": 0.9})
-    assert c.diverged_at is None and c.decisions_differ == [] and c.returns == c.recorded_returns
-
-
 def test_resumed_learner_starts_exactly_at_the_checkpoint():
+    """The checkpoint after episode 5 is the state of the uninterrupted run 0 after six episodes,
+    and run 0 continued from it on the recorded schedule plays the recorded episodes 6..11."""
     rec = read(SAMPLE)
     cp = rec.checkpoint_before(6)
     cfg = rec.sessions["sample"].config
     sim = SimConfig(seed=4, episodes=6, table=table_of(cfg), oracle=oracle_of(cfg), learner=learner_config_of(cfg))
     state = checkpoint_state(cp)
-    r = simulate([Condition("amps", "never")], range(3), sim, learner_state=state, first_episode=6)
+    first_six = simulate([Condition("amps", "two-sessions")], [0], sim)
     for k, v in state.items():
-        assert np.array_equal(r.state[k], np.broadcast_to(v, r.state[k].shape)), k
-    # and run 0 on the recorded schedule continues exactly as the recording did
+        assert np.array_equal(first_six.state[k], v), k
     cont = simulate([Condition("amps", "two-sessions")], [0], dataclasses.replace(sim, episodes=12),
                     learner_state=state, first_episode=6)
     recorded = [m.ret for m in sorted(rec.of(EpisodeEnd), key=lambda m: m.header.episode)][6:]

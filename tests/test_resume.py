@@ -85,6 +85,16 @@ def test_replaced_sensor_counterfactual_of_a_noisy_recording(recordings):
     assert c.returns == sim.returns[0].tolist()
 
 
+def test_a_change_that_alters_no_decision_reproduces_the_recording(recordings):
+    """PS ignores AMPS's unseen-action probability: re-driven with another one, every decision and
+    return is the recorded one (the counterfactual machinery adds nothing of its own)."""
+    rec = read(recordings["plain"])
+    c = counterfactual(rec, {"unseen_prob": 0.2})
+    assert c.diverged_at is None and c.decisions_differ == [] and c.returns == recorded_returns(rec)
+    changed = counterfactual(rec, {"unseen_prob": 0.2, "algorithm": "amps"})
+    assert changed.diverged_at is not None
+
+
 @pytest.fixture(scope="module")
 def two_sessions(recordings, tmp_path_factory):
     """One file holding two sessions: the plain and the run-3 recordings merged, as a recorder of

@@ -57,8 +57,8 @@ def test_latency_without_noise_is_a_pure_delay():
 
 def test_inactive_lanes_do_not_advance():
     s = NoisySensor([SensorConfig(latency=1), SensorConfig(latency=1)])
-    s.perceive(np.array([True, True]), np.zeros(2), np.array([True, False]))
-    out = s.perceive(np.array([False, False]), np.zeros(2), np.array([True, True]))
+    s.perceive(np.array([True]), np.zeros(1), np.array([0]))  # only lane 0 steps
+    out = s.perceive(np.array([False, False]), np.zeros(2), np.array([0, 1]))
     assert out.tolist() == [True, False]
 
 
