@@ -1,10 +1,10 @@
-# One image for every AMPS service.
+# One image for every AMPS service. Installs with the same pins as `make` (constraints.txt).
 FROM python:3.11-slim
 WORKDIR /app
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md constraints.txt ./
 COPY amps ./amps
 COPY schemas ./schemas
 COPY services ./services
 COPY replay ./replay
-RUN pip install --no-cache-dir .
+RUN pip install --no-cache-dir -c constraints.txt .
 ENTRYPOINT []

@@ -39,7 +39,7 @@ def replot(json_path: Path, path: Path) -> Path:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--episodes", type=int, default=500)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--chain-steps", type=int, default=3000)

@@ -15,7 +15,7 @@ from amps.simulation import Condition, SimConfig, simulate
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--runs", type=int, default=100)
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--repeats", type=int, default=5, help="timings of the batched set; the median is quoted")

@@ -44,7 +44,7 @@ def one_session(episodes: int) -> dict[str, float]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--episodes", type=int, default=300)
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()

@@ -22,7 +22,7 @@ from amps.replay.verify import verify  # noqa: E402
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--episodes", type=int, default=1700, help="AMPS needs about 6 steps an episode once it has learned")
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()

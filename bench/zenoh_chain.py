@@ -137,7 +137,7 @@ def chain(steps: int, pin: bool, port: int, shape: str = "chain", sink: bool = F
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--shape", choices=("chain", "step"), default="chain")
     ap.add_argument("--sink", action="store_true", help="step shape: add a process that hears every message")
     ap.add_argument("--role", choices=(*NEXT, *STEP_INPUTS))

@@ -26,3 +26,17 @@ def test_bus_figure_from_json(tmp_path):
     (tmp_path / "bus.json").write_text(json.dumps({"episodes": 10, "repeats": 2, "runs": runs}))
     png = replot(tmp_path / "bus.json", tmp_path / "bus.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_every_bench_script_describes_itself_in_whole_sentences():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    for script in sorted((Path(__file__).resolve().parent.parent / "bench").glob("*.py")):
+        if script.name == "__init__.py":
+            continue
+        out = subprocess.run([sys.executable, str(script), "--help"], capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr
+        description = " ".join(out.stdout.split("\n\n")[1].split())
+        assert description.endswith((".", ")")), f"{script.name}: {description!r}"
