@@ -53,8 +53,8 @@ def write(s: Steps, out: Path, csv: bool = False) -> list[Path]:
 
 
 def heatmap(s: Steps, path: Path) -> Path:
-    """Net feedback per cell and action over the table: a triangle per push direction, a disc for
-    `end`; green good, red bad, white none."""
+    """Net feedback per cell and action over the table: per cell, the triangle against an edge is the
+    push that way, the disc in the middle is `end` (the figure says so); green good, red bad, white none."""
     plt = _pyplot()
 
     table = table_of(s.config)
@@ -88,7 +88,7 @@ def heatmap(s: Steps, path: Path) -> Path:
     sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
     fig.colorbar(sm, ax=ax, label="good - bad clicks", shrink=0.8)
     ax.legend(loc="upper left", fontsize=7, bbox_to_anchor=(0, 1.0))
-    fig.text(0.02, 0.005, "In each cell the triangle on the north side is the push north (south, east and west\n"
-             "likewise: the triangle points the way the cup goes); the circle in the middle is 'end'.",
+    fig.text(0.02, 0.005, "Each cell is cut into four triangles: the one against its north edge is the push north\n"
+             "(likewise south, east and west); the circle in the middle is 'end'.",
              fontsize=7, va="bottom", ha="left", color="0.25")
     return save(fig, path, bottom=0.06)
