@@ -65,9 +65,10 @@ class LaneUniforms:
 
     def at(self, episode: int, step: int, lanes: np.ndarray) -> np.ndarray:
         """Uniforms of (episode, step) for the given lanes, shape (len(lanes), purposes)."""
-        if episode != self._episode:
-            self._data, self._episode = self.uniforms.episode(episode)[self.row], episode
-        return self._data[lanes, step]
+        if episode != self._episode:  # step-major, so a step's rows are one contiguous (lanes, purposes) block
+            self._data = np.ascontiguousarray(self.uniforms.episode(episode)[self.row].transpose(1, 0, 2))
+            self._episode = episode
+        return self._data[step].take(lanes, axis=0)
 
     def gather(self, episodes: np.ndarray, steps: np.ndarray) -> np.ndarray:
         """Lane 0's uniforms at many (episode, step) pairs, shape (pairs, purposes) (replay)."""
