@@ -26,8 +26,9 @@ from bench.zenoh_chain import chain  # noqa: E402
 def session(episodes: int, port: int, *flags: str) -> float:
     with tempfile.TemporaryDirectory() as d:
         js = Path(d) / "up.json"
+        record = [] if "--no-record" in flags else ["--record", str(Path(d) / "r.mcap")]
         cmd = [sys.executable, "-m", "amps.cli", "up", "--session", f"bench{port}", "--episodes", str(episodes),
-               "--router", f"tcp/127.0.0.1:{port}", "--record", str(Path(d) / "r.mcap"), "--json", str(js), *flags]
+               "--router", f"tcp/127.0.0.1:{port}", *record, "--json", str(js), *flags]
         subprocess.run(cmd, check=True, capture_output=True, timeout=600)
         return json.loads(js.read_text())["steps_per_second"]
 

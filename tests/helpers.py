@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import signal
 import socket
 import subprocess
 import sys
@@ -48,18 +50,22 @@ def up(tmp_path: Path, *args: str, session: str = "t", timeout: float = 120) -> 
     return json.loads(js.read_text()), rec, out
 
 
-def rewrite(src: Path, dst: Path, transform) -> None:
+def rewrite(src: Path, dst: Path, transform=lambda topic, m: m, metadata: dict[str, dict[str, str]] | None = None) -> None:
     """Copy an MCAP recording, passing each (topic, decoded message) through `transform`, which returns
-    the message to write (possibly changed) or None to drop it."""
+    the message to write (possibly changed) or None to drop it; `metadata` records are written first,
+    in place of the source's records of the same names."""
     from mcap.writer import Writer
 
     from amps.schemas.messages import encode
 
+    metadata = metadata or {}
     with open(src, "rb") as f, open(dst, "wb") as g:
         reader = make_reader(f)
         header = reader.get_header()
         w = Writer(g)
         w.start(profile=header.profile, library=header.library)
+        for name, record in metadata.items():
+            w.add_metadata(name, record)
         schemas, channels = {}, {}
         for schema, channel, m in reader.iter_messages(log_time_order=False):
             if schema.id not in schemas:
@@ -70,8 +76,30 @@ def rewrite(src: Path, dst: Path, transform) -> None:
             if msg is not None:
                 w.add_message(channels[channel.id], m.log_time, encode(msg), m.publish_time, m.sequence)
         for meta in reader.iter_metadata():
-            w.add_metadata(meta.name, meta.metadata)
+            if meta.name not in metadata:
+                w.add_metadata(meta.name, meta.metadata)
         w.finish()
+
+
+@contextlib.contextmanager
+def standalone_router():
+    """`amps router` on a free port for services started one by one: yields (port, their bus flags)."""
+    port = free_port()
+    router = amps_popen("router", "--listen", f"tcp/127.0.0.1:{port}")
+    try:
+        assert "listening" in router.stdout.readline()
+        yield port, ["--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0"]
+    finally:
+        router.send_signal(signal.SIGINT)
+        router.wait(10)
+
+
+def stop_all(procs: dict) -> None:
+    """Kill whatever of `procs` still runs (a test that failed half way)."""
+    for p in procs.values():
+        if p.poll() is None:
+            p.kill()
+            p.wait()
 
 
 # --- Waiting for events, never for time ---------------------------------------------------------

@@ -15,7 +15,9 @@ from mcap.reader import make_reader
 from amps.services.runtime import EXIT_PEER_LEFT
 from amps.simulation import Condition, SimConfig, simulate
 from amps.schemas.messages import Action, Checkpoint, EpisodeEnd, Feedback, ServiceReport, SessionEnd, SessionStart
-from helpers import Lines, Listener, amps, amps_popen, children, free_port, read_messages, up, wait_exit
+from helpers import (
+    Lines, Listener, amps, amps_popen, children, free_port, read_messages, standalone_router, stop_all, up, wait_exit,
+)
 
 EPISODES = 30
 
@@ -112,21 +114,18 @@ def test_same_seed_same_recording_content(tmp_path):
 
 
 def test_two_sessions_at_once_on_one_router(tmp_path):
-    port = free_port()
-    router = amps_popen("router", "--listen", f"tcp/127.0.0.1:{port}")
-    try:
-        assert "listening" in router.stdout.readline()
-        runs = {}
-        for sid, alg in (("left", "amps"), ("right", "ps")):
-            runs[sid] = amps_popen("up", "--connect", f"tcp/127.0.0.1:{port}", "--session", sid, "--algorithm", alg,
-                                   "--episodes", 25, "--seed", 1, "--record", tmp_path / f"{sid}.mcap",
-                                   "--json", tmp_path / f"{sid}.json", "--timeout", 90)
-        for p in runs.values():
-            _, err = p.communicate(timeout=120)
-            assert p.returncode == 0, err[-2000:]
-    finally:
-        router.send_signal(signal.SIGINT)
-        router.wait(10)
+    runs = {}
+    with standalone_router() as (port, _):
+        try:
+            for sid, alg in (("left", "amps"), ("right", "ps")):
+                runs[sid] = amps_popen("up", "--connect", f"tcp/127.0.0.1:{port}", "--session", sid, "--algorithm", alg,
+                                       "--episodes", 25, "--seed", 1, "--record", tmp_path / f"{sid}.mcap",
+                                       "--json", tmp_path / f"{sid}.json", "--timeout", 90)
+            for p in runs.values():
+                _, err = p.communicate(timeout=120)
+                assert p.returncode == 0, err[-2000:]
+        finally:
+            stop_all(runs)
     for sid, alg in (("left", "amps"), ("right", "ps")):
         topics = {t for t, _, _ in read_messages(tmp_path / f"{sid}.mcap")}
         assert all(t.startswith(f"amps/{sid}/") for t in topics), topics
@@ -263,26 +262,18 @@ def test_noisy_sensor_swaps_in_by_configuration(tmp_path):
 def test_services_stop_when_a_peer_vanishes(tmp_path):
     """Without a launcher: kill -9 the learner; the others notice its liveliness token go, stop,
     and the recorder still finishes its file (marked incomplete)."""
-    port = free_port()
-    router = amps_popen("router", "--listen", f"tcp/127.0.0.1:{port}")
-    bus = ["--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0"]
-    procs = {}
-    try:
-        assert "listening" in router.stdout.readline()
-        rec = tmp_path / "gone.mcap"
-        procs = {"recorder": amps_popen("service", "recorder", "--session", "gone", "--episodes", 100000, "--record", rec, *bus)}
-        for name in ("environment", "attention", "teacher", "learner"):
-            procs[name] = amps_popen("service", name, "--session", "gone", "--episodes", 100000, *bus)
-        err = Lines(procs["environment"].stderr)
-        _session_started(port, "gone")
-        procs["learner"].kill()
-        codes = {n: p.wait(30) for n, p in procs.items() if n != "learner"}
-    finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.kill()
-        router.send_signal(signal.SIGINT)
-        router.wait(10)
+    rec, procs = tmp_path / "gone.mcap", {}
+    with standalone_router() as (port, bus):
+        try:
+            procs["recorder"] = amps_popen("service", "recorder", "--session", "gone", "--episodes", 100000, "--record", rec, *bus)
+            for name in ("environment", "attention", "teacher", "learner"):
+                procs[name] = amps_popen("service", name, "--session", "gone", "--episodes", 100000, *bus)
+            err = Lines(procs["environment"].stderr)
+            _session_started(port, "gone")
+            procs["learner"].kill()
+            codes = {n: p.wait(30) for n, p in procs.items() if n != "learner"}
+        finally:
+            stop_all(procs)
     assert codes["environment"] == codes["teacher"] == codes["attention"] == EXIT_PEER_LEFT, codes
     assert "service learner left the session" in err.text()
     with open(rec, "rb") as f:
@@ -346,25 +337,19 @@ def test_a_burst_of_signals_stops_a_service():
 def test_a_service_with_another_config_is_refused_by_name(tmp_path):
     """A learner started with --algorithm ps --episodes 40 beside services of the defaults: the
     environment names the settings that differ and the session does not start."""
-    port = free_port()
-    router = amps_popen("router", "--listen", f"tcp/127.0.0.1:{port}")
-    bus = ["--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0"]
     procs = {}
-    try:
-        assert "listening" in router.stdout.readline()
-        procs["recorder"] = amps_popen("service", "recorder", "--session", "mixed", "--record", tmp_path / "m.mcap", *bus)
-        for name in ("environment", "attention", "teacher"):
-            procs[name] = amps_popen("service", name, "--session", "mixed", *bus)
-        procs["learner"] = amps_popen("service", "learner", "--session", "mixed", "--algorithm", "ps", "--episodes", "40", *bus)
-        err = Lines(procs["environment"].stderr)
-        assert procs["environment"].wait(60) == 1
-        codes = {n: p.wait(30) for n, p in procs.items()}
-    finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.kill()
-        router.send_signal(signal.SIGINT)
-        router.wait(10)
+    with standalone_router() as (_, bus):
+        try:
+            procs["recorder"] = amps_popen("service", "recorder", "--session", "mixed", "--record", tmp_path / "m.mcap", *bus)
+            for name in ("environment", "attention", "teacher"):
+                procs[name] = amps_popen("service", name, "--session", "mixed", *bus)
+            procs["learner"] = amps_popen("service", "learner", "--session", "mixed", "--algorithm", "ps", "--episodes", "40",
+                                          *bus)
+            err = Lines(procs["environment"].stderr)
+            codes = {n: p.wait(60) for n, p in procs.items()}
+        finally:
+            stop_all(procs)
+    assert codes["environment"] == 1, codes
     line = err.wait_for("service learner runs another session config")
     assert "algorithm: 'amps' here, 'ps' there" in line and "episodes: 100 here, 40 there" in line, line
     assert all(codes[n] == EXIT_PEER_LEFT for n in ("attention", "teacher", "learner")), codes

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import signal
 from pathlib import Path
 
 import msgspec
@@ -18,7 +17,7 @@ from amps.simulation import Condition, SimConfig, simulate
 from amps.storage import read
 
 from amps.schemas.messages import Attention, EpisodeEnd, Feedback, SessionStart, Transition
-from helpers import amps, amps_popen, free_port, read_messages, rewrite
+from helpers import amps, amps_popen, free_port, read_messages, rewrite, standalone_router, stop_all
 
 SAMPLE = Path(__file__).parent / "data" / "sample.mcap"  # amps up --episodes 12 --seed 4 --session sample
 
@@ -130,20 +129,16 @@ def test_resume_live_continues_on_the_bus(tmp_path):
 
 
 def test_play_onto_the_bus_and_record_it_again(tmp_path):
-    port = free_port()
-    router = amps_popen("router", "--listen", f"tcp/127.0.0.1:{port}")
-    try:
-        assert "listening" in router.stdout.readline()
-        copy = tmp_path / "copy.mcap"
-        rec = amps_popen("service", "recorder", "--session", "again", "--record", copy,
-                         "--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0")
-        out = amps("replay", "play", SAMPLE, "--as-fast-as-possible", "--session", "again", "--wait-for", "recorder",
-                   "--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0")
-        assert out.returncode == 0, out.stderr
-        assert rec.wait(30) == 0
-    finally:
-        router.send_signal(signal.SIGINT)
-        router.wait(10)
+    copy = tmp_path / "copy.mcap"
+    with standalone_router() as (_, bus):
+        rec = amps_popen("service", "recorder", "--session", "again", "--record", copy, *bus)
+        try:
+            out = amps("replay", "play", SAMPLE, "--as-fast-as-possible", "--session", "again", "--wait-for", "recorder",
+                       *bus, "--require-listener")
+            assert out.returncode == 0, out.stderr
+            assert rec.wait(30) == 0
+        finally:
+            stop_all({"recorder": rec})
     original = [(t.replace("/sample/", "/again/"), msgspec.structs.replace(m, header=msgspec.structs.replace(m.header, session="again")))
                 for t, m, _ in read_messages(SAMPLE)]
     for _, m in original:

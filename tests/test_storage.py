@@ -7,13 +7,12 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
-from mcap.writer import Writer
 
 from amps.replay.steps import steps_of
 from amps.replay.verify import verify
 from amps.storage import FORMAT_VERSION, VERSION_RECORD, RecordingError, read
 from amps.schemas.messages import SCHEMA_VERSION
-from helpers import amps
+from helpers import amps, rewrite
 
 DATA = Path(__file__).parent / "data"
 SAMPLE = DATA / "sample.mcap"  # amps up --episodes 12 --seed 4 --session sample (format 1)
@@ -36,24 +35,6 @@ def test_committed_samples_stay_readable_and_verify(path):
     assert out.returncode == 0 and f"format {rec.format_version}" in out.stdout, out.stderr
 
 
-def with_versions(src: Path, dst: Path, versions: dict[str, str]) -> None:
-    """A copy of `src` whose version record says `versions`."""
-    with open(src, "rb") as f, open(dst, "wb") as g:
-        reader = make_reader(f)
-        h = reader.get_header()
-        w = Writer(g)
-        w.start(profile=h.profile, library=h.library)
-        w.add_metadata(VERSION_RECORD, versions)
-        schemas, channels = {}, {}
-        for schema, channel, m in reader.iter_messages(log_time_order=False):
-            if schema.id not in schemas:
-                schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
-            if channel.id not in channels:
-                channels[channel.id] = w.register_channel(channel.topic, channel.message_encoding, schemas[schema.id])
-            w.add_message(channels[channel.id], m.log_time, m.data, m.publish_time, m.sequence)
-        w.finish()
-
-
 @pytest.mark.parametrize("versions, needle", [
     ({"format_version": str(FORMAT_VERSION + 1), "schema_version": "1"}, f"format version {FORMAT_VERSION + 1} is newer"),
     ({"format_version": "1", "schema_version": str(SCHEMA_VERSION + 1)}, f"schema version {SCHEMA_VERSION + 1} is newer"),
@@ -62,7 +43,7 @@ def with_versions(src: Path, dst: Path, versions: dict[str, str]) -> None:
 @pytest.mark.parametrize("command", [["info"], ["replay", "verify"], ["export", "--out", "x"]])
 def test_newer_or_unknown_versions_are_refused_in_one_line(tmp_path, versions, needle, command):
     bad = tmp_path / "future.mcap"
-    with_versions(SAMPLE, bad, versions)
+    rewrite(SAMPLE, bad, metadata={VERSION_RECORD: versions})
     with pytest.raises(RecordingError, match=needle.replace("(", r"\(")):
         read(bad)
     args = [*command[:2], bad] if command[0] == "replay" else [command[0], bad, *command[1:]]
