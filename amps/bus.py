@@ -18,6 +18,9 @@ from amps.errors import AmpsError
 
 LIVELINESS = "amps/{session}/{service}/alive"
 """Liveliness token of a running service (declared once its subscribers are up)."""
+READY = "amps/{session}/{service}/ready"
+"""Liveliness token of a service that has seen every other service's `alive` token, so it knows
+their subscribers (declared before those tokens) and nothing it publishes can miss one."""
 
 
 class BusError(AmpsError):
@@ -81,6 +84,17 @@ def warn_if_alone(session: zenoh.Session, log: logging.Logger, after: float = 5.
     t.start()
 
 
+def declare_ready(session: zenoh.Session, sid: str, name: str, others: list[str], log: logging.Logger,
+                  stop: threading.Event, timeout: float = float("inf")):
+    """Wait until every other service of the session is up, then declare this one ready (a READY
+    token, returned). The environment starts the session only when every service is ready: then
+    every publisher knows every subscriber, the recorder's included, before the first message (a
+    service that published before it knew the recorder's subscriber lost its first messages to it
+    on a loaded machine)."""
+    wait_for_services(session, sid, others, timeout, log, stop=stop)
+    return session.liveliness().declare_token(READY.format(session=sid, service=name))
+
+
 def publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
     """Reliable, blocking (never drops under load), express (no batching delay on the lockstep path),
     remote only (a service never hears itself)."""
@@ -105,17 +119,19 @@ def stop_on_signals(event: threading.Event) -> None:
 
 
 def wait_for_services(session: zenoh.Session, sid: str, names: list[str], timeout: float, log: logging.Logger,
-                      stop: threading.Event | None = None, every: float = 5.0) -> None:
-    """Block until every named service of session `sid` has declared its liveliness token.
+                      stop: threading.Event | None = None, every: float = 5.0, token: str = LIVELINESS) -> None:
+    """Block until every named service of session `sid` has declared its liveliness `token`
+    (LIVELINESS: it is up; READY: it has seen everyone else up).
 
     Says what it still waits for every `every` seconds; a set `stop` (a signal) or `timeout` seconds
     end the wait with a BusError naming the missing services."""
     deadline = time.monotonic() + timeout
     next_note = time.monotonic() + every
-    want = {LIVELINESS.format(session=sid, service=n) for n in names}
+    want = {token.format(session=sid, service=n) for n in names}
     stop = stop or threading.Event()
+    pattern = token.format(session=sid, service="*")
     while True:
-        have = {str(r.ok.key_expr) for r in session.liveliness().get(f"amps/{sid}/*/alive", timeout=1.0) if r.ok}
+        have = {str(r.ok.key_expr) for r in session.liveliness().get(pattern, timeout=1.0) if r.ok}
         missing = sorted(k.split("/")[2] for k in want - have)
         if not missing:
             return
@@ -125,6 +141,7 @@ def wait_for_services(session: zenoh.Session, sid: str, names: list[str], timeou
         if now > deadline:
             raise BusError(f"services of session {sid} did not come up within {timeout:g} s: {', '.join(missing)}")
         if now >= next_note:
-            log.info("waiting for %s of session %s (%.0f s left)", ", ".join(missing), sid, deadline - now)
+            left = f" ({deadline - now:.0f} s left)" if timeout != float("inf") else ""
+            log.info("waiting for %s of session %s%s", ", ".join(missing), sid, left)
             next_note = now + every
         stop.wait(0.05)

@@ -28,6 +28,9 @@ CRITICAL_PATH = ("environment", "teacher", "learner")
 path. The attention tracker answers the same transition in parallel, so it goes with the recorder
 and the router on the other CPU (measured: ~15% faster than pinning all four step-path services)."""
 PEER_LISTEN = "tcp/127.0.0.1:0"
+STOP_GRACE = 30.0
+"""Seconds the children of `amps up` have, together, to stop after SIGTERM (services wait up to
+RECORDER_WAIT_STOPPED for the recorder, which then finishes its file)."""
 
 
 def service_command(name: str, cfg: SessionConfig, record: Path | None = None) -> list[str]:
@@ -114,7 +117,8 @@ def watch_children(procs: dict[str, subprocess.Popen], timeout: float | None) ->
 
     The first failure is named by when each child exited (a thread waits on each), not by polling
     order; a child that stopped because a peer left (EXIT_PEER_LEFT) is a consequence, not a cause.
-    Every child still running afterwards gets SIGTERM, then SIGKILL after 10 s."""
+    Every child still running afterwards gets SIGTERM, and SIGKILL if it has not stopped STOP_GRACE
+    seconds later (one deadline for all: the recorder may need most of it to finish its file)."""
     exits: queue.Queue[tuple[str, int]] = queue.Queue()
     for name, p in procs.items():
         threading.Thread(target=lambda n=name, p=p: exits.put((n, p.wait())), name=f"wait-{name}", daemon=True).start()
@@ -138,12 +142,14 @@ def watch_children(procs: dict[str, subprocess.Popen], timeout: float | None) ->
         for p in procs.values():
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
-        for p in procs.values():
+        stop_by = time.monotonic() + STOP_GRACE
+        for name, p in procs.items():
             try:
-                p.wait(10)
+                p.wait(max(0.1, stop_by - time.monotonic()))
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+                failed = failed or f"service {name} did not stop within {STOP_GRACE:g} s of SIGTERM and was killed"
     if failed is None and stopped:
         failed = f"service {', '.join(stopped)} stopped because a peer left the session"
     return failed

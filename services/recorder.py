@@ -19,7 +19,7 @@ from pathlib import Path
 import msgspec
 import zenoh
 
-from amps.bus import LIVELINESS, open_session, stop_on_signals, warn_if_alone
+from amps.bus import LIVELINESS, BusError, declare_ready, open_session, stop_on_signals, warn_if_alone
 from amps.schemas.messages import EpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart
 from amps.services.runtime import Inbox, Outbox, Watch, log_for
 from amps.storage import RecordingWriter, parent_reference
@@ -30,14 +30,17 @@ than waking for every message. Log time is when a message is taken from the queu
 its arrival while the recorder keeps up."""
 CAPACITY = 1 << 20
 """Messages the recorder's queue holds before Zenoh holds back the publishers (it never drops)."""
-NICE = 19
-"""The recorder, Zenoh's threads in it included, runs at the lowest CPU priority: it never takes a CPU
-from a service on the step's path; the queues absorb the delay, it catches up when the session ends,
-and the services stay until it has left (amps.services.runtime.RECORDER_WAIT), so nothing is lost.
-Measured (400-episode sessions, median of 4, same run): +10% steps/s with the recorder on; niceing
-only the thread that writes gained nothing, nor did the queue alone."""
-SIGNAL_DRAIN = 2.0
-"""Seconds the recorder keeps taking what is queued after SIGINT/SIGTERM before it finishes the file."""
+NICE = 10
+"""The recorder, Zenoh's threads in it included, runs at a lower CPU priority: it yields a CPU to a
+service on the step's path; the queues absorb the delay, it catches up when the session ends, and
+the services stay until it has left (amps.services.runtime.RECORDER_WAIT), so nothing is lost.
+Measured (400-episode sessions, median of 4, same run): +10% steps/s at nice 19; niceing only the
+thread that writes gained nothing, nor did the queue alone. Nice 10, not 19: beside a CPU-bound
+process at nice 0 (a loaded machine), a nice-19 recorder got so little CPU (weight 15 of 1039) that
+it could not finish its file before `amps up` gave up on it."""
+SIGNAL_DRAIN = 4.0
+"""Seconds the recorder keeps taking messages after SIGINT/SIGTERM, until it has the report of every
+service still up, before it finishes the file (the services wait RECORDER_WAIT_STOPPED for it)."""
 LEAVE_GRACE = 1.0
 """Seconds the recorder keeps taking messages after a service left before the session ended: a
 lagging recorder hears of the leaving before it has read all that service sent."""
@@ -113,6 +116,10 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
         watch = Watch(session, sid, expected, None, left, ended.is_set)
         log.info("recording session %s to %s", sid, path)
         warn_if_alone(session, log)
+        try:  # what arrives meanwhile waits in the queue
+            ready = declare_ready(session, sid, "recorder", expected, log, done)
+        except BusError:
+            ready = None  # stopped before the session began: the file is finished, empty, below
         deadline = give_up = stop_by = None
         # This one loop takes every message and makes every decision, and decides only when its
         # queue is empty: a recorder that lags (it runs at the lowest priority) records everything
@@ -125,10 +132,13 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
                 if not done.is_set():
                     continue
             now = time.monotonic()
-            if done.is_set():
+            if done.is_set():  # stopped: take the reports of the services still up, for SIGNAL_DRAIN at most
                 stop_by = stop_by or now + SIGNAL_DRAIN
-                if sample is None or now > stop_by:
+                waiting = [s for s in expected if s not in reports and s not in watch.gone]
+                if (sample is None and not waiting) or now > stop_by:
                     break
+                if sample is None:
+                    time.sleep(POLL)
                 continue
             if ended.is_set() and not missing_from(expected, reports, seqs):
                 break
@@ -144,7 +154,7 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
             time.sleep(POLL)
         watch.ending = True
         if failed:
-            del sub, token, watch
+            del sub, token, ready, watch
             return 1
         missing = missing_from(expected, reports, seqs)
         complete = ended.is_set() and not missing
@@ -159,7 +169,7 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
         log.info("wrote %d messages to %s (%s)", rec.count, path, "complete" if complete else "INCOMPLETE")
         out.report(inbox.dropped, recorded=rec.count)
         time.sleep(0.1)
-        del sub, token
+        del sub, token, ready
     # Stopped by a signal: the file is finished cleanly and says it is incomplete; that is not a failure.
     return 0 if complete or not ended.is_set() else 1
 

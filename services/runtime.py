@@ -14,7 +14,9 @@ import zenoh
 
 from amps.nodes import OWNED, Node, config_differences
 from amps.schemas.messages import Header, Message, ServiceReport, SessionConfig, SessionEnd, decode, encode, key_expr, type_for_key
-from amps.bus import LIVELINESS, BusError, open_session, publisher, stop_on_signals, wait_for_services, warn_if_alone
+from amps.bus import (
+    LIVELINESS, READY, BusError, declare_ready, open_session, publisher, stop_on_signals, wait_for_services, warn_if_alone,
+)
 from amps.errors import AmpsError, ConfigError
 
 CONFIG = "amps/{session}/{service}/config"
@@ -196,12 +198,19 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         queryable = session.declare_queryable(CONFIG.format(session=sid, service=node.name),
                                               lambda q: q.reply(q.key_expr, own))
         token = session.liveliness().declare_token(LIVELINESS.format(session=sid, service=node.name))
-        watch = Watch(session, sid, [s for s in node.cfg.services if s != node.name], log, done, lambda: node.finished)
+        others = [s for s in node.cfg.services if s != node.name]
+        watch = Watch(session, sid, others, log, done, lambda: node.finished)
         log.info("up in session %s (run %d)", sid, node.cfg.run)
         warn_if_alone(session, log)
+        try:
+            ready = declare_ready(session, sid, node.name, others, log, done,
+                                  ready_timeout if wait_for is not None else float("inf"))
+        except AmpsError as e:
+            log.error("%s", e)
+            return 1
         if wait_for is not None:
             try:
-                wait_for_services(session, sid, wait_for, ready_timeout, log, stop=done)
+                wait_for_services(session, sid, wait_for, ready_timeout, log, stop=done, token=READY)
                 for name in (n for n in wait_for if n != "recorder"):
                     theirs = service_config(session, sid, name)
                     differ = config_differences(node.cfg, theirs)
@@ -229,7 +238,7 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
             log.warning("the recorder did not finish within %.0f s; leaving anyway", wait)
         time.sleep(0.1)  # let the report leave before the session closes
         left = watch.left
-        del subs, token, queryable, watch
+        del subs, token, ready, queryable, watch
     if failed:
         return 1
     return EXIT_PEER_LEFT if left and not node.finished else 0

@@ -155,7 +155,7 @@ def test_malformed_and_stray_input_is_counted_and_dropped(tmp_path):
         err.wait_for("amps.environment WARNING dropped malformed message on amps/bad/learner/action")
         err.wait_for("amps.learner WARNING dropped malformed message on amps/bad/teacher/feedback")
     p.send_signal(signal.SIGINT)
-    p.wait(60)
+    p.wait(120)
     reports = {m.service: m for _, m, _ in read_messages(rec) if isinstance(m, ServiceReport)}
     assert reports["environment"].dropped >= 2 and reports["learner"].dropped >= 1, reports
     returns = [m.ret for _, m, _ in read_messages(rec) if isinstance(m, EpisodeEnd)]
@@ -176,7 +176,7 @@ def test_a_dead_service_stops_the_session_and_is_named(tmp_path):
     _session_started(port, "dies")
     services = children(p.pid)
     os.kill(services["teacher"], signal.SIGKILL)
-    _, err = p.communicate(timeout=60)
+    _, err = p.communicate(timeout=120)
     assert p.returncode != 0
     assert "service teacher exited with code -9" in err and "stopped the other services" in err, err[-2000:]
     assert wait_exit(services.values()) == []
@@ -191,7 +191,7 @@ def test_interrupting_amps_up_finishes_the_recording(tmp_path):
                    "--record", rec, "--timeout", 100)
     _session_started(port, "int")
     p.send_signal(signal.SIGINT)
-    _, err = p.communicate(timeout=60)
+    _, err = p.communicate(timeout=120)
     assert p.returncode != 0 and "amps up: error: interrupted" in err, err[-2000:]
     with open(rec, "rb") as f:
         reader = make_reader(f)
