@@ -39,6 +39,15 @@ def validate_schedule(schedule: str) -> str:
     )
 
 
+def check_schedule_fits(schedule: str, episodes: int) -> None:
+    """A custom range list must lie within the episodes played (a range past them would be ignored)."""
+    if schedule in SCHEDULES:
+        return
+    last = max(int(part.strip().partition("-")[2] or part.strip().partition("-")[0]) for part in schedule.split(","))
+    if last >= episodes:
+        raise ScheduleError(f"schedule {schedule!r} names episode {last}, past the {episodes} episodes played (0..{episodes - 1})")
+
+
 def attended_episodes(schedule: str, episodes: int) -> np.ndarray:
     """Boolean array: True where the teacher truly attends episode e (0-based)."""
     validate_schedule(schedule)

@@ -18,6 +18,7 @@ import sys
 import time
 from pathlib import Path
 
+from amps.attention import check_schedule_fits
 from amps.errors import AmpsError, ConfigError
 from amps.flags import (
     DEFAULT_ROUTER, Parser, add_bus_flags, algorithms_arg, endpoint, non_negative_int, output_dir, output_file,
@@ -26,6 +27,9 @@ from amps.flags import (
 from amps.shaping import ALGORITHMS
 
 SENSOR_FLAGS = ("false_negative", "false_positive", "latency", "flicker")
+DEFAULT_SERVICES = ("environment", "attention", "teacher", "learner", "recorder")
+_PROG = "amps"
+"""The running command's name, for its warnings (`amps replay verify: warning: ...`)."""
 PLAY_WAIT = 30.0
 """Seconds `replay play --wait-for` waits for the named services (--wait-timeout)."""
 
@@ -49,8 +53,8 @@ def add_experiment(sub) -> argparse.ArgumentParser:
     p.add_argument("--runs", type=positive_int, default=100, help="independent runs per condition (default 100)")
     p.add_argument("--episodes", type=positive_int, default=100, help="episodes per run (default 100)")
     p.add_argument("--seed", type=seed_arg, default=0, help="session seed S (default 0)")
-    p.add_argument("--feedback-prob", type=probability, default=0.9, help="oracle: chance of feedback while attending")
-    p.add_argument("--accuracy", type=probability, default=1.0, help="oracle: chance a label is right")
+    p.add_argument("--feedback-prob", type=probability, help="oracle: chance of feedback while attending (default 0.9)")
+    p.add_argument("--accuracy", type=probability, help="oracle: chance a label is right (default 1)")
     p.add_argument("--attention", choices=("scheduled", "noisy"), default="scheduled",
                    help="what the learner perceives: the schedule's truth, or the truth through a noisy sensor")
     p.add_argument("--false-negative", type=probability, help="noisy sensor: missed-attention rate (default 0)")
@@ -75,11 +79,17 @@ def check_experiment(p: argparse.ArgumentParser, args) -> None:
                "--paper runs its own set (AMPS and PS on two-sessions, half, always) into --out")
     else:
         refuse(p, _given(args, "out"), "only --paper writes a folder")
-    sensor_sweeps = [s for s in args.sweep if s.split("=")[0].strip().replace("_", "-") in
-                     ("false-negative", "false-positive", "latency", "flicker")]
+    swept = [s.split("=")[0].strip().replace("-", "_") for s in args.sweep]
+    sensor_sweeps = [s for s, name in zip(args.sweep, swept) if name in SENSOR_FLAGS]
     if args.attention != "noisy":
         refuse(p, _given(args, *SENSOR_FLAGS) + [f"--sweep {s}" for s in sensor_sweeps],
                "noisy-sensor settings need --attention noisy")
+    refuse(p, _given(args, *(n for n in swept if n in (*SENSOR_FLAGS, "accuracy"))), "also swept by --sweep: give it once")
+    if args.schedule and not args.paper:
+        try:
+            check_schedule_fits(args.schedule, args.episodes)
+        except ConfigError as e:
+            p.error(str(e))
 
 
 def cmd_experiment(args) -> int:
@@ -88,8 +98,8 @@ def cmd_experiment(args) -> int:
     from amps.simulation import SimConfig  # lazy: start-up
     from amps.teacher import OracleConfig  # lazy: start-up
 
-    config = SimConfig(seed=args.seed, episodes=args.episodes,
-                       oracle=OracleConfig(feedback_prob=args.feedback_prob, accuracy=args.accuracy))
+    oracle = {k: getattr(args, k) for k in ("feedback_prob", "accuracy") if getattr(args, k) is not None}
+    config = SimConfig(seed=args.seed, episodes=args.episodes, oracle=OracleConfig(**oracle))
     sensor = None
     if args.attention == "noisy":
         given = {k: getattr(args, k) for k in SENSOR_FLAGS if getattr(args, k) is not None}
@@ -169,6 +179,17 @@ def add_up(sub) -> argparse.ArgumentParser:
 def check_up(p: argparse.ArgumentParser, args) -> None:
     if args.no_record:
         refuse(p, _given(args, "record"), "--no-record runs without a recording")
+        if "recorder" in args.services and args.services != DEFAULT_SERVICES:
+            p.error("--no-record: --services names the recorder")
+    elif "recorder" not in args.services:
+        refuse(p, _given(args, "record"), "--services has no recorder to write it")
+    if args.first_episode > 0:
+        parent = Path(args.parent_recording)
+        if not parent.is_file():
+            p.error(f"--parent-recording {parent}: no such file")
+        record = args.record or Path("recordings") / f"{args.session}.mcap"
+        if not args.no_record and record.resolve() == parent.resolve():
+            p.error(f"--record {record} is the parent recording: the session would overwrite what it resumes")
     if args.connect:
         refuse(p, _given(args, "router"), "--connect joins an existing router; --router is the embedded one's endpoint")
     if args.attention != "noisy":
@@ -188,7 +209,7 @@ def cmd_up(args) -> int:
 
     services = tuple(s for s in args.services if not (args.no_record and s == "recorder"))
     cfg = session_config(args, services=services)
-    record = None if args.no_record else (args.record or Path("recordings") / f"{cfg.session}.mcap")
+    record = None if "recorder" not in services else (args.record or Path("recordings") / f"{cfg.session}.mcap")
     if record is not None:
         record.parent.mkdir(parents=True, exist_ok=True)
     if args.connect:
@@ -228,11 +249,10 @@ def add_replay(sub) -> dict[str, argparse.ArgumentParser]:
     g.add_argument("--as-fast-as-possible", action="store_true")
     pl.add_argument("--topics", nargs="+", default=[], metavar="PATTERN", help="only keys matching, e.g. 'learner/*'")
     pl.add_argument("--start-episode", type=non_negative_int, default=0, help="skip the episodes before this one")
-    pl.add_argument("--session", dest="new_session", metavar="NEW_ID", help="publish under another session id")
+    pl.add_argument("--session", dest="new_session", type=session_arg, metavar="NEW_ID", help="publish under another session id")
     pl.add_argument("--loop", action="store_true", help="start again at the end, until interrupted")
     pl.add_argument("--wait-for", default="", metavar="SERVICES", help="comma list of services to wait for first, e.g. recorder")
-    pl.add_argument("--wait-timeout", type=seconds, default=PLAY_WAIT,
-                    help=f"seconds to wait for --wait-for (default {PLAY_WAIT:g})")
+    pl.add_argument("--wait-timeout", type=seconds, help=f"seconds to wait for --wait-for (default {PLAY_WAIT:g})")
     pl.add_argument("--require-listener", action="store_true",
                     help="exit 1 if no subscriber heard any message (default: say so and exit 0)")
     add_bus_flags(pl)
@@ -250,7 +270,7 @@ def add_replay(sub) -> dict[str, argparse.ArgumentParser]:
     rz.add_argument("--plot", type=output_file(".png", ".svg", ".pdf"), help="draw the recorded and simulated returns")
     rz.add_argument("--live", action="store_true", help="continue as a new session over the bus with amps up")
     rz.add_argument("--record", type=output_file(), help="with --live: the new recording")
-    rz.add_argument("--new-session", help="with --live: its session id")
+    rz.add_argument("--new-session", type=session_arg, help="with --live: its session id")
     rz.add_argument("--router", type=endpoint, help=f"with --live: embedded router endpoint (default {DEFAULT_ROUTER})")
     rz.add_argument("--no-progress", action="store_true")
 
@@ -260,6 +280,25 @@ def add_replay(sub) -> dict[str, argparse.ArgumentParser]:
     ex.add_argument("--csv", action="store_true")
     ex.add_argument("--session")
     return {"info": info, "verify": v, "play": pl, "resume": rz, "export": ex}
+
+
+def check_play(p: argparse.ArgumentParser, args) -> None:
+    wait = [w for w in args.wait_for.split(",") if w]
+    unknown = [w for w in wait if w not in DEFAULT_SERVICES]
+    if unknown:
+        p.error(f"--wait-for {','.join(unknown)}: not a service; choose from {', '.join(DEFAULT_SERVICES)}")
+    if not wait:
+        refuse(p, _given(args, "wait_timeout"), "goes with --wait-for")
+    if args.loop:
+        refuse(p, _given(args, "require_listener"), "--loop plays until interrupted: check for a listener without it")
+
+
+def session_arg(text: str) -> str:
+    from amps.schemas.messages import SESSION_ID  # lazy: start-up
+
+    if not SESSION_ID.match(text):
+        raise argparse.ArgumentTypeError(f"session id {text!r} must be 1-64 characters of letters, digits, '_' or '-'")
+    return text
 
 
 def check_resume(p: argparse.ArgumentParser, args) -> None:
@@ -274,7 +313,7 @@ def _read(path: Path):
 
     rec = read(path)
     for w in rec.warnings:
-        print(f"amps: warning: {w}", file=sys.stderr)
+        print(f"{_PROG}: warning: {w}", file=sys.stderr)
     return rec
 
 
@@ -315,6 +354,8 @@ def replacements(items: list[str]) -> dict:
             raise ConfigError(f"--replace takes FIELD=VALUE, got {part!r}")
         if name not in REPLACEABLE:
             raise ConfigError(f"--replace {name}: not a setting a counterfactual can change; choose from {', '.join(REPLACEABLE)}")
+        if name in out:
+            raise ConfigError(f"--replace {name} is given twice")
         kind = type(getattr(SessionConfig(), name))
         try:
             out[name] = kind(value.strip())
@@ -355,7 +396,7 @@ def cmd_play(args) -> int:
         raise ConfigError("no recorded message matches --topics/--start-episode")
     rate = None if args.as_fast_as_possible else args.rate
     wait = [w for w in args.wait_for.split(",") if w]
-    n, heard = play(entries, config_from_args(args), rate, args.new_session, args.loop, wait, args.wait_timeout)
+    n, heard = play(entries, config_from_args(args), rate, args.new_session, args.loop, wait, args.wait_timeout or PLAY_WAIT)
     if not heard:
         print(f"published {n} messages, but no subscriber heard any of them", file=sys.stderr)
         return 1 if args.require_listener else 0
@@ -371,6 +412,8 @@ def cmd_verify(args) -> int:
     parent = _parent(rec, args.session, args.parent)
     changes = replacements(args.replace)
     if args.algorithm:
+        if "algorithm" in changes:
+            raise ConfigError("--algorithm and --replace algorithm=...: give the algorithm once")
         changes["algorithm"] = args.algorithm
     if changes:
         return counterfactual_report(rec, changes, args.session, parent, args.json)
@@ -431,6 +474,8 @@ def cmd_resume(args) -> int:
 
         cfg = live_config(rec, args.from_episode, args.episodes, args.schedule, args.seed, args.new_session, args.session)
         record = args.record or Path("recordings") / f"{cfg.session}.mcap"
+        if record.resolve() == Path(rec.path).resolve():
+            raise ConfigError(f"--record {record} is the recording it resumes: give the new session another file")
         record.parent.mkdir(parents=True, exist_ok=True)
         return up(cfg, args.router or DEFAULT_ROUTER, record, args.json, False)
     from amps.replay.resume import resume  # lazy: start-up
@@ -485,9 +530,13 @@ def main(argv: list[str] | None = None) -> int:
             return 0 if len(argv) >= 2 else 2
         return run_service(argv[1], argv[2:])
     parser, parsers = build_parser(argv[0] if argv else None)
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
     command = args.command if args.command != "replay" else args.replay_command
+    if extra:
+        parsers.get(command, parser).error(f"unrecognized arguments: {' '.join(extra)}")
     prog = f"amps {args.command}" + (f" {args.replay_command}" if args.command == "replay" else "")
+    global _PROG
+    _PROG = prog
     match command:
         case "experiment":
             check_experiment(parsers["experiment"], args)
@@ -495,6 +544,8 @@ def main(argv: list[str] | None = None) -> int:
             check_up(parsers["up"], args)
         case "resume":
             check_resume(parsers["resume"], args)
+        case "play":
+            check_play(parsers["play"], args)
     run = {"experiment": cmd_experiment, "up": cmd_up, "info": cmd_info, "export": cmd_export, "resume": cmd_resume,
            "verify": cmd_verify, "play": cmd_play, "router": cmd_router}[command]
     try:

@@ -69,7 +69,9 @@ def algorithms_arg(text: str) -> list[str]:
     bad = [a for a in names if a not in ALGORITHMS]
     if not names or bad:
         raise argparse.ArgumentTypeError(f"unknown algorithm(s) {', '.join(bad) or text!r}; choose from {', '.join(ALGORITHMS)}")
-    return list(dict.fromkeys(names))
+    if len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"an algorithm is named twice in {text!r}")
+    return names
 
 
 def endpoint(text: str) -> str:
@@ -86,6 +88,8 @@ def output_file(*suffixes: str):
     that its folder exists or can be made under the working directory)."""
 
     def parse(text: str) -> Path:
+        if not text.strip():
+            raise argparse.ArgumentTypeError("expected a file name, got an empty one")
         p = Path(text)
         if suffixes and p.suffix.lower() not in suffixes:
             raise argparse.ArgumentTypeError(f"{text}: expected a file name ending in {' or '.join(suffixes)}")
@@ -99,6 +103,8 @@ def output_file(*suffixes: str):
 
 def output_dir(text: str) -> Path:
     """A type for an output folder: an existing folder, or one that can be made under the working directory."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("expected a folder, got an empty name")
     p = Path(text)
     if p.exists() and not p.is_dir():
         raise argparse.ArgumentTypeError(f"{text} exists and is not a folder")

@@ -13,7 +13,7 @@ from typing import Iterable
 import msgspec
 import numpy as np
 
-from amps.attention import validate_schedule
+from amps.attention import check_schedule_fits, validate_schedule
 from amps.cup import Push, Table, push
 from amps.errors import ConfigError
 from amps.lanes import Agent, Lane, Oracle, Tracker
@@ -47,6 +47,8 @@ SERVICES = ("environment", "attention", "teacher", "learner", "recorder")
 STEP_SERVICES = SERVICES[:4]
 """The services every step needs; the recorder is optional."""
 ATTENTION_KINDS = ("scheduled", "noisy")
+TEACHER_KINDS = ("oracle",)
+"""The simulated teacher; a person at a web page is issue #13."""
 SENSOR_FIELDS = ("attention", "false_negative", "false_positive", "latency", "flicker")
 """Settings owned by the attention service: only it gets them as flags."""
 
@@ -72,6 +74,7 @@ def validate_config(cfg: SessionConfig) -> SessionConfig:
     """Check every field (ConfigError with one clear sentence) and return the config."""
     validate_session_id(cfg.session)
     validate_schedule(cfg.schedule)
+    check_schedule_fits(cfg.schedule, cfg.episodes)
     if cfg.algorithm not in ALGORITHMS:
         raise ConfigError(f"unknown algorithm {cfg.algorithm!r}; choose from {', '.join(ALGORITHMS)}")
     if cfg.seed < 0 or cfg.run < 0 or cfg.episodes < 1:
@@ -80,6 +83,12 @@ def validate_config(cfg: SessionConfig) -> SessionConfig:
         raise ConfigError(f"first episode {cfg.first_episode} must be in 0..{cfg.episodes - 1}")
     if cfg.first_episode > 0 and not cfg.parent_recording:
         raise ConfigError("a session that starts after episode 0 needs the parent recording of its checkpoint")
+    if cfg.parent_recording and cfg.first_episode == 0:
+        raise ConfigError("--parent-recording goes with --first-episode N > 0 (a session resumed at episode N)")
+    if cfg.teacher not in TEACHER_KINDS:
+        raise ConfigError(f"unknown teacher {cfg.teacher!r}; choose from {', '.join(TEACHER_KINDS)}")
+    if len(set(cfg.services)) != len(cfg.services):
+        raise ConfigError(f"--services names a service twice: {','.join(cfg.services)}")
     unknown = [s for s in cfg.services if s not in SERVICES]
     if unknown:
         raise ConfigError(f"unknown service(s) {', '.join(unknown)} in --services; choose from {', '.join(SERVICES)}")
@@ -146,15 +155,36 @@ class Node:
 
     def handle(self, msg: Message) -> list[Message]:
         if isinstance(msg, SessionEnd):
-            if msg.header.session == self.cfg.session and msg.header.run == self.cfg.run:
+            h = msg.header
+            if (h.session, h.run, msg.episodes) == (self.cfg.session, self.cfg.run, self.cfg.episodes) and self.played_out():
                 self.finished = True
-            else:
+            else:  # another session's end, or an end the protocol cannot be at yet
                 self.dropped += 1
             return []
         if not self.possible(msg.header):
             self.dropped += 1
             return []
         return self.on(msg)
+
+    def played_out(self) -> bool:
+        """Whether this node has seen the session's last episode end (a session end before that is
+        not the environment's)."""
+        return self.last_done >= self.cfg.episodes - 1
+
+    @property
+    def last_done(self) -> int:
+        """The last episode this node saw end."""
+        return getattr(self, "_last_done", self.cfg.first_episode - 1)
+
+    def episode_done(self, episode: int) -> None:
+        self._last_done = max(self.last_done, episode)
+
+
+def window(cursor: tuple[int, int]) -> tuple[tuple[int, int], ...]:
+    """The (episode, step) keys whose inputs can come while a node is at `cursor`: its own, the next
+    step's, and the next episode's first (their senders answer the same transition in parallel)."""
+    e, t = cursor
+    return (cursor, (e, t + 1), (e + 1, 0))
 
     def on(self, msg: Message) -> list[Message]:
         raise NotImplementedError
@@ -248,9 +278,10 @@ class AttentionNode(Node):
         match msg:
             case Observation(header=h) if h.step == 0:
                 return self._publish(h.episode, 0)
-            case Transition(header=h, terminated=False, truncated=False) if h.step + 1 < self.cfg.max_pushes:
+            case Transition(header=h, terminated=False, truncated=False) if self.possible(self.header(h.episode, h.step + 1)):
                 return self._publish(h.episode, h.step + 1)
-            case Transition():
+            case Transition(header=h):
+                self.episode_done(h.episode)
                 return []
         self.dropped += 1
         return []
@@ -266,24 +297,31 @@ class TeacherNode(Node):
         super().__init__(cfg)
         self.table = table_of(cfg)
         self.oracle = Oracle(cfg.seed, self.table, [lane_of(cfg)])
+        self.cursor = (cfg.first_episode, 0)
+        """The transition it answers next: it answers them in order, each once."""
         self.truth: dict[tuple[int, int], bool] = {}
         self.transitions: dict[tuple[int, int], Transition] = {}
 
     def on(self, msg: Message) -> list[Message]:
         key = (msg.header.episode, msg.header.step)
-        match msg:
-            case TrueAttention():
-                self.truth[key] = msg.attending
-            case Transition():
-                self.transitions[key] = msg
-            case _:
-                self.dropped += 1
-                return []
+        if key not in window(self.cursor) or not isinstance(msg, (TrueAttention, Transition)):
+            self.dropped += 1  # already answered, or too far ahead to be the protocol's
+            return []
+        if isinstance(msg, TrueAttention):
+            self.truth[key] = msg.attending
+        else:
+            self.transitions[key] = msg
+        key = self.cursor
         if key not in self.truth or key not in self.transitions:
             return []
         truth, t = self.truth.pop(key), self.transitions.pop(key)
         state = self.table.state(np.array([t.x]), np.array([t.y]))
         fb = self.oracle.answer(*key, state, np.array([t.action]), np.array([truth]), LANE0)
+        if t.terminated or t.truncated:
+            self.episode_done(key[0])
+            self.cursor = (key[0] + 1, 0)
+        else:
+            self.cursor = (key[0], key[1] + 1)
         return [Feedback(header=t.header, value=int(fb[0]))]
 
 
@@ -308,21 +346,17 @@ class LearnerNode(Node):
 
     def on(self, msg: Message) -> list[Message]:
         key = (msg.header.episode, msg.header.step)
-        if key < self.cursor:
-            self.dropped += 1
-            return []
+        a = self.outstanding
         match msg:
-            case Observation():
+            case Observation() if key[1] == 0 and key in window(self.cursor):
                 self.obs[key] = (msg.x, msg.y)
-            case Attention():
+            case Attention() if key in window(self.cursor):
                 self.perceived[key] = msg.attending
-            case Transition():
-                a = self.outstanding
-                if key == self.cursor and a is not None and (msg.x, msg.y, msg.action) != (a.x, a.y, a.action):
-                    self.dropped += 1  # not the push of the action it answers
-                    return []
+            # A transition or feedback answers the action it has out, and no other: one for a step it
+            # has not acted on yet cannot be the protocol's.
+            case Transition() if a is not None and key == self.cursor and (msg.x, msg.y, msg.action) == (a.x, a.y, a.action):
                 self.transitions[key] = msg
-            case Feedback():
+            case Feedback() if a is not None and key == self.cursor:
                 self.feedback[key] = msg.value
             case _:
                 self.dropped += 1
@@ -360,6 +394,7 @@ class LearnerNode(Node):
         e, step = self.cursor
         if t.terminated or t.truncated:
             self.agent.end_episode()
+            self.episode_done(e)
             self.cursor = (e + 1, 0)
             yield self.checkpoint(e)
         else:

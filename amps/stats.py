@@ -112,17 +112,6 @@ def welch(a: Sequence[float], b: Sequence[float]) -> TTest:
     return TTest(increase_pct=_increase(a, b), t=t, df=df, p=t_sf2(t, df))
 
 
-def student(a: Sequence[float], b: Sequence[float]) -> TTest:
-    """Student's t test with pooled variance, df = n_a + n_b - 2."""
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    na, nb = len(a), len(b)
-    df = na + nb - 2
-    pooled = ((na - 1) * a.var(ddof=1) + (nb - 1) * b.var(ddof=1)) / df
-    se = math.sqrt(pooled * (1.0 / na + 1.0 / nb))
-    t = float((a.mean() - b.mean()) / se) if se > 0 else float("nan")
-    return TTest(increase_pct=_increase(a, b), t=t, df=float(df), p=t_sf2(t, df))
-
-
 def ci95(values: np.ndarray) -> np.ndarray:
     """Half-width of the 95% confidence interval of the mean over axis 0 (t distribution); 0 for one run."""
     values = np.asarray(values, dtype=float)

@@ -11,6 +11,7 @@ from typing import Any
 
 import msgspec
 
+from amps.errors import ConfigError
 from amps.nodes import NODES, SENSOR_FIELDS, routes, validate_config
 from amps.storage import Recording
 from amps.schemas.messages import (
@@ -57,18 +58,32 @@ class Counterfactual:
 def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None = None,
                    parent: Recording | None = None) -> Counterfactual:
     """Re-drive the recording with `changes` applied to its SessionConfig (a resumed session's
-    learner starts from its `parent` recording's checkpoint)."""
+    learner starts from its `parent` recording's checkpoint).
+
+    The four nodes are wired by their declared inputs (amps.nodes.routes). Each recorded message goes
+    to its consumers, except those of a source the change replaces: another sensor or schedule
+    perceives for the learner itself, another schedule also decides what the teacher truly sees, and
+    a changed oracle (or schedule) gives its own feedback; those sources' own messages stand in."""
     start = rec.session(session)
     cfg0: SessionConfig = start.config
     cfg = validate_config(msgspec.structs.replace(cfg0, **changes))
+    new_schedule = cfg.schedule != cfg0.schedule
+    if cfg0.teacher != "oracle" and (new_schedule or any(getattr(cfg, f) != getattr(cfg0, f) for f in ORACLE_FIELDS)):
+        raise ConfigError(f"the recorded teacher is {cfg0.teacher!r}: what it would have answered under another "
+                          "schedule or oracle is not in the recording")
+    replaced: set[type] = set()
+    if new_schedule or any(getattr(cfg, f) != getattr(cfg0, f) for f in SENSOR_FIELDS):
+        replaced.add(Attention)
+    if new_schedule:
+        replaced.add(TrueAttention)
+    if new_schedule or any(getattr(cfg, f) != getattr(cfg0, f) for f in ORACLE_FIELDS):
+        replaced.add(Feedback)
     out = Counterfactual(changes=changes)
-    replaced_attention = any(getattr(cfg, f) != getattr(cfg0, f) for f in SENSOR_FIELDS)
-    # A changed oracle answers with its own feedback (from the recorded truth and pushes).
-    replaced_teacher = cfg.teacher == "oracle" and any(getattr(cfg, f) != getattr(cfg0, f) for f in ORACLE_FIELDS)
     mine = [e.msg for e in rec.entries
             if type(e.msg) in _RANK and e.msg.header.session == cfg0.session and e.msg.header.run == cfg0.run]
-    # The replacement tracker sees the recorded true attention (a person's, a sensor's: whatever ran).
-    truth = {(m.header.episode, m.header.step): m.attending for m in mine if isinstance(m, TrueAttention)}
+    # Under the recorded schedule a replaced tracker sees the recorded true attention (a person's, a
+    # sensor's: whatever ran); under another schedule, that schedule's.
+    truth = {} if new_schedule else {(m.header.episode, m.header.step): m.attending for m in mine if isinstance(m, TrueAttention)}
     env, teacher, learner = (NODES[n](cfg) for n in ("environment", "teacher", "learner"))
     att = NODES["attention"](cfg, recorded_truth=truth)
     if cfg.first_episode > 0:
@@ -81,64 +96,48 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
     out.configured_episodes = cfg0.episodes - cfg0.first_episode
     out.recorded_returns = [m.ret for m in ends]
     out.recorded_drops = [m.dropped for m in ends]
+    to = routes((env, att, teacher, learner))
+    pending: list[Action] = []  # the new learner's actions, compared with the recorded ones
 
-    pending: list[Message] = []  # the new learner's outputs
-
-    def to_learner(msg: Message) -> None:
-        pending.extend(m for m in learner.handle(msg) if isinstance(m, Action))
-
-    def to_tracker_and_learner(msg: Message) -> None:
-        """The tracker and the learner see `msg`; a replaced tracker's perceived attention, not the
-        recorded one, goes on to the learner."""
-        perceived = [m for m in att.handle(msg) if isinstance(m, Attention)]
-        to_learner(msg)
-        if replaced_attention:
-            for m in perceived:
-                to_learner(m)
+    def deliver(msg: Message, consumers) -> None:
+        """`msg` to `consumers`; of what they answer, only the new learner's actions and the
+        replaced sources' messages go on (the recording supplies the rest)."""
+        for node in consumers:
+            for m in node.handle(msg):
+                if isinstance(m, Action):
+                    pending.append(m)
+                elif type(m) in replaced:
+                    deliver(m, to.get(type(m), ()))
 
     for msg in mine:
-        match msg:
-            case Observation():
-                to_tracker_and_learner(msg)
-            case Attention() if not replaced_attention:
-                to_learner(msg)
-            case Attention():
-                pass
-            case TrueAttention():
-                teacher.handle(msg)
-            case Action():
-                key = (msg.header.episode, msg.header.step)
-                mine_action = next((a for a in pending if (a.header.episode, a.header.step) == key), None)
-                pending[:] = [a for a in pending if a is not mine_action]
-                if mine_action is None:
-                    break  # the new learner is waiting for an input the recording lacks
-                if mine_action.candidates != msg.candidates or mine_action.probs != msg.probs:
-                    out.decisions_differ.append({"episode": key[0], "step": key[1],
-                                                 "recorded": {"candidates": msg.candidates, "probs": msg.probs, "action": msg.action},
-                                                 "counterfactual": {"candidates": mine_action.candidates, "probs": mine_action.probs,
-                                                                    "action": mine_action.action}})
-                if mine_action.action != msg.action:
-                    out.diverged_at = key
-                    out.returns = [m.ret for m in ends if m.header.episode < key[0]]
-                    out.drops = [m.dropped for m in ends if m.header.episode < key[0]]
-                    _simulate_from(mine_action, env, att, teacher, learner, out)
-                    return out
-                env.handle(msg)
-            case Transition():
-                answers = teacher.handle(msg)
-                to_tracker_and_learner(msg)
-                if replaced_teacher:
-                    for m in answers:
-                        to_learner(m)
-            case Feedback() if not replaced_teacher:
-                to_learner(msg)
+        if type(msg) in replaced:
+            continue
+        if not isinstance(msg, Action):
+            deliver(msg, to.get(type(msg), ()))
+            continue
+        key = (msg.header.episode, msg.header.step)
+        mine_action = next((a for a in pending if (a.header.episode, a.header.step) == key), None)
+        pending[:] = [a for a in pending if a is not mine_action]
+        if mine_action is None:
+            break  # the new learner is waiting for an input the recording lacks
+        if mine_action.candidates != msg.candidates or mine_action.probs != msg.probs:
+            out.decisions_differ.append({"episode": key[0], "step": key[1],
+                                         "recorded": {"candidates": msg.candidates, "probs": msg.probs, "action": msg.action},
+                                         "counterfactual": {"candidates": mine_action.candidates, "probs": mine_action.probs,
+                                                            "action": mine_action.action}})
+        if mine_action.action != msg.action:
+            out.diverged_at = key
+            out.returns = [m.ret for m in ends if m.header.episode < key[0]]
+            out.drops = [m.dropped for m in ends if m.header.episode < key[0]]
+            _simulate_from(mine_action, to, out)
+            return out
+        env.handle(msg)  # the environment steps with the recorded action; the recording has its answers
     out.returns, out.drops = list(out.recorded_returns), list(out.recorded_drops)
     return out
 
 
-def _simulate_from(action: Action, env, att, teacher, learner, out: Counterfactual) -> None:
+def _simulate_from(action: Action, to, out: Counterfactual) -> None:
     """Continue the session in simulation from the new learner's first different action."""
-    to = routes((env, att, teacher, learner))
     queue: deque[Message] = deque([action])
     while queue:
         msg = queue.popleft()

@@ -18,6 +18,11 @@ from amps.storage import Entry, Recording
 log = logging.getLogger("amps.play")
 
 
+def _say_waits() -> None:
+    """`amps replay play` says what it waits for (the services' log format)."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+
+
 def select(rec: Recording, topics: Sequence[str] = (), start_episode: int = 0) -> list[Entry]:
     """Entries in recorded order, filtered by topic patterns (fnmatch on the key or its last two
     segments, e.g. `learner/*`) and by episode (the session start is always kept)."""
@@ -56,6 +61,7 @@ def play(entries: list[Entry], conf: zenoh.Config, rate: float | None, session: 
 
     with open_session(conf) as z:
         if wait_for:
+            _say_waits()
             sid = session or entries[0].msg.header.session
             wait_for_services(z, sid, list(wait_for), ready_timeout, log, stop=done)
         pubs: dict[str, zenoh.Publisher] = {}

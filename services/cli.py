@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from amps.bus import config_from_args
-from amps.errors import AmpsError
+from amps.errors import AmpsError, ConfigError
 from amps.flags import Parser, add_bus_flags, output_file, seconds
 from amps.nodes import NODES, SERVICES
 from amps.services.launcher import die_with_parent
@@ -44,6 +44,8 @@ def run_service(name: str, argv: list[str]) -> int:
     args = service_parser(name).parse_args(argv)
     try:
         cfg = session_config(args)
+        if getattr(args, "parent", None) is not None and cfg.first_episode == 0:
+            raise ConfigError("--parent goes with a resumed session (--first-episode N > 0)")
         conf = config_from_args(args)
         if name == "recorder":
             return record(cfg, conf, args.record)

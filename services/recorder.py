@@ -19,7 +19,7 @@ from pathlib import Path
 import msgspec
 import zenoh
 
-from amps.bus import LIVELINESS, BusError, declare_ready, open_session, stop_on_signals, warn_if_alone
+from amps.bus import LIVELINESS, READY, open_session, stop_on_signals, warn_if_alone
 from amps.schemas.messages import EpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart
 from amps.services.runtime import Inbox, Outbox, Watch, log_for
 from amps.storage import RecordingWriter, parent_reference
@@ -41,9 +41,10 @@ it could not finish its file before `amps up` gave up on it."""
 SIGNAL_DRAIN = 4.0
 """Seconds the recorder keeps taking messages after SIGINT/SIGTERM, until it has the report of every
 service still up, before it finishes the file (the services wait RECORDER_WAIT_STOPPED for it)."""
-LEAVE_GRACE = 1.0
-"""Seconds the recorder keeps taking messages after a service left before the session ended: a
-lagging recorder hears of the leaving before it has read all that service sent."""
+LEAVE_GRACE = 4.0
+"""Seconds at most the recorder keeps taking messages after a service left before the session
+ended, until it has the reports of the services still up (a lagging recorder also hears of the
+leaving before it has read all that service sent)."""
 
 
 def missing_from(expected: list[str], reports: dict[str, ServiceReport], seqs: dict[str, set[int]]) -> dict[str, object]:
@@ -116,16 +117,15 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
         watch = Watch(session, sid, expected, None, left, ended.is_set)
         log.info("recording session %s to %s", sid, path)
         warn_if_alone(session, log)
-        try:  # what arrives meanwhile waits in the queue
-            ready = declare_ready(session, sid, "recorder", expected, log, done)
-        except BusError:
-            ready = None  # stopped before the session began: the file is finished, empty, below
+        ready = None  # declared in the loop below once every expected service has been seen up
         deadline = give_up = stop_by = None
         # This one loop takes every message and makes every decision, and decides only when its
         # queue is empty: a recorder that lags (it runs at the lowest priority) records everything
         # that arrived before it acts on the session's end or on a service leaving, and what is
         # queued for up to SIGNAL_DRAIN seconds after a signal.
         while not failed:
+            if ready is None and set(expected) <= watch.seen:  # see amps.bus.READY
+                ready = session.liveliness().declare_token(READY.format(session=sid, service="recorder"))
             sample = sub.try_recv()
             if sample is not None:
                 on_sample(sample)
@@ -146,9 +146,10 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
                 deadline = deadline or now + report_timeout
                 if now > deadline:
                     break
-            elif left.is_set():
+            elif left.is_set():  # a service left early: take the reports of those still up, LEAVE_GRACE at most
                 give_up = give_up or now + LEAVE_GRACE
-                if now > give_up:
+                waiting = [s for s in expected if s not in reports and s not in watch.gone]
+                if (sample is None and not waiting) or now > give_up:
                     log.error("service %s left the session before it ended; stopping", ", ".join(watch.left))
                     break
             time.sleep(POLL)

@@ -219,6 +219,9 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
                                           "start every service with the same session flags")
                     if name in OWNED:
                         node.adopt(name, theirs)
+            except ConfigError as e:
+                log.error("%s", e)
+                return 2
             except AmpsError as e:
                 log.error("%s", e)
                 return 1

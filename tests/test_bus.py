@@ -279,6 +279,8 @@ def test_services_stop_when_a_peer_vanishes(tmp_path):
     with open(rec, "rb") as f:
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     assert meta["recorder"]["complete"] == "false"
+    reported = {m.service for _, m, _ in read_messages(rec) if isinstance(m, ServiceReport)}
+    assert reported == {"environment", "attention", "teacher"}  # the ones still up, whose accounts it waited for
 
 
 def test_no_service_outlives_a_killed_launcher(tmp_path):
@@ -349,7 +351,7 @@ def test_a_service_with_another_config_is_refused_by_name(tmp_path):
             codes = {n: p.wait(60) for n, p in procs.items()}
         finally:
             stop_all(procs)
-    assert codes["environment"] == 1, codes
+    assert codes["environment"] == 2, codes
     line = err.wait_for("service learner runs another session config")
     assert "algorithm: 'amps' here, 'ps' there" in line and "episodes: 100 here, 40 there" in line, line
     assert all(codes[n] == EXIT_PEER_LEFT for n in ("attention", "teacher", "learner")), codes

@@ -42,6 +42,26 @@ ROOT = Path(__file__).resolve().parent.parent
     (["replay", "verify", SAMPLE, "--replace", "confidence=high"], "--replace confidence: expected a float"),
     (["export", SAMPLE, "--out", "README.md"], "README.md exists and is not a folder"),
     (["service", "learner", "--false-negative", "0.2"], "set for the scheduled tracker, which has no sensor: add --attention noisy"),
+    (["service", "learner", "--parent", "x.mcap"], "--parent goes with a resumed session"),
+    (["up", "--teacher", "human"], "unknown teacher 'human'; choose from oracle"),
+    (["up", "--services", "environment,attention,teacher,learner", "--record", "x.mcap"], "--services has no recorder"),
+    (["up", "--no-record", "--services", "environment,attention,teacher,learner,recorder,recorder"], "--no-record"),
+    (["up", "--parent-recording", str(SAMPLE)], "--parent-recording goes with --first-episode"),
+    (["up", "--first-episode", "4", "--parent-recording", "/nonexistent.mcap"], "--parent-recording /nonexistent.mcap: no such"),
+    (["up", "--first-episode", "4", "--parent-recording", str(SAMPLE), "--record", str(SAMPLE)], "is the parent recording"),
+    (["resume", SAMPLE, "--from-episode", "4", "--episodes", "8", "--live", "--record", str(SAMPLE)], "is the recording it resumes"),
+    (["resume", SAMPLE, "--from-episode", "4", "--episodes", "8", "--live", "--new-session", "a/b"], "session id 'a/b'"),
+    (["replay", "play", SAMPLE, "--session", "a/b"], "session id 'a/b'"),
+    (["replay", "play", SAMPLE, "--wait-for", "nosuch"], "--wait-for nosuch: not a service"),
+    (["replay", "play", SAMPLE, "--wait-timeout", "5"], "--wait-timeout: goes with --wait-for"),
+    (["replay", "play", SAMPLE, "--loop", "--require-listener"], "--require-listener: --loop plays until interrupted"),
+    (["replay", "verify", SAMPLE, "--replace", "confidence=0.8", "--replace", "confidence=0.7"], "confidence is given twice"),
+    (["replay", "verify", SAMPLE, "--replace", "algorithm=ps", "--algorithm", "q"], "give the algorithm once"),
+    (["experiment", "--sweep", "accuracy=1,0.9", "--accuracy", "0.9"], "--accuracy: also swept by --sweep"),
+    (["experiment", "--algorithms", "amps,amps"], "an algorithm is named twice"),
+    (["experiment", "--schedule", "0-200", "--episodes", "100"], "names episode 200, past the 100 episodes"),
+    (["export", SAMPLE, "--out", ""], "expected a folder, got an empty name"),
+    (["info", SAMPLE, "--colour"], "amps info: error: unrecognized arguments: --colour"),
 ])
 def test_a_flag_that_would_be_ignored_is_one_error_line(args, needle):
     out = amps(*args, timeout=60, cwd=ROOT)
@@ -51,9 +71,23 @@ def test_a_flag_that_would_be_ignored_is_one_error_line(args, needle):
 
 
 def test_replace_takes_comma_joined_settings(tmp_path):
-    out = amps("replay", "verify", SAMPLE, "--replace", "attention=noisy,false_negative=0.3,schedule=0-9,30-39")
+    out = amps("replay", "verify", SAMPLE, "--replace", "attention=noisy,false_negative=0.3,schedule=0-3,6-9")
     assert out.returncode == 0, out.stderr
-    assert "counterfactual attention=noisy, false_negative=0.3, schedule=0-9,30-39:" in out.stdout
+    assert "counterfactual attention=noisy, false_negative=0.3, schedule=0-3,6-9:" in out.stdout
+
+
+def test_a_counterfactual_under_another_schedule_is_that_run():
+    """--replace schedule: the tracker, the teacher's truth and the oracle's feedback follow the new
+    schedule; every source is seeded, so the result is run 0 of that schedule."""
+    from amps.simulation import Condition, SimConfig, simulate
+
+    out = amps("replay", "verify", SAMPLE, "--replace", "schedule=never", "--json", ROOT / "results" / "cf-never.json")
+    assert out.returncode == 0, out.stderr
+    import json
+
+    c = json.loads((ROOT / "results" / "cf-never.json").read_text())
+    assert c["diverged_at"] is not None
+    assert c["returns"] == simulate([Condition("amps", "never")], [0], SimConfig(seed=4, episodes=12)).returns[0].tolist()
 
 
 def test_a_counterfactual_shows_what_differs():
@@ -95,7 +129,8 @@ def test_play_with_nobody_listening_says_so():
     assert strict.returncode == 1 and "no subscriber heard" in strict.stderr
 
 
-def test_play_waiting_for_a_service_that_never_comes_gives_up_in_time():
-    out = amps("replay", "play", SAMPLE, "--wait-for", "nosuch", "--wait-timeout", "1", "--listen",
+def test_play_waiting_for_a_service_that_never_comes_says_so_and_gives_up_in_time():
+    out = amps("replay", "play", SAMPLE, "--wait-for", "recorder", "--wait-timeout", "6", "--listen",
                f"tcp/127.0.0.1:{free_port()}")
-    assert out.returncode == 2 and "did not come up within 1 s: nosuch" in out.stderr, out.stderr
+    assert out.returncode == 2 and "did not come up within 6 s: recorder" in out.stderr, out.stderr
+    assert "amps.play INFO waiting for recorder of session sample" in out.stderr, out.stderr

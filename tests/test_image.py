@@ -56,9 +56,11 @@ def test_the_image_installs_from_what_it_copies_and_runs(tmp_path):
     p = subprocess.Popen([amps, "service", "learner", "--session", "image", "--listen", f"tcp/127.0.0.1:{free_port()}"],
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=tmp_path, env=env)
     try:
-        Lines(p.stderr).wait_for("amps.learner INFO up in session image")
-        p.terminate()
-        assert p.wait(30) == 0
+        err = Lines(p.stderr)
+        err.wait_for("amps.learner INFO up in session image")
+        p.terminate()  # alone, it waits for its peers: a signal stops the wait, named
+        p.wait(30)
+        err.wait_for("stopped while waiting for attention, environment, recorder, teacher of session image")
     finally:
         if p.poll() is None:
             p.kill()
