@@ -477,6 +477,10 @@ def cmd_resume(args) -> int:
         if record.resolve() == Path(rec.path).resolve():
             raise ConfigError(f"--record {record} is the recording it resumes: give the new session another file")
         record.parent.mkdir(parents=True, exist_ok=True)
+        start = rec.session(args.session).config
+        over = [f"{k} {getattr(cfg, k)}" for k in ("schedule", "seed") if getattr(cfg, k) != getattr(start, k)]
+        print(f"resuming {start.session} of {rec.path} at episode {args.from_episode} as session {cfg.session} to "
+              f"episode {args.episodes}" + (f"; overridden: {', '.join(over)}" if over else ""), flush=True)
         return up(cfg, args.router or DEFAULT_ROUTER, record, args.json, False)
     from amps.replay.resume import resume  # lazy: start-up
 
@@ -525,9 +529,13 @@ def main(argv: list[str] | None = None) -> int:
     if argv[:1] == ["service"]:
         from amps.services.cli import SERVICES, run_service  # lazy: Zenoh, only for bus commands
 
-        if len(argv) < 2 or argv[1] in ("-h", "--help"):
-            print(f"usage: amps service {{{','.join(SERVICES)}}} [flags]; `amps service NAME --help` lists them")
-            return 0 if len(argv) >= 2 else 2
+        usage = f"usage: amps service {{{','.join(SERVICES)}}} [flags]; `amps service NAME --help` lists them"
+        if len(argv) < 2:
+            print(f"amps service: error: name a service\n{usage}", file=sys.stderr)
+            return 2
+        if argv[1] in ("-h", "--help"):
+            print(usage)
+            return 0
         return run_service(argv[1], argv[2:])
     parser, parsers = build_parser(argv[0] if argv else None)
     args, extra = parser.parse_known_args(argv)

@@ -30,7 +30,7 @@ from amps.cup import N_ACTIONS, Outcomes, Push, Table
 from amps.learner import Decision, Learner, LearnerConfig
 from amps.randomness import Uniforms, purpose
 from amps.sensor import NoisySensor, SensorConfig
-from amps.shaping import algorithm_code
+from amps.shaping import algorithm_code, sample
 from amps.teacher import OracleConfig, feedback_for, true_label
 
 COIN, DRAW = purpose("learner", "amps_coin"), purpose("learner", "action")
@@ -140,10 +140,17 @@ class Agent:
         self.uniforms = LaneUniforms(seed, [ln.run for ln in lanes], "learner", table.max_pushes)
 
     def decide(self, episode: int, step: int, states: np.ndarray, perceived: np.ndarray, lanes: np.ndarray) -> Decision:
-        """Candidates, probabilities and the chosen action of the given lanes; A_seen gains the
-        actions taken while the teacher is believed to attend."""
+        """Candidates, probabilities and the chosen action of the given lanes, then `commit`."""
         u = self.uniforms.at(episode, step, lanes)
-        return self.learner.decide(states, perceived, u[:, COIN], u[:, DRAW], lanes)
+        cand, probs = self.learner.policy(states, perceived, u[:, COIN], lanes)
+        actions = sample(probs, u[:, DRAW])
+        self.commit(states, actions, perceived, lanes)
+        return Decision(actions=actions, candidates=cand, probs=probs)
+
+    def commit(self, states: np.ndarray, actions: np.ndarray, perceived: np.ndarray, lanes: np.ndarray) -> None:
+        """What choosing does to the learner: A_seen gains the actions taken while the teacher is
+        believed to attend (replay commits the recorded actions)."""
+        self.learner.mark_seen(states, actions, perceived, lanes)
 
     def learn(self, states: np.ndarray, actions: np.ndarray, p: Push, feedback: np.ndarray, lanes: np.ndarray) -> None:
         """After the push and its feedback: the Q update, then the feedback counts (and A_seen)."""

@@ -13,7 +13,7 @@ import numpy as np
 from amps.errors import ConfigError
 
 from amps.cup import N_ACTIONS
-from amps.shaping import candidate_sets, log_confidence, row_max, sample, shaped_probs
+from amps.shaping import candidate_sets, log_confidence, row_max, shaped_probs
 
 
 @dataclass(frozen=True)
@@ -109,14 +109,6 @@ class Learner:
         """A_seen gains the actions taken while the teacher is believed to be attending."""
         watched = np.flatnonzero(attended)
         self._flat("seen")[self._rows(states, lanes)[watched], actions[watched]] = True
-
-    def decide(self, states: np.ndarray, attended: np.ndarray, u_coin: np.ndarray, u_action: np.ndarray,
-               lanes=None) -> Decision:
-        """Choose an action per lane from the perceived attention and two uniforms (policy, sample, mark seen)."""
-        cand, probs = self.policy(states, attended, u_coin, lanes)
-        actions = sample(probs, u_action)
-        self.mark_seen(states, actions, attended, lanes)
-        return Decision(actions=actions, candidates=cand, probs=probs)
 
     @classmethod
     def of_rows(cls, algorithms, q, positive, negative, seen, tau, config: "LearnerConfig") -> "Learner":

@@ -79,6 +79,8 @@ def validate_config(cfg: SessionConfig) -> SessionConfig:
         raise ConfigError(f"unknown algorithm {cfg.algorithm!r}; choose from {', '.join(ALGORITHMS)}")
     if cfg.seed < 0 or cfg.run < 0 or cfg.episodes < 1:
         raise ConfigError("seed and run must be >= 0 and episodes >= 1")
+    if not 0 < cfg.stall_timeout < float("inf"):
+        raise ConfigError(f"stall timeout must be a positive number of seconds, got {cfg.stall_timeout}")
     if not 0 <= cfg.first_episode < cfg.episodes:
         raise ConfigError(f"first episode {cfg.first_episode} must be in 0..{cfg.episodes - 1}")
     if cfg.first_episode > 0 and not cfg.parent_recording:
@@ -189,6 +191,10 @@ def window(cursor: tuple[int, int]) -> tuple[tuple[int, int], ...]:
     def on(self, msg: Message) -> list[Message]:
         raise NotImplementedError
 
+    def waiting_for(self) -> str:
+        """What this node waits for next, for people (the watchdog says it)."""
+        return "its next input"
+
 
 class EnvironmentNode(Node):
     """Owns the table and the episode loop; ends the session after the learner's last checkpoint."""
@@ -230,6 +236,11 @@ class EnvironmentNode(Node):
         self.dropped += 1
         return []
 
+    def waiting_for(self) -> str:
+        if self.episode >= self.cfg.episodes:
+            return f"the learner's last checkpoint (episode {self.cfg.episodes - 1})"
+        return f"the learner's action for episode {self.episode}, step {self.step}"
+
     def _act(self, msg: Action) -> list[Message]:
         p = push(self.table, np.array([self.x]), np.array([self.y]), np.array([msg.action]), self.step)
         nx, ny, r = int(p.x[0]), int(p.y[0]), float(p.reward[0])
@@ -263,11 +274,16 @@ class AttentionNode(Node):
         self.tracker = Tracker(cfg.seed, cfg.episodes, cfg.max_pushes, [lane_of(cfg)])
         self.recorded_truth = recorded_truth or {}
         """Replay: the true attention a recording holds per (episode, step), used where it has one."""
+        self.last_key = (cfg.first_episode, -1)
+
+    def waiting_for(self) -> str:
+        return f"the environment's next transition (it answered up to episode {self.last_key[0]}, step {self.last_key[1]})"
 
     def perceive(self, episode: int, step: int, truth: bool) -> bool:
         return bool(self.tracker.perceive(episode, step, np.array([truth]), LANE0)[0])
 
     def _publish(self, episode: int, step: int) -> list[Message]:
+        self.last_key = (episode, step)
         truth = self.recorded_truth.get((episode, step), bool(self.tracker.truth(episode)[0]))
         h = self.header(episode, step)
         # Perceived first: the learner's next action waits for it, the teacher needs the truth only
@@ -324,6 +340,12 @@ class TeacherNode(Node):
             self.cursor = (key[0], key[1] + 1)
         return [Feedback(header=t.header, value=int(fb[0]))]
 
+    def waiting_for(self) -> str:
+        e, t = self.cursor
+        lacks = [what for what, have in (("the environment's transition", self.transitions),
+                                         ("the attention service's true attention", self.truth)) if self.cursor not in have]
+        return f"{' and '.join(lacks) or 'nothing'} of episode {e}, step {t}"
+
 
 class LearnerNode(Node):
     """The learner: acts when it has the observation and perceived attention of a step, and learns
@@ -375,6 +397,16 @@ class LearnerNode(Node):
                 if key[0] >= self.cfg.episodes or key not in self.obs or key not in self.perceived:
                     return
                 yield self._act(key, self.obs.pop(key), self.perceived.pop(key))
+
+    def waiting_for(self) -> str:
+        e, t = self.cursor
+        if self.outstanding is not None:
+            lacks = [what for what, have in (("the environment's transition", self.transitions),
+                                             ("the teacher's feedback", self.feedback)) if self.cursor not in have]
+        else:
+            lacks = [what for what, have in (("the environment's observation", self.obs),
+                                             ("the attention service's perceived attention", self.perceived)) if self.cursor not in have]
+        return f"{' and '.join(lacks) or 'nothing'} of episode {e}, step {t}"
 
     def _act(self, key: tuple[int, int], xy: tuple[int, int], attending: bool) -> Action:
         s = self.table.state(np.array([xy[0]]), np.array([xy[1]]))

@@ -24,7 +24,8 @@ from mcap.writer import CompressionType, Writer
 
 from amps.errors import AmpsError
 from amps.schemas.messages import (
-    MESSAGE_TYPES, SCHEMA_VERSION, Checkpoint, EpisodeEnd, SessionStart, TrueAttention, json_schema, type_for_key,
+    MESSAGE_TYPES, SCHEMA_VERSION, Checkpoint, EpisodeEnd, ServiceReport, SessionStart, TrueAttention, json_schema,
+    type_for_key,
 )
 
 PROFILE = "amps"
@@ -111,11 +112,18 @@ class Recording:
     total_bytes: int = 0
     bad_messages: int = 0
     """Messages whose JSON did not decode as their channel's type (dropped)."""
+    strays: int = 0
+    """Messages left out as not their publisher's own (see own_messages)."""
     warnings: list[str] = field(default_factory=list)
 
     @property
     def sessions(self) -> dict[str, SessionStart]:
-        return {e.msg.config.session: e.msg for e in self.entries if isinstance(e.msg, SessionStart)}
+        """Each session's start (the first, if the file holds more than one for an id)."""
+        out: dict[str, SessionStart] = {}
+        for e in self.entries:
+            if isinstance(e.msg, SessionStart):
+                out.setdefault(e.msg.config.session, e.msg)
+        return out
 
     def session(self, session: str | None = None) -> SessionStart:
         """The session start of `session`, or of the only session; RecordingError naming the choices."""
@@ -236,6 +244,10 @@ def read(path: str | Path) -> Recording:
                 f"({_what(e)}); recovered {len(rec.entries):,} messages up to the last good chunk")
     if profile is None:
         raise RecordingError(f"{path}: not a readable MCAP file (no header)")
+    rec.entries, rec.strays = own_messages(rec.entries)
+    if rec.strays:
+        rec.warnings.append(f"{path}: left out {rec.strays} stray messages (a repeated publisher sequence number, "
+                            "or one past what the publisher reported sending)")
     if not rec.sessions:
         if rec.truncated:
             raise RecordingError(f"{path}: truncated or corrupt after {rec.recovered_bytes:,} of {rec.total_bytes:,} bytes, "
@@ -247,6 +259,28 @@ def read(path: str | Path) -> Recording:
         rec.truncated = True
         rec.warnings.append(f"{path}: the file was not finished (no footer); read {len(rec.entries):,} messages")
     return rec
+
+
+def own_messages(entries: list[Entry]) -> tuple[list[Entry], int]:
+    """Each session's messages as its services sent them: every (session, publisher, seq) once, the
+    first recorded, and none past the count the publisher's report gives. What the bus carried
+    besides (a duplicate, a forged copy that came later) is a stray, counted and left out, so the
+    summaries count the protocol, not the bus."""
+    limit: dict[tuple[str, str], int] = {}
+    for e in entries:
+        if isinstance(e.msg, ServiceReport):
+            limit.setdefault((e.msg.header.session, e.topic.split("/")[2]), sum(e.msg.sent.values()))
+    out, seen, strays = [], set(), 0
+    for e in entries:
+        who = (e.msg.header.session, e.topic.split("/")[2])
+        key = (*who, e.msg.header.seq)
+        past = not isinstance(e.msg, ServiceReport) and who in limit and e.msg.header.seq >= limit[who]
+        if key in seen or past:
+            strays += 1
+            continue
+        seen.add(key)
+        out.append(e)
+    return out, strays
 
 
 def parent_reference(parent: Path, child: Path) -> str:

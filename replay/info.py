@@ -19,9 +19,10 @@ def describe(rec: Recording) -> dict[str, Any]:
     for sid, start in rec.sessions.items():
         mine = [e.msg for e in rec.entries if e.msg.header.session == sid]
         fb = Counter(m.value for m in mine if isinstance(m, Feedback))
-        ends = [m for m in mine if isinstance(m, EpisodeEnd)]
-        times = [e.log_time for e in rec.entries if e.msg.header.session == sid]
         cfg = start.config
+        ends = list({m.header.episode: m for m in reversed(mine) if isinstance(m, EpisodeEnd)
+                     and cfg.first_episode <= m.header.episode < cfg.episodes}.values())  # one per episode, the first
+        times = [e.log_time for e in rec.entries if e.msg.header.session == sid]
         sessions.append({
             "session": sid, "algorithm": cfg.algorithm, "schedule": cfg.schedule, "seed": cfg.seed, "run": cfg.run,
             "attention": cfg.attention, "teacher": cfg.teacher,
@@ -39,7 +40,8 @@ def describe(rec: Recording) -> dict[str, Any]:
         "path": str(rec.path), "bytes": rec.total_bytes, "messages": len(rec.entries),
         "format_version": rec.format_version, "schema_version": rec.schema_version,
         "finished_cleanly": rec.finished, "complete": rec.complete, "truncated": rec.truncated,
-        "recovered_bytes": rec.recovered_bytes, "bad_messages": rec.bad_messages, "warnings": rec.warnings,
+        "recovered_bytes": rec.recovered_bytes, "bad_messages": rec.bad_messages, "strays": rec.strays,
+        "warnings": rec.warnings,
         "topics": dict(sorted(topics.items())), "sessions": sessions,
     }
 

@@ -136,9 +136,11 @@ def check_teacher(s: Steps) -> list[tuple[int, str, str, str]]:
 
 
 def replay_learner(s: Steps, agent: Agent):
-    """Re-drive one learner lane through the recorded steps with the learner's own step (what it
-    marks seen when it acts, then Agent.learn, then the episode's end): returns the per-step
-    snapshots it decided from (q, positive, negative, seen rows, tau) and the state after every episode."""
+    """Re-drive one learner lane through the recorded steps with the learner's own part of the step
+    (Agent.commit of the recorded action, Agent.learn, Agent.end_episode: what Agent.decide and the
+    learner node do): returns the per-step snapshots it decided from (q, positive, negative, seen
+    rows, tau) and the state after every episode. The decisions themselves are then evaluated for
+    all steps at once (check_learner, with Learner.policy and shaping.sample)."""
     lr, table = agent.learner, agent.table
     n = len(s)
     q = np.empty((n, 5))
@@ -154,7 +156,7 @@ def replay_learner(s: Steps, agent: Agent):
         st, sl = states[k], slice(k, k + 1)
         q[k], pos[k], neg[k], seen[k] = lr.q[0, st], lr.positive[0, st], lr.negative[0, st], lr.seen[0, st]
         tau[k] = lr.tau[0]
-        lr.mark_seen(states[sl], s.action[sl], s.perceived[sl], LANE0)
+        agent.commit(states[sl], s.action[sl], s.perceived[sl], LANE0)
         p = Push(x=s.next_x[sl], y=s.next_y[sl], reward=s.reward[sl], terminated=s.terminated[sl], fell=s.fell[sl],
                  truncated=s.truncated[sl], state=next_states[sl])
         agent.learn(states[sl], s.action[sl], p, s.feedback[sl], LANE0)

@@ -25,6 +25,12 @@ Count = Annotated[int, msgspec.Meta(ge=0)]
 Index = Annotated[int, msgspec.Meta(ge=-1)]
 Probability = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 Temperature = Annotated[float, msgspec.Meta(gt=0.0)]
+# Every string and array is bounded: a forged 10 MB string is malformed input, not a recorded field.
+SessionId = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
+Name = Annotated[str, msgspec.Meta(max_length=64)]
+Text = Annotated[str, msgspec.Meta(max_length=4096)]
+TABLE_ENTRIES = 1 << 20
+"""The most (state, action) entries a checkpoint may carry."""
 
 SCHEMA_VERSION = 1
 """Version of the message definitions below; recorded in every file (amps.storage).
@@ -36,7 +42,7 @@ SESSION_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 class Header(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Where a message belongs in logical time, and who sent it when."""
 
-    session: str
+    session: SessionId
     run: Count
     episode: Index
     step: Index
@@ -49,15 +55,15 @@ class Header(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 class SessionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """The whole resolved configuration of a session: every service gets the same one."""
 
-    session: str = "demo"
+    session: SessionId = "demo"
     """Session id: the second segment of every key expression."""
     run: int = 0
     """Run index r: which run of `amps experiment --seed S` this session reproduces."""
     seed: int = 0
     """Session seed S."""
-    algorithm: str = "amps"
+    algorithm: Name = "amps"
     """q, ps or amps."""
-    schedule: str = "two-sessions"
+    schedule: Annotated[str, msgspec.Meta(max_length=1024)] = "two-sessions"
     """Attention schedule (true attention per episode)."""
     episodes: int = 100
     """Episodes in the session."""
@@ -76,20 +82,22 @@ class SessionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     unseen_prob: float = _L.unseen_prob
     feedback_prob: float = _O.feedback_prob
     accuracy: float = _O.accuracy
-    attention: str = "scheduled"
+    attention: Name = "scheduled"
     """Attention service kind: scheduled (perceived = true) or noisy (the sensor below)."""
     # Noisy sensor settings (amps.sensor.SensorConfig), used when attention is "noisy".
     false_negative: float = _S.false_negative
     false_positive: float = _S.false_positive
     latency: int = _S.latency
     flicker: float = _S.flicker
-    teacher: str = "oracle"
+    teacher: Name = "oracle"
     """Teacher service kind: oracle."""
-    services: tuple[str, ...] = ("environment", "attention", "teacher", "learner", "recorder")
+    services: Annotated[tuple[Name, ...], msgspec.Meta(max_length=16)] = ("environment", "attention", "teacher", "learner", "recorder")
     """Services the environment waits for before it starts, and whose reports the recorder awaits."""
+    stall_timeout: float = 10.0
+    """Seconds without a step after which every service stops the session, saying what it waits for."""
     first_episode: int = 0
     """A resumed session starts here, with the learner restored from the parent's checkpoint."""
-    parent_recording: str = ""
+    parent_recording: Text = ""
     """A resumed session's parent recording (the learner reads its checkpoint of first_episode - 1)."""
 
 
@@ -105,8 +113,8 @@ class SessionStart(Message, frozen=True):
 
     topic = ("environment", "session_start")
     config: SessionConfig
-    versions: dict[str, str] = {}
-    parent_recording: str = ""
+    versions: Annotated[dict[Name, Name], msgspec.Meta(max_length=32)] = {}
+    parent_recording: Text = ""
     """For a resumed session: the recording it continues (empty otherwise)."""
     parent_episode: int = -1
     """For a resumed session: the first episode taken over from the parent."""
@@ -143,7 +151,7 @@ class Action(Message, frozen=True):
     action: ActionIndex
     attending: bool
     """Perceived attention it decided with."""
-    candidates: list[ActionIndex]
+    candidates: Annotated[list[ActionIndex], msgspec.Meta(max_length=5)]
     """Candidate action indices."""
     probs: Annotated[list[Probability], msgspec.Meta(min_length=5, max_length=5)]
     """Probability of every action (zero outside the candidates)."""
@@ -170,7 +178,7 @@ class Feedback(Message, frozen=True):
 
     topic = ("teacher", "feedback")
     value: Literal[-1, 0, 1]
-    source: str = "oracle"
+    source: Name = "oracle"
 
 
 class EpisodeEnd(Message, frozen=True):
@@ -189,13 +197,13 @@ class Checkpoint(Message, frozen=True):
     """Everything needed to continue the learner after an episode (header.episode just ended)."""
 
     topic = ("learner", "checkpoint")
-    algorithm: str
-    n_states: int
-    q: list[float]
+    algorithm: Name
+    n_states: Count
+    q: Annotated[list[float], msgspec.Meta(max_length=TABLE_ENTRIES)]
     """Q-table, row-major (state, action)."""
-    positive: list[int]
-    negative: list[int]
-    seen: list[bool]
+    positive: Annotated[list[int], msgspec.Meta(max_length=TABLE_ENTRIES)]
+    negative: Annotated[list[int], msgspec.Meta(max_length=TABLE_ENTRIES)]
+    seen: Annotated[list[bool], msgspec.Meta(max_length=TABLE_ENTRIES)]
     tau: float
     next_episode: int
     """Episode the learner plays next; with (seed, run) this is the whole generator state."""
@@ -208,7 +216,7 @@ class SessionEnd(Message, frozen=True):
     topic = ("environment", "session_end")
     episodes: int
     steps: int
-    reason: str = "done"
+    reason: Name = "done"
 
 
 class ServiceReport(Message, frozen=True):
@@ -216,8 +224,8 @@ class ServiceReport(Message, frozen=True):
 
     topic = ("*", "report")
     """Published by every service on its own `amps/<session>/<service>/report`."""
-    service: str
-    sent: dict[str, int]
+    service: Name
+    sent: Annotated[dict[Text, int], msgspec.Meta(max_length=64)]
     dropped: int = 0
     recorded: int = -1
     """Recorder only: messages written to the MCAP file."""

@@ -14,6 +14,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import msgspec
 import zenoh
 
 from amps.nodes import OWNED
@@ -78,18 +79,23 @@ class Summary:
     start_ns: int = 0
     end_ns: int = 0
     recorded: int = -1
+    episodes: range = range(0)
+    """The episodes the session plays."""
+    episodes_seen: set[int] = field(default_factory=set)
+    """One return per episode: a repeated or forged episode end is not counted twice."""
     bar: object = None
     """A progress bar over episodes (tqdm; silent when stderr is not a terminal)."""
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         try:
             msg = decode(sample.payload.to_bytes())
-        except Exception:
+        except (msgspec.DecodeError, msgspec.ValidationError):
             return
         match msg:
             case SessionStart():
                 self.start_ns = msg.header.stamp_ns
-            case EpisodeEnd():
+            case EpisodeEnd() if msg.header.episode in self.episodes and msg.header.episode not in self.episodes_seen:
+                self.episodes_seen.add(msg.header.episode)
                 self.returns.append(msg.ret)
                 self.dropped += int(msg.dropped)
                 if self.bar is not None:
@@ -163,7 +169,8 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
     """
     names = list(cfg.services)
     conf = bus_config([router], [], "peer") if external else bus_config([], [router], "router")
-    summary = Summary(bar=progress_bar(cfg.episodes - cfg.first_episode, f"session {cfg.session}", "episode"))
+    summary = Summary(bar=progress_bar(cfg.episodes - cfg.first_episode, f"session {cfg.session}", "episode"),
+                      episodes=range(cfg.first_episode, cfg.episodes))
     procs: dict[str, subprocess.Popen] = {}
     cpus = sorted(os.sched_getaffinity(0))
     with open_session(conf) as session:

@@ -172,6 +172,8 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         out, inbox = Outbox(session, sid, node.name), Inbox(log)
         lock = threading.Lock()
         failed = []
+        progress = [None]
+        """When the node last answered (None: the session has not begun for it): the watchdog's clock."""
 
         def on_sample_of(t: type[Message]):
             decode_one = inbox.typed(t)
@@ -182,8 +184,11 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
                     return
                 try:
                     with lock:
-                        for m in node.handle(msg):
+                        answers = node.handle(msg)
+                        for m in answers:
                             out.publish(m)
+                        if answers:
+                            progress[0] = time.monotonic()
                 except Exception:  # a bug must not hang the session silently
                     log.exception("failed on %s", type(msg).__name__)
                     failed.append(msg)
@@ -228,8 +233,15 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
             with lock:
                 for m in node.start():
                     out.publish(m)
+                progress[0] = time.monotonic()
         while not done.wait(0.2):
-            pass
+            with lock:
+                stalled = progress[0] is not None and time.monotonic() - progress[0] > node.cfg.stall_timeout
+                if stalled and not node.finished:
+                    log.error("stalled: no step for %g s (--stall-timeout); waiting for %s", node.cfg.stall_timeout,
+                              node.waiting_for())
+                    failed.append("stall")
+                    break
         watch.ending = True
         dropped = node.dropped + inbox.dropped
         out.report(dropped)

@@ -355,3 +355,23 @@ def test_a_service_with_another_config_is_refused_by_name(tmp_path):
     line = err.wait_for("service learner runs another session config")
     assert "algorithm: 'amps' here, 'ps' there" in line and "episodes: 100 here, 40 there" in line, line
     assert all(codes[n] == EXIT_PEER_LEFT for n in ("attention", "teacher", "learner")), codes
+
+
+def test_a_stalled_session_stops_and_says_what_it_waits_for(tmp_path):
+    """The teacher freezes (SIGSTOP) mid-session: within --stall-timeout the services stop, the
+    learner naming the feedback it waits for; never a silent hang."""
+    port = free_port()
+    p = amps_popen("up", "--session", "stall", "--router", f"tcp/127.0.0.1:{port}", "--episodes", 100000,
+                   "--stall-timeout", 2, "--record", tmp_path / "s.mcap", "--timeout", 100)
+    err = Lines(p.stderr)
+    _session_started(port, "stall")
+    teacher = children(p.pid)["teacher"]
+    os.kill(teacher, signal.SIGSTOP)
+    try:
+        line = err.wait_for("amps.learner ERROR stalled: no step for 2 s")
+    finally:
+        os.kill(teacher, signal.SIGCONT)
+    assert "waiting for the teacher's feedback of episode" in line, line
+    p.wait(120)
+    assert p.returncode == 1
+    assert "stalled" in err.text() and "amps up: error: service" in err.text()

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from amps.learner import Learner, LearnerConfig
-from amps.shaping import AMPS, PS, Q
+from amps.shaping import AMPS, PS, Q, sample
 
 
 def test_q_update_terminal_and_bootstrapped():
@@ -37,19 +37,27 @@ def test_feedback_counts_and_seen():
     assert lr.seen[:, 1, 2].tolist() == [True, True, False]
 
 
-def test_decide_marks_seen_only_while_believed_attended():
+def decide(lr, states, attended, u_coin, u_action):
+    """What amps.lanes.Agent.decide does, with the uniforms given."""
+    cand, probs = lr.policy(states, attended, u_coin)
+    actions = sample(probs, u_action)
+    lr.mark_seen(states, actions, attended)
+    return actions, cand, probs
+
+
+def test_choosing_marks_seen_only_while_believed_attended():
     lr = Learner(np.array([AMPS, AMPS]), n_states=2)
-    d = lr.decide(np.array([0, 0]), np.array([True, False]), np.array([0.9, 0.9]), np.array([0.1, 0.1]))
-    assert lr.seen[0, 0, d.actions[0]] and not lr.seen[1].any()
-    assert d.probs.sum(axis=1) == pytest.approx([1.0, 1.0])
+    actions, _, probs = decide(lr, np.array([0, 0]), np.array([True, False]), np.array([0.9, 0.9]), np.array([0.1, 0.1]))
+    assert lr.seen[0, 0, actions[0]] and not lr.seen[1].any()
+    assert probs.sum(axis=1) == pytest.approx([1.0, 1.0])
 
 
 def test_amps_unattended_keeps_to_approved_actions():
     lr = Learner(np.array([AMPS]), n_states=1)
     lr.hear(np.array([0]), np.array([3]), np.array([1]))
     for u in np.linspace(0, 0.999, 7):
-        d = lr.decide(np.array([0]), np.array([False]), np.array([0.1]), np.array([u]))
-        assert d.actions[0] == 3 and d.candidates[0].tolist() == [False, False, False, True, False]
+        actions, cand, _ = decide(lr, np.array([0]), np.array([False]), np.array([0.1]), np.array([u]))
+        assert actions[0] == 3 and cand[0].tolist() == [False, False, False, True, False]
 
 
 def test_hearing_keeps_the_log_confidence_of_its_counts():

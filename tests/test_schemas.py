@@ -77,3 +77,31 @@ def test_bad_payloads_are_rejected(payload):
 
 def test_foreign_keys_have_no_type():
     assert type_for_key("amps/s1/learner/nope") is None and type_for_key("other/s1/learner/action") is None
+
+
+def test_every_string_array_and_map_of_every_message_is_bounded():
+    """A forged message cannot carry an unbounded string, list or map past the decoder."""
+    import msgspec
+
+    from amps.schemas.messages import MESSAGE_TYPES
+
+    unbounded = []
+
+    def walk(node, where):
+        if isinstance(node, dict):
+            kind = node.get("type")
+            if kind == "string" and not ({"maxLength", "pattern", "enum", "const"} & node.keys()):
+                unbounded.append(where)
+            if kind == "array" and "maxItems" not in node and "prefixItems" not in node:
+                unbounded.append(where)
+            if kind == "object" and isinstance(node.get("additionalProperties"), dict) and "maxProperties" not in node:
+                unbounded.append(where)
+            for k, v in node.items():
+                walk(v, f"{where}.{k}")
+        elif isinstance(node, list):
+            for i, v in enumerate(node):
+                walk(v, f"{where}[{i}]")
+
+    for t in MESSAGE_TYPES:
+        walk(msgspec.json.schema(t), t.__name__)
+    assert not unbounded, unbounded

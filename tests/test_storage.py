@@ -3,10 +3,12 @@ unknown versions are refused in one line, corrupt chunks are a warning, not a tr
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
+from mcap.writer import Writer
 
 from amps.replay.steps import steps_of
 from amps.replay.verify import verify
@@ -63,3 +65,38 @@ def test_a_corrupt_compressed_chunk_is_a_warning_not_a_traceback(tmp_path):
         assert "Traceback" not in out.stderr, out.stderr
         assert out.returncode in (0, 2), out.stderr
         assert "truncated or corrupt" in out.stderr and len(out.stderr.strip().splitlines()) <= 2, out.stderr
+
+
+def test_summaries_count_the_protocol_not_the_bus(tmp_path):
+    """Forged episode ends (a copy of a real one's sequence number, or one past what the environment
+    reported sending) are strays: left out of info, export and verify, and counted."""
+    import msgspec
+
+    from amps.schemas.messages import EpisodeEnd, decode, encode
+
+    forged = tmp_path / "forged.mcap"
+    with open(SAMPLE, "rb") as f, open(forged, "wb") as g:
+        r = make_reader(f)
+        w = Writer(g)
+        w.start(profile=r.get_header().profile, library="test")
+        schemas, channels = {}, {}
+        for schema, channel, m in r.iter_messages(log_time_order=False):
+            schemas.setdefault(schema.id, w.register_schema(schema.name, schema.encoding, schema.data))
+            channels.setdefault(channel.id, w.register_channel(channel.topic, channel.message_encoding, schemas[schema.id]))
+            msg = decode(m.data)
+            w.add_message(channels[channel.id], m.log_time, m.data, m.publish_time, m.sequence)
+            if isinstance(msg, EpisodeEnd):
+                for seq in (msg.header.seq, 99_999):  # a repeated sequence number; one past the count
+                    fake = msgspec.structs.replace(msg, ret=1e6, header=msgspec.structs.replace(msg.header, seq=seq))
+                    w.add_message(channels[channel.id], m.log_time, encode(fake), m.publish_time, m.sequence)
+        for meta in r.iter_metadata():
+            w.add_metadata(meta.name, meta.metadata)
+        w.finish()
+    rec = read(forged)
+    assert rec.strays == 24 and any("left out 24 stray messages" in w for w in rec.warnings)
+    out = amps("info", forged, "--json")
+    doc = json.loads(out.stdout)
+    s = doc["sessions"][0]
+    assert (s["episodes_recorded"], doc["strays"]) == (12, 24)
+    assert s["auc"] == sum(m.ret for m in read(SAMPLE).episode_ends("sample"))
+    assert verify(steps_of(rec)).identical

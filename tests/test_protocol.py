@@ -1,0 +1,84 @@
+"""The protocol refuses what is not for it: strays that are well-formed and inside the session
+(another session's end, a checkpoint that ends early, a future step's transition or feedback, a step
+past the push limit) are dropped and counted by the nodes, and the session is the clean run."""
+
+from __future__ import annotations
+
+from collections import deque
+
+import pytest
+
+from amps.nodes import NODES, routes
+from amps.schemas.messages import (
+    Action, Checkpoint, EpisodeEnd, Feedback, Header, SessionConfig, SessionEnd, Transition, decode, encode,
+)
+from amps.simulation import Condition, SimConfig, simulate
+
+EPISODES = 12
+CFG = SessionConfig(session="p", episodes=EPISODES, seed=3)
+
+
+def run(strays=(), after: int = 5):
+    """An in-process session wired by the nodes' inputs; after the `after`-th transition, every
+    message of `strays` is delivered to its consumers (as a stray on the bus would be)."""
+    nodes = {n: NODES[n](CFG) for n in ("environment", "attention", "teacher", "learner")}
+    to = routes(nodes.values())
+    for name, node in nodes.items():  # every node hears session ends (the environment's own stay local)
+        if name != "environment":
+            to.setdefault(SessionEnd, []).append(node)
+    queue, returns, transitions, ended = deque(nodes["environment"].start()), [], 0, False
+    while queue:
+        msg = decode(encode(queue.popleft()))  # through the codec, as on the bus
+        if isinstance(msg, EpisodeEnd):
+            returns.append(msg.ret)
+        if isinstance(msg, SessionEnd) and msg.header.session == "p":
+            ended = True
+        if isinstance(msg, Transition):
+            transitions += 1
+            if transitions == after:
+                queue.extend(strays)
+        for node in to.get(type(msg), ()):
+            queue.extend(node.handle(msg))
+    return returns, ended, {n: node.dropped for n, node in nodes.items()}
+
+
+def clean() -> list[float]:
+    return simulate([Condition("amps", "two-sessions")], [0], SimConfig(seed=3, episodes=EPISODES)).returns[0].tolist()
+
+
+def h(episode: int, step: int, session: str = "p") -> Header:
+    return Header(session=session, run=0, episode=episode, step=step)
+
+
+def test_the_in_process_session_is_the_clean_run():
+    returns, ended, dropped = run()
+    assert returns == clean() and ended and sum(dropped.values()) == 0
+
+
+STRAYS = {
+    "another session's end": [SessionEnd(header=h(EPISODES, 0, "someone-else"), episodes=EPISODES, steps=1)],
+    "this session's end, too early": [SessionEnd(header=h(EPISODES, 0), episodes=EPISODES, steps=1)],
+    "a checkpoint for the last episode": [Checkpoint(header=h(EPISODES - 1, 0), algorithm="amps", n_states=48, q=[0.0] * 240,
+                                                     positive=[0] * 240, negative=[0] * 240, seen=[False] * 240, tau=0.5,
+                                                     next_episode=EPISODES, seed=3)],
+    "a future transition that ends its episode": [
+        Transition(header=h(0, 12), x=2, y=1, action=4, reward=0.0, next_x=2, next_y=1, terminated=True, truncated=False,
+                   fell=False)],
+    "a step past the push limit": [
+        Transition(header=h(0, 25), x=2, y=1, action=0, reward=-1.0, next_x=2, next_y=2, terminated=False, truncated=False,
+                   fell=False),
+        Feedback(header=h(0, 20), value=1)],
+    # every step after the one being answered (one for that step itself races the real teacher's:
+    # only the bus's access control, which lets nobody but the teacher put feedback, settles that)
+    "pre-seeded feedback for every future step": [Feedback(header=h(e, t), value=1) for e in range(EPISODES) for t in range(20)
+                                                  if (e, t) > (0, 0)],
+    "an action for a step far ahead": [Action(header=h(5, 3), x=0, y=0, action=1, attending=True, candidates=[1],
+                                              probs=[0, 1, 0, 0, 0], tau=0.5)],
+}
+
+
+@pytest.mark.parametrize("kind", list(STRAYS))
+def test_a_stray_inside_the_session_changes_nothing(kind):
+    returns, ended, dropped = run(STRAYS[kind], after=1)
+    assert returns == clean() and ended, kind
+    assert sum(dropped.values()) >= 1, dropped
