@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 AMPS   := $(VENV)/bin/amps
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo experiment test bench bench-bus bench-replay paper system-deps clean
+.PHONY: demo experiment test bench bench-startup bench-bus bench-replay paper system-deps clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -35,6 +35,9 @@ test: $(STAMP) system-deps
 
 bench: $(STAMP)
 	$(PY) bench/bench_experiment.py
+
+bench-startup: $(STAMP)
+	$(PY) bench/bench_startup.py
 
 bench-bus: $(STAMP)
 	$(PY) bench/bench_bus.py
