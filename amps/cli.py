@@ -131,12 +131,17 @@ def cmd_experiment(args) -> int:
     return 0
 
 
+def write_json(path: Path, doc) -> None:
+    """A document as JSON at `path`, its folder made (flags.output_file checked it may be)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(doc))
+
+
 def write_outputs(doc: dict, json_path: Path | None, plot_path: Path | None, figure) -> None:
     """Write a results document as JSON and draw its figure with `figure(doc, path)`, where asked
     (matplotlib loads only when a figure is drawn)."""
     if json_path:
-        json_path.parent.mkdir(parents=True, exist_ok=True)
-        json_path.write_text(json.dumps(doc))
+        write_json(json_path, doc)
         print(f"wrote {json_path}")
     if plot_path:
         figure(doc, plot_path)
@@ -422,10 +427,10 @@ def cmd_verify(args) -> int:
     v = verify(s, parent)
     dt = time.perf_counter() - t0
     if args.json:
-        args.json.write_text(json.dumps({"identical": v.identical, "steps": v.steps, "checkpoints": v.checkpoints,
+        write_json(args.json, {"identical": v.identical, "steps": v.steps, "checkpoints": v.checkpoints,
                                          "checked": v.checked, "seconds": dt, "complete": v.complete,
                                          "incomplete_from": v.incomplete_from, "recovered": v.recovered,
-                                         "divergence": v.divergence.__dict__ if v.divergence else None}))
+                                         "divergence": v.divergence.__dict__ if v.divergence else None})
     if v.identical:
         print(v.line() + f" in {dt:.3f} s")
         return 0
@@ -447,7 +452,7 @@ def counterfactual_report(rec, changes: dict, session: str | None, parent, json_
           + (f"; the recording ends after episode {c['compared_episodes'] - 1}, so both cover episodes "
              f"0..{c['compared_episodes'] - 1}" if c["compared_episodes"] < c["configured_episodes"] else ""))
     if json_path:
-        json_path.write_text(json.dumps(c))
+        write_json(json_path, c)
     return 0
 
 
@@ -494,7 +499,7 @@ def cmd_resume(args) -> int:
           + (f" +- {doc['auc_continuation_sd']:.1f}" if doc["auc_continuation_sd"] is not None else "")
           + f", cups dropped unattended per run {doc['dropped_unattended_mean']:.2f}")
     if args.json:
-        args.json.write_text(json.dumps(doc))
+        write_json(args.json, doc)
     if args.plot:
         from amps.replay.resume import plot_resume  # lazy: matplotlib, only to draw
 

@@ -168,6 +168,9 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
     With `external`, `router` names an existing router to join instead of embedding one.
     """
     names = list(cfg.services)
+    # Ctrl-C and SIGINT stop the session even where the launcher inherited SIGINT ignored (a shell
+    # starts background jobs so): it is the supervisor of its children, and they stop with it.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     conf = bus_config([router], [], "peer") if external else bus_config([], [router], "router")
     summary = Summary(bar=progress_bar(cfg.episodes - cfg.first_episode, f"session {cfg.session}", "episode"),
                       episodes=range(cfg.first_episode, cfg.episodes))

@@ -76,16 +76,16 @@ def test_replace_takes_comma_joined_settings(tmp_path):
     assert "counterfactual attention=noisy, false_negative=0.3, schedule=0-3,6-9:" in out.stdout
 
 
-def test_a_counterfactual_under_another_schedule_is_that_run():
+def test_a_counterfactual_under_another_schedule_is_that_run(tmp_path):
     """--replace schedule: the tracker, the teacher's truth and the oracle's feedback follow the new
     schedule; every source is seeded, so the result is run 0 of that schedule."""
     from amps.simulation import Condition, SimConfig, simulate
 
-    out = amps("replay", "verify", SAMPLE, "--replace", "schedule=never", "--json", ROOT / "results" / "cf-never.json")
-    assert out.returncode == 0, out.stderr
+    out = amps("replay", "verify", SAMPLE, "--replace", "schedule=never", "--json", "new/cf.json", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr  # and its folder, under the working directory, is made
     import json
 
-    c = json.loads((ROOT / "results" / "cf-never.json").read_text())
+    c = json.loads((tmp_path / "new" / "cf.json").read_text())
     assert c["diverged_at"] is not None
     assert c["returns"] == simulate([Condition("amps", "never")], [0], SimConfig(seed=4, episodes=12)).returns[0].tolist()
 
