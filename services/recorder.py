@@ -120,7 +120,7 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
         ready = None  # declared in the loop below once every expected service has been seen up
         deadline = give_up = stop_by = None
         # This one loop takes every message and makes every decision, and decides only when its
-        # queue is empty: a recorder that lags (it runs at the lowest priority) records everything
+        # queue is empty: a recorder that lags (it runs at a lower priority) records everything
         # that arrived before it acts on the session's end or on a service leaving, and what is
         # queued for up to SIGNAL_DRAIN seconds after a signal.
         while not failed:

@@ -246,7 +246,7 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         dropped = node.dropped + inbox.dropped
         out.report(dropped)
         log.info("finished: sent %d messages, dropped %d inputs", sum(out.sent.values()), dropped)
-        # Stay until the recorder has left: it lags at the lowest priority, and what a closing session
+        # Stay until the recorder has left: it lags at a lower priority, and what a closing session
         # still holds for it would be lost. It leaves once it has every report (or gives up).
         wait = RECORDER_WAIT if node.finished else RECORDER_WAIT_STOPPED
         if not watch.wait_gone("recorder", wait):

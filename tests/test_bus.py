@@ -75,7 +75,7 @@ def test_recording_holds_exactly_what_every_service_sent(tmp_path):
 
 
 def test_a_recorder_that_falls_behind_loses_nothing(tmp_path):
-    """The recorder runs at the lowest priority and may lag: frozen (SIGSTOP) while the session runs
+    """The recorder runs at a lower priority and may lag: frozen (SIGSTOP) while the session runs
     on and ends, then thawed, it still records every message and finishes the file complete."""
     rec, js, port = tmp_path / "lag.mcap", tmp_path / "lag.json", free_port()
     p = amps_popen("up", "--session", "lag", "--router", f"tcp/127.0.0.1:{port}", "--episodes", 150,
