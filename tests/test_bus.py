@@ -375,3 +375,11 @@ def test_a_stalled_session_stops_and_says_what_it_waits_for(tmp_path):
     p.wait(120)
     assert p.returncode == 1
     assert "stalled" in err.text() and "amps up: error: service" in err.text()
+
+
+def test_eight_sessions_at_once_lose_nothing(tmp_path):
+    """Eight sessions started together on one router: every one exits 0 and its recording is
+    complete and verifies (bench/soak.py runs this round after round)."""
+    from bench.soak import one_round
+
+    assert one_round(8, 40, tmp_path, 0) == (8, 8, 8)

@@ -1,0 +1,75 @@
+"""Soak: many `amps up` sessions at once on one `amps router`, round after round; every recording is
+read back and verified, and `amps up`'s exit code is compared with what the file holds.
+
+    .venv/bin/python bench/soak.py [--sessions 8] [--rounds 4] [--episodes 150]
+
+Prints, per round, how many sessions exited 0, how many recordings were complete (every message
+each service reported sending was recorded) and how many verified identical; then the totals.
+"""
+
+from __future__ import annotations
+
+import argparse
+import socket
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from amps.replay.steps import steps_of  # noqa: E402
+from amps.replay.verify import verify  # noqa: E402
+from amps.storage import RecordingError, read  # noqa: E402
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def one_round(n: int, episodes: int, folder: Path, r: int) -> tuple[int, int, int]:
+    port = free_port()
+    amps = [sys.executable, "-m", "amps.cli"]
+    router = subprocess.Popen([*amps, "router", "--listen", f"tcp/127.0.0.1:{port}"], stdout=subprocess.PIPE, text=True)
+    try:
+        router.stdout.readline()
+        procs = {f"r{r}s{i}": subprocess.Popen(
+            [*amps, "up", "--connect", f"tcp/127.0.0.1:{port}", "--session", f"r{r}s{i}", "--episodes", str(episodes),
+             "--seed", str(i), "--record", str(folder / f"r{r}s{i}.mcap"), "--timeout", "300"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for i in range(n)}
+        codes = {sid: p.wait(600) for sid, p in procs.items()}
+    finally:
+        router.terminate()
+        router.wait(30)
+    ok = complete = identical = 0
+    for sid, code in codes.items():
+        ok += code == 0
+        try:
+            rec = read(folder / f"{sid}.mcap")
+        except RecordingError:
+            continue
+        complete += rec.complete
+        identical += verify(steps_of(rec)).identical and rec.complete
+    return ok, complete, identical
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description="Run many amps up sessions at once on one router, round after round, "
+                                             "and check every recording.")
+    ap.add_argument("--sessions", type=int, default=8, help="sessions at once (default 8)")
+    ap.add_argument("--rounds", type=int, default=4, help="rounds (default 4)")
+    ap.add_argument("--episodes", type=int, default=150, help="episodes per session (default 150)")
+    args = ap.parse_args()
+    totals = [0, 0, 0]
+    with tempfile.TemporaryDirectory() as d:
+        for r in range(args.rounds):
+            got = one_round(args.sessions, args.episodes, Path(d), r)
+            totals = [a + b for a, b in zip(totals, got)]
+            print(f"round {r}: exit 0 {got[0]}/{args.sessions}, complete {got[1]}, verified identical {got[2]}", flush=True)
+    n = args.sessions * args.rounds
+    print(f"total: {n} sessions, exit 0 {totals[0]}, complete {totals[1]}, verified identical {totals[2]}")
+
+
+if __name__ == "__main__":
+    main()
