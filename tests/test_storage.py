@@ -100,3 +100,24 @@ def test_summaries_count_the_protocol_not_the_bus(tmp_path):
     assert (s["episodes_recorded"], doc["strays"]) == (12, 24)
     assert s["auc"] == sum(m.ret for m in read(SAMPLE).episode_ends("sample"))
     assert verify(steps_of(rec)).identical
+
+
+@pytest.mark.parametrize("flips", [100, 1000])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_flipped_bits_give_one_line_or_a_warning_never_a_traceback(tmp_path, flips, seed):
+    import numpy as np
+
+    data = bytearray(SAMPLE.read_bytes())
+    rng = np.random.default_rng(seed)
+    for i in rng.integers(8, len(data), flips):  # the magic stays, so it is still an MCAP file
+        data[i] ^= 1 << int(rng.integers(8))
+    bad = tmp_path / "flipped.mcap"
+    bad.write_bytes(bytes(data))
+    for args in (["info", bad], ["replay", "verify", bad], ["export", bad, "--out", tmp_path / "x"]):
+        out = amps(*args)
+        assert "Traceback" not in out.stderr, out.stderr[-3000:]
+        assert out.returncode in (0, 1, 2), out.stderr
+        if out.returncode == 2:
+            assert len(out.stderr.strip().splitlines()) == 1, out.stderr
+        if args[0] == "replay" and out.returncode == 0:  # whatever it says, it says how much it held
+            assert "identical for what is recorded" in out.stdout or "truncated" in out.stderr, out.stdout
