@@ -123,6 +123,10 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
         # queue is empty: a recorder that lags (it runs at a lower priority) records everything
         # that arrived before it acts on the session's end or on a service leaving, and what is
         # queued for up to SIGNAL_DRAIN seconds after a signal.
+
+        def reported_by_all_still_up() -> bool:
+            return all(s in reports or s in watch.gone for s in expected)
+
         while not failed:
             if ready is None and set(expected) <= watch.seen:  # see amps.bus.READY
                 ready = session.liveliness().declare_token(READY.format(session=sid, service="recorder"))
@@ -134,8 +138,7 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
             now = time.monotonic()
             if done.is_set():  # stopped: take the reports of the services still up, for SIGNAL_DRAIN at most
                 stop_by = stop_by or now + SIGNAL_DRAIN
-                waiting = [s for s in expected if s not in reports and s not in watch.gone]
-                if (sample is None and not waiting) or now > stop_by:
+                if (sample is None and reported_by_all_still_up()) or now > stop_by:
                     break
                 if sample is None:
                     time.sleep(POLL)
@@ -148,8 +151,7 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
                     break
             elif left.is_set():  # a service left early: take the reports of those still up, LEAVE_GRACE at most
                 give_up = give_up or now + LEAVE_GRACE
-                waiting = [s for s in expected if s not in reports and s not in watch.gone]
-                if (sample is None and not waiting) or now > give_up:
+                if reported_by_all_still_up() or now > give_up:
                     log.error("service %s left the session before it ended; stopping", ", ".join(watch.left))
                     break
             time.sleep(POLL)
