@@ -23,6 +23,7 @@ from amps.bus import bus_config, open_session, stop_on_signals
 from amps.progress import progress_bar
 from amps.services.runtime import EXIT_PEER_LEFT
 from amps.services.session import session_argv
+from amps.storage import RecordingError, read
 
 CRITICAL_PATH = ("environment", "teacher", "learner")
 """--pin puts these on one CPU: learner -> environment -> teacher -> learner is the step's critical
@@ -161,6 +162,18 @@ def watch_children(procs: dict[str, subprocess.Popen], timeout: float | None) ->
     return failed
 
 
+def read_back(record: Path) -> str | None:
+    """What is wrong with a finished session's recording, read back as `amps info` would; None if
+    it is whole (finished, and the recorder saw every message each service reported sending)."""
+    try:
+        rec = read(record)
+    except RecordingError as e:
+        return f"the recording cannot be read back: {e}"
+    if not rec.complete:
+        return f"the recording {record} is incomplete ({'; '.join(rec.warnings) or 'the recorder says so'})"
+    return None
+
+
 def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | None, pin: bool,
        timeout: float | None = None, external: bool = False) -> int:
     """Run one whole session; return an exit code (non-zero naming a service that died).
@@ -196,6 +209,11 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
     if failed:
         print(f"amps up: error: {failed}; stopped the other services", file=sys.stderr)
         return 1
+    if record is not None:  # exit 0 only for a recording that reads back whole
+        problem = read_back(record)
+        if problem:
+            print(f"amps up: error: {problem}", file=sys.stderr)
+            return 1
     elapsed = (summary.end_ns - summary.start_ns) / 1e9 if summary.end_ns > summary.start_ns else float("nan")
     sps = summary.steps / elapsed if elapsed == elapsed and elapsed > 0 else 0.0
     auc = float(sum(summary.returns))
@@ -210,7 +228,7 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
     print(f"  episodes {len(summary.returns)}, AUC {auc:.1f}, cups dropped {summary.dropped}")
     print(f"  {summary.steps} steps in {elapsed:.2f} s: {sps:,.0f} steps/s")
     if record:
-        print(f"  {summary.recorded} messages recorded to {record}")
+        print(f"  {summary.recorded} messages recorded to {record} (read back: complete)")
     if json_path:
         json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(json.dumps(doc))

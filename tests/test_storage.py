@@ -121,3 +121,15 @@ def test_flipped_bits_give_one_line_or_a_warning_never_a_traceback(tmp_path, fli
             assert len(out.stderr.strip().splitlines()) == 1, out.stderr
         if args[0] == "replay" and out.returncode == 0:  # whatever it says, it says how much it held
             assert "identical for what is recorded" in out.stdout or "truncated" in out.stderr, out.stdout
+
+
+def test_amps_up_reads_its_recording_back(tmp_path):
+    """`amps up` exits 0 only when its file reads back whole: a cut one is named."""
+    from amps.services.launcher import read_back
+
+    assert read_back(SAMPLE) is None
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(SAMPLE.read_bytes()[:20_000])
+    assert "is incomplete" in read_back(cut) and "truncated or corrupt" in read_back(cut)
+    (tmp_path / "text.mcap").write_text("not a recording")
+    assert "cannot be read back" in read_back(tmp_path / "text.mcap")
