@@ -174,6 +174,8 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         failed = []
         progress = [None]
         """When the node last answered (None: the session has not begun for it): the watchdog's clock."""
+        stopping = []
+        """Set (under the lock) when the service stops stepping: later input is not handled."""
 
         def on_sample_of(t: type[Message]):
             decode_one = inbox.typed(t)
@@ -184,11 +186,19 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
                     return
                 try:
                     with lock:
+                        if stopping:  # the service is leaving: its session may already be closing
+                            return
                         answers = node.handle(msg)
                         for m in answers:
                             out.publish(m)
                         if answers:
                             progress[0] = time.monotonic()
+                except zenoh.ZError:
+                    if done.is_set():  # leaving: the session closed under a late input
+                        return
+                    log.exception("failed on %s", type(msg).__name__)
+                    failed.append(msg)
+                    done.set()
                 except Exception:  # a bug must not hang the session silently
                     log.exception("failed on %s", type(msg).__name__)
                     failed.append(msg)
@@ -242,6 +252,8 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
                               node.waiting_for())
                     failed.append("stall")
                     break
+        with lock:
+            stopping.append(True)
         watch.ending = True
         dropped = node.dropped + inbox.dropped
         out.report(dropped)
