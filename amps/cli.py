@@ -27,7 +27,6 @@ from amps.flags import (
 from amps.shaping import ALGORITHMS
 
 SENSOR_FLAGS = ("false_negative", "false_positive", "latency", "flicker")
-DEFAULT_SERVICES = ("environment", "attention", "teacher", "learner", "recorder")
 _PROG = "amps"
 """The running command's name, for its warnings (`amps replay verify: warning: ...`)."""
 PLAY_WAIT = 30.0
@@ -184,7 +183,9 @@ def add_up(sub) -> argparse.ArgumentParser:
 def check_up(p: argparse.ArgumentParser, args) -> None:
     if args.no_record:
         refuse(p, _given(args, "record"), "--no-record runs without a recording")
-        if "recorder" in args.services and args.services != DEFAULT_SERVICES:
+        from amps.nodes import SERVICES  # lazy: start-up (the up flags loaded it already)
+
+        if "recorder" in args.services and args.services != SERVICES:
             p.error("--no-record: --services names the recorder")
     elif "recorder" not in args.services:
         refuse(p, _given(args, "record"), "--services has no recorder to write it")
@@ -289,9 +290,11 @@ def add_replay(sub) -> dict[str, argparse.ArgumentParser]:
 
 def check_play(p: argparse.ArgumentParser, args) -> None:
     wait = [w for w in args.wait_for.split(",") if w]
-    unknown = [w for w in wait if w not in DEFAULT_SERVICES]
+    from amps.nodes import SERVICES  # lazy: start-up
+
+    unknown = [w for w in wait if w not in SERVICES]
     if unknown:
-        p.error(f"--wait-for {','.join(unknown)}: not a service; choose from {', '.join(DEFAULT_SERVICES)}")
+        p.error(f"--wait-for {','.join(unknown)}: not a service; choose from {', '.join(SERVICES)}")
     if not wait:
         refuse(p, _given(args, "wait_timeout"), "goes with --wait-for")
     if args.loop:
