@@ -27,11 +27,13 @@ class BusError(AmpsError):
     """The Zenoh session could not open (endpoint in use, bad config), or a peer never came."""
 
 
-def bus_config(connect: list[str], listen: list[str], mode: str = "peer", config_file: Path | None = None) -> zenoh.Config:
-    """A Zenoh Config; with explicit endpoints, multicast scouting is off."""
+def bus_config(connect: list[str], listen: list[str], mode: str | None = "peer", config_file: Path | None = None) -> zenoh.Config:
+    """A Zenoh Config: `config_file`'s (if any), with `mode` (None: the file's) and the endpoints;
+    with explicit endpoints, multicast scouting is off."""
     try:
         conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
-        conf.insert_json5("mode", json.dumps(mode))
+        if mode is not None:
+            conf.insert_json5("mode", json.dumps(mode))
         if connect:
             conf.insert_json5("connect/endpoints", json.dumps(connect))
         if listen:

@@ -21,8 +21,8 @@ from pathlib import Path
 from amps.attention import check_schedule_fits
 from amps.errors import AmpsError, ConfigError
 from amps.flags import (
-    DEFAULT_ROUTER, Parser, add_bus_flags, algorithms_arg, endpoint, non_negative_int, output_dir, output_file,
-    positive_float, positive_int, probability, schedule_arg, seconds, seed_arg,
+    DEFAULT_ROUTER, Parser, add_bus_flags, algorithms_arg, endpoint, existing_dir, existing_file, non_negative_int, output_dir,
+    output_file, positive_float, positive_int, probability, schedule_arg, seconds, seed_arg,
 )
 from amps.shaping import ALGORITHMS
 
@@ -174,6 +174,11 @@ def add_up(sub) -> argparse.ArgumentParser:
     p.add_argument("--json", type=output_file(), help="write the session summary here")
     p.add_argument("--router", type=endpoint, default=None, help=f"endpoint of the embedded router (default {DEFAULT_ROUTER})")
     p.add_argument("--connect", type=endpoint, metavar="ENDPOINT", help="join the router at ENDPOINT instead of embedding one")
+    p.add_argument("--credentials", type=existing_dir, metavar="DIR",
+                   help="with --connect: the session's folder of `amps keys` (DIR/SESSION), for a router that authenticates")
+    p.add_argument("--open-bus", action="store_true",
+                   help="embedded router without authentication or access control (services as peers): "
+                        "anyone who reaches the endpoint can join; for a machine of your own only")
     p.add_argument("--pin", action="store_true",
                    help="place environment, teacher and learner on one CPU; attention, recorder and router on the other")
     p.add_argument("--timeout", type=seconds, default=None, help="give up after this many seconds (default: no limit)")
@@ -197,7 +202,14 @@ def check_up(p: argparse.ArgumentParser, args) -> None:
         if not args.no_record and record.resolve() == parent.resolve():
             p.error(f"--record {record} is the parent recording: the session would overwrite what it resumes")
     if args.connect:
-        refuse(p, _given(args, "router"), "--connect joins an existing router; --router is the embedded one's endpoint")
+        refuse(p, _given(args, "router", "open_bus"), "--connect joins an existing router; this goes with the embedded one")
+    else:
+        refuse(p, _given(args, "credentials"), "--credentials goes with --connect (the embedded router makes its own)")
+    if args.credentials:
+        for name in (*args.services, "monitor"):
+            if not (args.credentials / f"{name}.json5").is_file():
+                p.error(f"--credentials {args.credentials}: no {name}.json5 (make them with `amps keys DIR --session "
+                        f"{args.session}` and pass DIR/{args.session})")
     if args.attention != "noisy":
         refuse(p, [f for f in _sensor_flags_given(args)], "noisy-sensor settings need --attention noisy")
 
@@ -219,13 +231,35 @@ def cmd_up(args) -> int:
     if record is not None:
         record.parent.mkdir(parents=True, exist_ok=True)
     if args.connect:
-        return up(cfg, args.connect, record, args.json, args.pin, args.timeout, external=True)
-    return up(cfg, args.router or DEFAULT_ROUTER, record, args.json, args.pin, args.timeout)
+        return up(cfg, args.connect, record, args.json, args.pin, args.timeout, external=True, credentials=args.credentials)
+    return up(cfg, args.router or DEFAULT_ROUTER, record, args.json, args.pin, args.timeout, secure=not args.open_bus)
 
 
 def add_router(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("router", help="run a standalone Zenoh router for several sessions or hosts")
     p.add_argument("--listen", action="append", default=[], type=endpoint, metavar="ENDPOINT", help=f"default {DEFAULT_ROUTER}")
+    p.add_argument("--config", dest="zenoh_config", type=existing_file, metavar="FILE",
+                   help="a Zenoh router config, e.g. DIR/router.json5 of `amps keys` (authentication, access control)")
+    return p
+
+
+def session_id(text: str) -> str:
+    """A type for a session id (one key-expression segment)."""
+    from amps.schemas.messages import validate_session_id  # lazy: start-up
+
+    try:
+        return validate_session_id(text)
+    except ConfigError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def add_keys(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser("keys", help="make the credentials and access control of a secured router and its sessions")
+    p.add_argument("folder", type=Path, metavar="DIR", help="folder to write (0700): router.json5, users.txt, SESSION/NAME.json5")
+    p.add_argument("--session", dest="sessions", action="append", type=session_id, required=True, metavar="ID",
+                   help="a session the router serves (repeatable)")
+    p.add_argument("--users-path", metavar="PATH",
+                   help="where the router reads users.txt, if not at DIR/users.txt (e.g. its path in a container)")
     return p
 
 
@@ -514,7 +548,20 @@ def cmd_resume(args) -> int:
 def cmd_router(args) -> int:
     from amps.services.launcher import router  # lazy: Zenoh, only for bus commands
 
-    return router(args.listen or [DEFAULT_ROUTER])
+    return router(args.listen or [DEFAULT_ROUTER], args.zenoh_config)
+
+
+def cmd_keys(args) -> int:
+    from amps.services.access import IDENTITIES, write_keys  # lazy: only to make keys
+
+    if args.folder.exists() and any(args.folder.iterdir()):
+        raise AmpsError(f"{args.folder} is not empty: keys are made once, in a new folder")
+    keys = write_keys(args.folder, args.sessions, args.users_path)
+    print(f"wrote {keys.router} (router: `amps router --config {keys.router}`) and {keys.users}")
+    for sid in args.sessions:
+        print(f"  session {sid}: {', '.join(f'{n}.json5' for n in IDENTITIES)} in {keys.folder / sid} "
+              f"(`amps up --connect ENDPOINT --credentials {keys.folder / sid}`, or `--config` of each service)")
+    return 0
 
 
 def build_parser(command: str | None) -> tuple[Parser, dict[str, argparse.ArgumentParser]]:
@@ -527,6 +574,7 @@ def build_parser(command: str | None) -> tuple[Parser, dict[str, argparse.Argume
     else:
         sub.add_parser("up", help="run a whole session: embedded Zenoh router and every service as a process")
     parsers["router"] = add_router(sub)
+    parsers["keys"] = add_keys(sub)
     parsers.update(add_replay(sub))
     sub.add_parser("service", help="run one service: amps service environment|attention|teacher|learner|recorder ...")
     return parser, parsers
@@ -563,7 +611,7 @@ def main(argv: list[str] | None = None) -> int:
         case "play":
             check_play(parsers["play"], args)
     run = {"experiment": cmd_experiment, "up": cmd_up, "info": cmd_info, "export": cmd_export, "resume": cmd_resume,
-           "verify": cmd_verify, "play": cmd_play, "router": cmd_router}[command]
+           "verify": cmd_verify, "play": cmd_play, "router": cmd_router, "keys": cmd_keys}[command]
     try:
         return run(args)
     except KeyboardInterrupt:

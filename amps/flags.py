@@ -134,8 +134,16 @@ def add_bus_flags(parser: argparse.ArgumentParser) -> None:
                    help=f"Zenoh endpoint to connect to, e.g. {DEFAULT_ROUTER} (repeatable)")
     g.add_argument("--listen", "-l", action="append", default=[], type=endpoint, metavar="ENDPOINT",
                    help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:0 (repeatable)")
-    g.add_argument("--mode", "-m", choices=("peer", "client", "router"), default="peer", help="Zenoh mode")
+    g.add_argument("--mode", "-m", choices=("peer", "client", "router"), default=None,
+                   help="Zenoh mode (default: the --config file's, else peer)")
     g.add_argument("--config", dest="zenoh_config", type=existing_file, metavar="FILE", help="a Zenoh JSON5 config file")
+
+
+def existing_dir(text: str) -> Path:
+    p = Path(text)
+    if not p.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: no such folder")
+    return p
 
 
 def existing_file(text: str) -> Path:

@@ -1,5 +1,6 @@
-"""Soak: many `amps up` sessions at once on one `amps router`, round after round; every recording is
-read back and verified, and `amps up`'s exit code is compared with what the file holds.
+"""Soak: many `amps up` sessions at once on one secured `amps router` (authentication and access
+control for all of them), round after round; every recording is read back and verified, and `amps
+up`'s exit code is compared with what the file holds.
 
     .venv/bin/python bench/soak.py [--sessions 8] [--rounds 4] [--episodes 150]
 
@@ -29,15 +30,21 @@ def free_port() -> int:
 
 
 def one_round(n: int, episodes: int, folder: Path, r: int) -> tuple[int, int, int]:
+    """`n` sessions at once on one secured `amps router` (credentials of `amps keys` for all of them)."""
     port = free_port()
     amps = [sys.executable, "-m", "amps.cli"]
-    router = subprocess.Popen([*amps, "router", "--listen", f"tcp/127.0.0.1:{port}"], stdout=subprocess.PIPE, text=True)
+    sids = [f"r{r}s{i}" for i in range(n)]
+    keys = folder / f"keys{r}"
+    subprocess.run([*amps, "keys", str(keys), *(a for sid in sids for a in ("--session", sid))], check=True,
+                   stdout=subprocess.DEVNULL)
+    router = subprocess.Popen([*amps, "router", "--config", str(keys / "router.json5"), "--listen", f"tcp/127.0.0.1:{port}"],
+                              stdout=subprocess.PIPE, text=True)
     try:
         router.stdout.readline()
-        procs = {f"r{r}s{i}": subprocess.Popen(
-            [*amps, "up", "--connect", f"tcp/127.0.0.1:{port}", "--session", f"r{r}s{i}", "--episodes", str(episodes),
-             "--seed", str(i), "--record", str(folder / f"r{r}s{i}.mcap"), "--timeout", "300"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for i in range(n)}
+        procs = {sid: subprocess.Popen(
+            [*amps, "up", "--connect", f"tcp/127.0.0.1:{port}", "--credentials", str(keys / sid), "--session", sid,
+             "--episodes", str(episodes), "--seed", str(i), "--record", str(folder / f"{sid}.mcap"), "--timeout", "300"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for i, sid in enumerate(sids)}
         codes = {sid: p.wait(600) for sid, p in procs.items()}
     finally:
         router.terminate()

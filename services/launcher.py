@@ -9,6 +9,7 @@ import queue
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -21,6 +22,7 @@ from amps.nodes import OWNED
 from amps.schemas.messages import EpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart, decode, key_expr
 from amps.bus import bus_config, open_session, stop_on_signals
 from amps.progress import progress_bar
+from amps.services.access import MONITOR, Credentials, write_keys
 from amps.services.runtime import EXIT_PEER_LEFT
 from amps.services.session import session_argv
 from amps.storage import RecordingError, read
@@ -66,8 +68,12 @@ def die_with_parent() -> None:
         os.kill(os.getpid(), signal.SIGTERM)
 
 
-def bus_flags(router: str) -> list[str]:
-    return ["--connect", router, "--listen", PEER_LISTEN]
+def bus_flags(router: str, keys: Credentials | None, name: str) -> list[str]:
+    """A service's bus flags: with `keys`, a client of the router with its own credentials (a
+    config file only its user can read: the password is never on a command line); else a peer."""
+    if keys is None:
+        return ["--connect", router, "--listen", PEER_LISTEN]
+    return ["--mode", "client", "--connect", router, "--config", str(keys.client(name))]
 
 
 @dataclass
@@ -108,12 +114,14 @@ class Summary:
                 self.recorded = msg.recorded
 
 
-def router(listen: list[str]) -> int:
-    """A standalone Zenoh router (a Python session in router mode) until SIGINT/SIGTERM."""
+def router(listen: list[str], config_file: Path | None = None) -> int:
+    """A standalone Zenoh router (a Python session in router mode) until SIGINT/SIGTERM; with
+    `config_file` (`amps keys`), it authenticates and enforces access control."""
     done = threading.Event()
     stop_on_signals(done)
-    with open_session(bus_config([], listen, "router")):
-        print(f"amps router: listening on {', '.join(listen)}", flush=True)
+    with open_session(bus_config([], listen, "router", config_file)):
+        secured = " (authentication and access control on)" if config_file else ""
+        print(f"amps router: listening on {', '.join(listen)}{secured}", flush=True)
         while not done.wait(0.2):
             pass
     return 0
@@ -175,27 +183,51 @@ def read_back(record: Path) -> str | None:
 
 
 def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | None, pin: bool,
-       timeout: float | None = None, external: bool = False) -> int:
+       timeout: float | None = None, external: bool = False, credentials: Path | None = None,
+       secure: bool = True) -> int:
     """Run one whole session; return an exit code (non-zero naming a service that died).
 
-    With `external`, `router` names an existing router to join instead of embedding one.
+    The embedded router authenticates every service and enforces access control with credentials
+    made for this session (amps.services.access), in a private folder removed at the end; without
+    `secure`, the services are unauthenticated peers. With `external`, `router` names an existing
+    router to join instead, with the credentials in folder `credentials` (`amps keys`) if it needs them.
     """
+    with tempfile.TemporaryDirectory(prefix="amps-keys-") as private:
+        if external:
+            keys = Credentials(credentials) if credentials else None
+            conf = bus_config([router], [], "client", keys.client(MONITOR)) if keys else bus_config([router], [], "peer")
+        else:
+            made = write_keys(Path(private), [cfg.session]) if secure else None
+            keys = made.session(cfg.session) if made else None
+            conf = bus_config([], [router], "router", made.router if made else None)
+        return _up(cfg, conf, router, record, json_path, pin, timeout, keys, secured=not external and secure)
+
+
+def _interrupt(*_) -> None:
+    raise KeyboardInterrupt
+
+
+def _up(cfg: SessionConfig, conf: zenoh.Config, router: str, record: Path | None, json_path: Path | None, pin: bool,
+        timeout: float | None, keys: Credentials | None, secured: bool) -> int:
     names = list(cfg.services)
     # Ctrl-C and SIGINT stop the session even where the launcher inherited SIGINT ignored (a shell
     # starts background jobs so): it is the supervisor of its children, and they stop with it.
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    conf = bus_config([router], [], "peer") if external else bus_config([], [router], "router")
+    signal.signal(signal.SIGTERM, _interrupt)  # as from a supervisor (docker, systemd): the same clean stop
     summary = Summary(bar=progress_bar(cfg.episodes - cfg.first_episode, f"session {cfg.session}", "episode"),
                       episodes=range(cfg.first_episode, cfg.episodes))
     procs: dict[str, subprocess.Popen] = {}
     cpus = sorted(os.sched_getaffinity(0))
     with open_session(conf) as session:
+        if secured:  # the router listens now
+            print(f"amps up: session {cfg.session} on {router}, each service authenticated, access controlled; "
+                  f"observe with --mode client --connect {router} --config {keys.client(MONITOR)}", file=sys.stderr, flush=True)
         subs = [session.declare_subscriber(key_expr(cfg.session, t), summary.on_sample)
                 for t in (SessionStart, EpisodeEnd, SessionEnd)]
         subs.append(session.declare_subscriber(key_expr(cfg.session, ServiceReport, "recorder"), summary.on_sample))
         order = (["recorder"] if "recorder" in names else []) + [n for n in names if n != "recorder"]
         for name in order:
-            cmd = service_command(name, cfg, record) + bus_flags(router)
+            cmd = service_command(name, cfg, record) + bus_flags(router, keys, name)
             procs[name] = subprocess.Popen([sys.executable, "-m", "amps.cli", *cmd[1:]], stdin=subprocess.DEVNULL,
                                            env={**os.environ, LAUNCHER_PID: str(os.getpid())})
             if pin and len(cpus) >= 2:

@@ -184,15 +184,25 @@ class Lines:
         return "".join(self.lines)
 
 
-class Listener:
-    """A Zenoh peer of the test, connected to a session's router, collecting what it hears on `keys`."""
+def observer(err: Lines, port: int, keys: str | list[str]) -> Listener:
+    """A Listener with the observer credentials of the secured `amps up` whose stderr is `err`
+    (it names its monitor config when it starts)."""
+    line = err.wait_for("amps up: session", "observe with")
+    return Listener(f"tcp/127.0.0.1:{port}", keys, Path(line.split("--config ")[1].split()[0]))
 
-    def __init__(self, endpoint: str, keys: str):
+
+class Listener:
+    """A Zenoh session of the test, connected to a session's router, collecting what it hears on
+    `keys` (one key expression or several): a peer, or with `config` (a client config of `amps
+    keys`) a client with those credentials."""
+
+    def __init__(self, endpoint: str, keys: str | list[str], config: Path | None = None):
         import zenoh
 
         from amps.bus import bus_config
 
-        self.session = zenoh.open(bus_config([endpoint], ["tcp/127.0.0.1:0"], "peer"))
+        conf = bus_config([endpoint], [], "client", config) if config else bus_config([endpoint], ["tcp/127.0.0.1:0"], "peer")
+        self.session = zenoh.open(conf)
         self.heard: list = []
         self.cond = threading.Condition()
 
@@ -205,7 +215,7 @@ class Listener:
                 self.heard.append(msg)
                 self.cond.notify_all()
 
-        self.sub = self.session.declare_subscriber(keys, on_sample)
+        self.subs = [self.session.declare_subscriber(k, on_sample) for k in ([keys] if isinstance(keys, str) else keys)]
 
     def wait_for(self, predicate, timeout: float = 60.0):
         """The first message heard for which `predicate` holds; AssertionError after `timeout`."""
@@ -215,7 +225,8 @@ class Listener:
             return next(m for m in self.heard if predicate(m))
 
     def close(self) -> None:
-        self.sub.undeclare()
+        for sub in self.subs:
+            sub.undeclare()
         self.session.close()
 
     def __enter__(self):

@@ -16,7 +16,7 @@ from amps.services.runtime import EXIT_PEER_LEFT
 from amps.simulation import Condition, SimConfig, simulate
 from amps.schemas.messages import Action, Checkpoint, EpisodeEnd, Feedback, ServiceReport, SessionEnd, SessionStart
 from helpers import (
-    Lines, Listener, amps, amps_popen, children, free_port, read_messages, standalone_router, stop_all, up, wait_exit,
+    Lines, Listener, amps, amps_popen, observer, children, free_port, read_messages, standalone_router, stop_all, up, wait_exit,
 )
 
 EPISODES = 30
@@ -80,7 +80,8 @@ def test_a_recorder_that_falls_behind_loses_nothing(tmp_path):
     rec, js, port = tmp_path / "lag.mcap", tmp_path / "lag.json", free_port()
     p = amps_popen("up", "--session", "lag", "--router", f"tcp/127.0.0.1:{port}", "--episodes", 150,
                    "--record", rec, "--json", js, "--timeout", 100)
-    with Listener(f"tcp/127.0.0.1:{port}", "amps/lag/environment/*") as bus:
+    err = Lines(p.stderr)
+    with observer(err, port, ["amps/lag/environment/episode_end", "amps/lag/environment/session_end"]) as bus:
         bus.wait_for(lambda m: isinstance(m, EpisodeEnd) and m.header.episode >= 2)
         recorder = children(p.pid)["recorder"]
         os.kill(recorder, signal.SIGSTOP)
@@ -88,7 +89,8 @@ def test_a_recorder_that_falls_behind_loses_nothing(tmp_path):
             bus.wait_for(lambda m: isinstance(m, SessionEnd))
         finally:
             os.kill(recorder, signal.SIGCONT)
-    _, err = p.communicate(timeout=90)
+    p.wait(90)
+    err = err.text()
     assert p.returncode == 0, err[-3000:]
     summary = json.loads(js.read_text())
     _holds_exactly_what_was_sent(rec, summary)
@@ -139,7 +141,7 @@ def test_malformed_and_stray_input_is_counted_and_dropped(tmp_path):
     port = free_port()
     rec = tmp_path / "bad.mcap"
     p = amps_popen("up", "--session", "bad", "--router", f"tcp/127.0.0.1:{port}", "--episodes", 100000, "--seed", 2,
-                   "--record", rec, "--timeout", 100)
+                   "--record", rec, "--timeout", 100, "--open-bus")  # so that strays can reach the services at all
     err = Lines(p.stderr)
     stray = (b'{"type":"Action","header":{"session":"bad","run":0,"episode":100000,"step":0},'
              b'"x":0,"y":0,"action":0,"attending":false,"candidates":[0],"probs":[1,0,0,0,0],"tau":0.5}')
@@ -163,9 +165,11 @@ def test_malformed_and_stray_input_is_counted_and_dropped(tmp_path):
     assert len(returns) > 0 and returns == sim.returns[0].tolist()
 
 
-def _session_started(port: int, session: str) -> None:
-    """Return once the session's first episode has ended (every service is up and stepping)."""
-    with Listener(f"tcp/127.0.0.1:{port}", f"amps/{session}/environment/episode_end") as bus:
+def _session_started(port: int, session: str, err: Lines | None = None) -> None:
+    """Return once the session's first episode has ended (every service is up and stepping); `err`:
+    the stderr of a secured `amps up`, whose observer credentials are used."""
+    key = f"amps/{session}/environment/episode_end"
+    with (observer(err, port, key) if err else Listener(f"tcp/127.0.0.1:{port}", key)) as bus:
         bus.wait_for(lambda m: isinstance(m, EpisodeEnd))
 
 
@@ -173,10 +177,12 @@ def test_a_dead_service_stops_the_session_and_is_named(tmp_path):
     port = free_port()
     p = amps_popen("up", "--session", "dies", "--router", f"tcp/127.0.0.1:{port}", "--episodes", 100000,
                    "--record", tmp_path / "dies.mcap", "--timeout", 100)
-    _session_started(port, "dies")
+    lines = Lines(p.stderr)
+    _session_started(port, "dies", lines)
     services = children(p.pid)
     os.kill(services["teacher"], signal.SIGKILL)
-    _, err = p.communicate(timeout=120)
+    p.wait(120)
+    err = lines.text()
     assert p.returncode != 0
     assert "service teacher exited with code -9" in err and "stopped the other services" in err, err[-2000:]
     assert wait_exit(services.values()) == []
@@ -189,9 +195,11 @@ def test_interrupting_amps_up_finishes_the_recording(tmp_path):
     rec, port = tmp_path / "int.mcap", free_port()
     p = amps_popen("up", "--session", "int", "--router", f"tcp/127.0.0.1:{port}", "--episodes", 100000,
                    "--record", rec, "--timeout", 100)
-    _session_started(port, "int")
+    lines = Lines(p.stderr)
+    _session_started(port, "int", lines)
     p.send_signal(signal.SIGINT)
-    _, err = p.communicate(timeout=120)
+    p.wait(120)
+    err = lines.text()
     assert p.returncode != 0 and "amps up: error: interrupted" in err, err[-2000:]
     with open(rec, "rb") as f:
         reader = make_reader(f)
@@ -287,7 +295,7 @@ def test_no_service_outlives_a_killed_launcher(tmp_path):
     port = free_port()
     p = amps_popen("up", "--session", "orphan", "--router", f"tcp/127.0.0.1:{port}", "--episodes", 100000,
                    "--record", tmp_path / "o.mcap", "--timeout", 100)
-    _session_started(port, "orphan")
+    _session_started(port, "orphan", Lines(p.stderr))
     services = children(p.pid)
     assert set(services) == {"environment", "attention", "teacher", "learner", "recorder"}
     p.kill()
@@ -364,7 +372,7 @@ def test_a_stalled_session_stops_and_says_what_it_waits_for(tmp_path):
     p = amps_popen("up", "--session", "stall", "--router", f"tcp/127.0.0.1:{port}", "--episodes", 100000,
                    "--stall-timeout", 2, "--record", tmp_path / "s.mcap", "--timeout", 100)
     err = Lines(p.stderr)
-    _session_started(port, "stall")
+    _session_started(port, "stall", err)
     teacher = children(p.pid)["teacher"]
     os.kill(teacher, signal.SIGSTOP)
     try:

@@ -1,0 +1,166 @@
+"""Who may say what on a session's bus, with Zenoh's own security (docs/design.md, "Security").
+
+Every service authenticates to the router with a user name and password of its own (Zenoh's
+usrpwd authentication), and the router's access control lets each user put only on its own
+service's keys and subscribe only to what that service consumes. Services are Zenoh clients of
+the router, so every message passes the router's rules (peers would open links to each other that
+the router never sees).
+
+The rules are derived from the nodes' declared inputs and the message topics (one source of truth
+with the in-process wiring): a key names its publishing service, `amps/<session>/<service>/<topic>`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+from dataclasses import dataclass
+from pathlib import Path
+
+from amps.nodes import NODES, SERVICES
+from amps.schemas.messages import MESSAGE_TYPES, ServiceReport, SessionEnd, SessionStart, EpisodeEnd, key_expr
+from amps.bus import LIVELINESS, READY
+from amps.services.runtime import CONFIG
+
+MONITOR = "monitor"
+"""The identity of `amps up` joining an external router: it hears the session's start, episode ends,
+end and the recorder's report (for its summary) and says nothing."""
+IDENTITIES = (*SERVICES, MONITOR)
+ALL_MESSAGES = ("put", "delete", "declare_subscriber", "declare_queryable", "query", "reply",
+                "liveliness_token", "liveliness_query", "declare_liveliness_subscriber")
+"""Every message kind Zenoh's access control filters."""
+MONITOR_INPUTS = (SessionStart, EpisodeEnd, SessionEnd)
+
+
+def username(sid: str, identity: str) -> str:
+    """The Zenoh user of one service of one session (several sessions may share a router)."""
+    return f"{identity}@{sid}"
+
+
+def publishes(sid: str, name: str) -> list[str]:
+    """The keys service `name` puts on: its topics and its report."""
+    if name == MONITOR:
+        return []
+    own = [key_expr(sid, t) for t in MESSAGE_TYPES if t is not ServiceReport and t.topic[0] == name]
+    return [*own, key_expr(sid, ServiceReport, name)]
+
+
+def subscribes(sid: str, name: str) -> list[str]:
+    """The keys service `name` subscribes to: its node's inputs and the session's end; the recorder
+    all of the session."""
+    if name == "recorder":
+        return [f"amps/{sid}/**"]
+    if name == MONITOR:
+        return [*(key_expr(sid, t) for t in MONITOR_INPUTS), key_expr(sid, ServiceReport, "recorder")]
+    return sorted({key_expr(sid, t) for t in (*NODES[name].inputs, SessionEnd)})
+
+
+def ingress_rules(sid: str, name: str) -> list[dict]:
+    """What the router accepts from service `name` of session `sid` (everything else is denied)."""
+    rules = []
+
+    def allow(what: str, messages: list[str], keys: list[str]) -> None:
+        if keys:
+            rules.append({"id": f"{sid}.{name}.{what}", "permission": "allow", "flows": ["ingress"],
+                          "messages": messages, "key_exprs": keys})
+
+    allow("put", ["put"], publishes(sid, name))
+    allow("sub", ["declare_subscriber"], subscribes(sid, name))
+    if name == MONITOR:
+        return rules
+    alive, ready = (t.format(session=sid, service=name) for t in (LIVELINESS, READY))
+    allow("token", ["liveliness_token"], [alive, ready])
+    allow("watch", ["declare_liveliness_subscriber", "liveliness_query"],
+          [LIVELINESS.format(session=sid, service="*"), READY.format(session=sid, service="*")])
+    if name != "recorder":
+        config = CONFIG.format(session=sid, service=name)
+        allow("config", ["declare_queryable", "reply"], [config])
+    if name == "environment":  # it asks every other service for its config at start
+        allow("ask", ["query"], [CONFIG.format(session=sid, service=s) for s in SERVICES if s not in ("environment", "recorder")])
+    return rules
+
+
+def access_control(sids: list[str]) -> dict:
+    """The router's `access_control` section for sessions `sids`: deny by default; per identity,
+    its ingress rules; to every identity of a session, whatever the router routes to it on that
+    session's keys (what reaches a client is only what it subscribed to or asked for)."""
+    rules, subjects, policies = [], [], []
+    for sid in sids:
+        deliver = f"{sid}.deliver"
+        rules.append({"id": deliver, "permission": "allow", "flows": ["egress"], "messages": list(ALL_MESSAGES),
+                      "key_exprs": [f"amps/{sid}/**"]})
+        for name in IDENTITIES:
+            subject = username(sid, name)
+            own = ingress_rules(sid, name)
+            rules += own
+            subjects.append({"id": subject, "usernames": [subject]})
+            policies.append({"id": subject, "rules": [r["id"] for r in own] + [deliver], "subjects": [subject]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+
+
+@dataclass(frozen=True)
+class Keys:
+    """The files of one secured bus (`amps keys DIR`, or the private folder of `amps up`)."""
+
+    folder: Path
+
+    @property
+    def router(self) -> Path:
+        return self.folder / "router.json5"
+
+    @property
+    def users(self) -> Path:
+        return self.folder / "users.txt"
+
+    def session(self, sid: str) -> Credentials:
+        return Credentials(self.folder / sid)
+
+
+@dataclass(frozen=True)
+class Credentials:
+    """One session's folder of client configs, one per identity (DIR/SESSION of `amps keys`)."""
+
+    folder: Path
+
+    def client(self, identity: str) -> Path:
+        """The Zenoh config file of one identity: client mode, its user and password."""
+        return self.folder / f"{identity}.json5"
+
+
+def _private(path: Path, text: str) -> None:
+    """Write `text` to `path` readable by its owner only (created 0600, never wider for a moment)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+
+
+def write_keys(folder: Path, sids: list[str], users_path: str | None = None) -> Keys:
+    """Generate a password per identity and session and write: the router's config (its dictionary
+    of users, access control for `sids`), the dictionary, and one client config per identity.
+
+    The folder is 0700 and every file 0600: the passwords are never on a command line and never in
+    a file another user can read. `users_path` is where the router will find the dictionary (in a
+    container, its mount point), by default the file written here."""
+    keys = Keys(folder)
+    folder.mkdir(parents=True, exist_ok=True, mode=0o700)
+    os.chmod(folder, 0o700)
+    lines = []
+    for sid in sids:
+        (folder / sid).mkdir(exist_ok=True, mode=0o700)
+        for name in IDENTITIES:
+            user, password = username(sid, name), secrets.token_urlsafe(24)
+            lines.append(f"{user}:{password}\n")
+            _private(keys.session(sid).client(name), json.dumps({
+                "mode": "client",
+                "scouting": {"multicast": {"enabled": False}},
+                "transport": {"auth": {"usrpwd": {"user": user, "password": password}}},
+            }, indent=2) + "\n")
+    _private(keys.users, "".join(lines))
+    _private(keys.router, json.dumps({
+        "mode": "router",
+        "scouting": {"multicast": {"enabled": False}},
+        "transport": {"auth": {"usrpwd": {"dictionary_file": users_path or str(keys.users.resolve())}}},
+        "access_control": access_control(sids),
+    }, indent=2) + "\n")
+    return keys

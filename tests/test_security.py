@@ -1,0 +1,186 @@
+"""Only the session's own services speak on its bus (#12 item 1): Zenoh's user/password
+authentication and access control on the router, per service (amps.services.access).
+
+The attack is the one that rewrote learning on an open bus: Feedback +1 for every step of every
+episode, put again and again from before the session starts until it ends. Each test runs the
+attack on a secured bus and checks that learning equals the clean run and nothing reached the
+recording; the control runs the same attack on an open bus and sees it get in."""
+
+from __future__ import annotations
+
+import os
+import stat
+import threading
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from amps.bus import bus_config
+from amps.schemas.messages import Feedback, Header, ServiceReport, encode
+from amps.services.access import IDENTITIES, publishes, subscribes
+from amps.simulation import Condition, SimConfig, simulate
+from amps.storage import read
+from helpers import Lines, amps, amps_popen, children, free_port, read_messages, stop_all, wait_exit
+
+EPISODES, SEED = 40, 3
+
+
+def clean_returns() -> list[float]:
+    return simulate([Condition("amps", "two-sessions")], [0], SimConfig(seed=SEED, episodes=EPISODES)).returns[0].tolist()
+
+
+class Intruder:
+    """A Zenoh session that listens on `listen` keys and floods forged feedback on the session until
+    stopped; with `once`, one round of it after it first hears something."""
+
+    def __init__(self, conf: zenoh.Config, sid: str, listen: tuple[str, ...] = (), once: bool = False):
+        self.session = zenoh.open(conf)
+        self.heard: dict[str, int] = {k: 0 for k in listen}
+        self.first = threading.Event()
+        self.subs = [self.session.declare_subscriber(k, lambda s, k=k: self._count(k)) for k in listen]
+        self.forged = [encode(Feedback(header=Header(session=sid, run=0, episode=e, step=s), value=1))
+                       for e in range(EPISODES) for s in range(20)]
+        self.puts = 0
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._flood, args=(f"amps/{sid}/teacher/feedback", once), daemon=True)
+        self.thread.start()
+
+    def _count(self, key: str) -> None:
+        self.heard[key] += 1
+        self.first.set()
+
+    def _flood(self, key: str, once: bool) -> None:
+        pub = self.session.declare_publisher(key, allowed_destination=zenoh.Locality.REMOTE)  # it hears others only
+        if once:
+            while not (self.first.wait(0.1) or self.stop.is_set()):
+                pass
+        while not self.stop.is_set():
+            for data in self.forged:
+                pub.put(data)
+                self.puts += 1
+            if once:
+                return
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(30)
+        self.session.close()
+
+
+def _finish(p, err: Lines, intruder: Intruder, ok: bool = True) -> None:
+    p.wait(120)
+    intruder.close()
+    assert p.returncode == 0 or not ok, err.text()[-3000:]
+    assert intruder.puts >= len(intruder.forged), "the attack did not run"
+
+
+def _forged_in(rec: Path) -> int:
+    """Feedback messages in the file beyond what the teacher reported sending."""
+    msgs = read_messages(rec)
+    sent = next(m for _, m, _ in msgs if isinstance(m, ServiceReport) and m.service == "teacher").sent
+    key = next(k for k in sent if k.endswith("/teacher/feedback"))
+    return sum(1 for t, _, _ in msgs if t == key) - sent[key]
+
+
+def test_an_outsider_without_credentials_gets_nothing_in_and_nothing_out(tmp_path):
+    port, rec, sid = free_port(), tmp_path / "s.mcap", "secure"
+    endpoint = f"tcp/127.0.0.1:{port}"
+    p = amps_popen("up", "--session", sid, "--router", endpoint, "--episodes", EPISODES, "--seed", SEED,
+                   "--record", rec, "--json", tmp_path / "s.json", "--timeout", 100)
+    err = Lines(p.stderr)
+    try:
+        err.wait_for("amps up: session", "observe with")  # the router listens
+        with pytest.raises(zenoh.ZError):  # a client without credentials is refused at once
+            zenoh.open(bus_config([endpoint], [], "client"))
+        # A peer opens on its own, but the router refuses its link: it hears only itself.
+        intruder = Intruder(bus_config([endpoint], ["tcp/127.0.0.1:0"], "peer"), sid, (f"amps/{sid}/**",))
+        _finish(p, err, intruder)
+    finally:
+        stop_all({"up": p})
+    assert intruder.heard == {f"amps/{sid}/**": 0}
+    recording = read(rec)
+    assert recording.complete and recording.strays == 0 and _forged_in(rec) == 0
+    assert [e.ret for e in recording.episode_ends(sid)] == clean_returns()
+
+
+def test_a_service_cannot_speak_for_another(tmp_path):
+    """On a router of `amps keys`: an intruder holding the attention service's own credentials may
+    hear what attention consumes, but not the learner's actions, and its feedback reaches nobody."""
+    keys, sid, port = tmp_path / "keys", "shared", free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    made = amps("keys", keys, "--session", sid)
+    assert made.returncode == 0, made.stderr
+    assert stat.S_IMODE(os.stat(keys).st_mode) == 0o700
+    assert all(stat.S_IMODE(os.stat(f).st_mode) == 0o600 for f in keys.rglob("*") if f.is_file())
+    assert {f.stem for f in (keys / sid).iterdir()} == set(IDENTITIES)
+    procs = {"router": amps_popen("router", "--config", keys / "router.json5", "--listen", endpoint)}
+    try:
+        assert "authentication and access control on" in procs["router"].stdout.readline()
+        procs["up"] = p = amps_popen("up", "--connect", endpoint, "--credentials", keys / sid, "--session", sid,
+                                     "--episodes", EPISODES, "--seed", SEED, "--record", tmp_path / "s.mcap", "--timeout", 100)
+        err = Lines(p.stderr)
+        consumed, action = f"amps/{sid}/environment/transition", f"amps/{sid}/learner/action"
+        intruder = Intruder(bus_config([endpoint], [], None, keys / sid / "attention.json5"), sid, (consumed, action))
+        _finish(p, err, intruder)
+    finally:
+        stop_all(procs)
+    assert intruder.heard[consumed] > 0 and intruder.heard[action] == 0, intruder.heard
+    recording = read(tmp_path / "s.mcap")
+    assert recording.complete and recording.strays == 0 and _forged_in(tmp_path / "s.mcap") == 0
+    assert [e.ret for e in recording.episode_ends(sid)] == clean_returns()
+
+
+def test_on_an_open_bus_the_same_attack_gets_in(tmp_path):
+    """The control: without authentication (`--open-bus`) the same intruder hears the session and its
+    forged feedback reaches the recording; feedback forged for the step the learner waits on is
+    taken for the teacher's (nothing on an open bus tells them apart), so the session goes wrong."""
+    port, rec, sid = free_port(), tmp_path / "o.mcap", "open"
+    endpoint = f"tcp/127.0.0.1:{port}"
+    p = amps_popen("up", "--session", sid, "--router", endpoint, "--open-bus", "--episodes", EPISODES, "--seed", SEED,
+                   "--record", rec, "--timeout", 100)
+    err = Lines(p.stderr)
+    try:
+        intruder = Intruder(bus_config([endpoint], ["tcp/127.0.0.1:0"], "peer"), sid, (f"amps/{sid}/**",), once=True)
+        _finish(p, err, intruder, ok=False)
+    finally:
+        stop_all({"up": p})
+    assert intruder.heard[f"amps/{sid}/**"] > 0
+    assert _forged_in(rec) > 0 and read(rec).strays > 0
+
+
+def test_passwords_are_never_on_a_command_line_or_readable_by_others(tmp_path):
+    port = free_port()
+    p = amps_popen("up", "--session", "pw", "--router", f"tcp/127.0.0.1:{port}", "--episodes", 100000,
+                   "--record", tmp_path / "pw.mcap", "--timeout", 100)
+    err = Lines(p.stderr)
+    try:
+        line = err.wait_for("amps up: session", "observe with")
+        folder = Path(line.split("--config ")[1].split()[0]).parent
+        passwords = [ln.split(":", 1)[1].strip() for ln in (folder.parent / "users.txt").read_text().splitlines()]
+        assert len(passwords) == len(IDENTITIES)
+        assert stat.S_IMODE(os.stat(folder.parent).st_mode) == 0o700
+        assert all(stat.S_IMODE(os.stat(f).st_mode) == 0o600 for f in folder.parent.rglob("*") if f.is_file())
+        err.wait_for("amps.recorder INFO recording session pw")
+        for name in ("environment", "attention", "teacher", "learner"):
+            err.wait_for(f"amps.{name} INFO up in session pw")
+        services = children(p.pid)
+        assert len(services) == 5, services
+        for pid in [p.pid, *services.values()]:
+            argv = Path(f"/proc/{pid}/cmdline").read_text()
+            assert not any(pw in argv for pw in passwords), argv
+    finally:
+        p.terminate()
+        p.wait(60)
+        stop_all({"up": p})
+    assert not folder.parent.exists(), "amps up leaves no credentials behind"
+    assert wait_exit(services.values()) == []
+
+
+def test_the_rules_follow_the_nodes():
+    """Each service may put on its own keys only, and subscribe to what its node consumes."""
+    for name in ("environment", "attention", "teacher", "learner", "recorder"):
+        assert all(k.startswith(f"amps/s/{name}/") for k in publishes("s", name))
+    assert "amps/s/teacher/feedback" in subscribes("s", "learner")
+    assert "amps/s/teacher/feedback" not in subscribes("s", "attention")
+    assert publishes("s", "monitor") == []
