@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 AMPS   := $(VENV)/bin/amps
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo experiment test bench bench-startup bench-bus bench-replay paper system-deps clean
+.PHONY: demo experiment test bench bench-startup bench-bus bench-replay paper system-deps compose-keys clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -23,6 +23,10 @@ experiment: $(STAMP)
 
 paper: $(STAMP)
 	$(AMPS) experiment --paper --runs 100 --episodes 100 --seed 0 --out results/paper
+
+# Credentials and access control of the docker-compose deployment (secrets in docker-compose.yml).
+compose-keys: $(STAMP)
+	$(AMPS) keys deploy/keys --session compose --users-path /run/secrets/zenoh-users --router-listen tcp/0.0.0.0:7447
 
 # Debian packages the tests use: docker-compose (to validate docker-compose.yml without an engine).
 system-deps:

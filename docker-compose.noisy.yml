@@ -6,4 +6,4 @@ services:
     command: ["amps", "service", "attention", "--session", "compose",
               "--attention", "noisy", "--false-negative", "0.2", "--false-positive", "0.05",
               "--latency", "2", "--flicker", "5.0",
-              "--connect", "tcp/router:7447", "--listen", "tcp/0.0.0.0:0"]
+              "--connect", "tcp/router:7447", "--config", "/run/secrets/attention"]

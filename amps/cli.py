@@ -237,7 +237,8 @@ def cmd_up(args) -> int:
 
 def add_router(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("router", help="run a standalone Zenoh router for several sessions or hosts")
-    p.add_argument("--listen", action="append", default=[], type=endpoint, metavar="ENDPOINT", help=f"default {DEFAULT_ROUTER}")
+    p.add_argument("--listen", action="append", default=[], type=endpoint, metavar="ENDPOINT",
+                   help=f"default: the --config file's endpoints, else {DEFAULT_ROUTER}")
     p.add_argument("--config", dest="zenoh_config", type=existing_file, metavar="FILE",
                    help="a Zenoh router config, e.g. DIR/router.json5 of `amps keys` (authentication, access control)")
     return p
@@ -260,6 +261,8 @@ def add_keys(sub) -> argparse.ArgumentParser:
                    help="a session the router serves (repeatable)")
     p.add_argument("--users-path", metavar="PATH",
                    help="where the router reads users.txt, if not at DIR/users.txt (e.g. its path in a container)")
+    p.add_argument("--router-listen", action="append", default=[], type=endpoint, metavar="ENDPOINT",
+                   help="endpoints the router listens on, written into router.json5 (repeatable)")
     return p
 
 
@@ -548,7 +551,8 @@ def cmd_resume(args) -> int:
 def cmd_router(args) -> int:
     from amps.services.launcher import router  # lazy: Zenoh, only for bus commands
 
-    return router(args.listen or [DEFAULT_ROUTER], args.zenoh_config)
+    # The endpoints: --listen, else the config file's (`amps keys --router-listen`), else the default.
+    return router(args.listen or ([] if args.zenoh_config else [DEFAULT_ROUTER]), args.zenoh_config)
 
 
 def cmd_keys(args) -> int:
@@ -556,7 +560,7 @@ def cmd_keys(args) -> int:
 
     if args.folder.exists() and any(args.folder.iterdir()):
         raise AmpsError(f"{args.folder} is not empty: keys are made once, in a new folder")
-    keys = write_keys(args.folder, args.sessions, args.users_path)
+    keys = write_keys(args.folder, args.sessions, args.users_path, args.router_listen)
     print(f"wrote {keys.router} (router: `amps router --config {keys.router}`) and {keys.users}")
     for sid in args.sessions:
         print(f"  session {sid}: {', '.join(f'{n}.json5' for n in IDENTITIES)} in {keys.folder / sid} "

@@ -135,13 +135,14 @@ def _private(path: Path, text: str) -> None:
         f.write(text)
 
 
-def write_keys(folder: Path, sids: list[str], users_path: str | None = None) -> Keys:
+def write_keys(folder: Path, sids: list[str], users_path: str | None = None, listen: list[str] = ()) -> Keys:
     """Generate a password per identity and session and write: the router's config (its dictionary
     of users, access control for `sids`), the dictionary, and one client config per identity.
 
     The folder is 0700 and every file 0600: the passwords are never on a command line and never in
     a file another user can read. `users_path` is where the router will find the dictionary (in a
-    container, its mount point), by default the file written here."""
+    container, its mount point), by default the file written here; `listen`, the router's endpoints
+    (else the router's default or its --listen)."""
     keys = Keys(folder)
     folder.mkdir(parents=True, exist_ok=True, mode=0o700)
     os.chmod(folder, 0o700)
@@ -159,6 +160,7 @@ def write_keys(folder: Path, sids: list[str], users_path: str | None = None) -> 
     _private(keys.users, "".join(lines))
     _private(keys.router, json.dumps({
         "mode": "router",
+        **({"listen": {"endpoints": list(listen)}} if listen else {}),
         "scouting": {"multicast": {"enabled": False}},
         "transport": {"auth": {"usrpwd": {"dictionary_file": users_path or str(keys.users.resolve())}}},
         "access_control": access_control(sids),

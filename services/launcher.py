@@ -119,9 +119,13 @@ def router(listen: list[str], config_file: Path | None = None) -> int:
     `config_file` (`amps keys`), it authenticates and enforces access control."""
     done = threading.Event()
     stop_on_signals(done)
-    with open_session(bus_config([], listen, "router", config_file)):
+    conf = bus_config([], listen, "router", config_file)
+    with open_session(conf):
         secured = " (authentication and access control on)" if config_file else ""
-        print(f"amps router: listening on {', '.join(listen)}{secured}", flush=True)
+        endpoints = listen or json.loads(conf.get_json("listen/endpoints"))
+        if isinstance(endpoints, dict):  # Zenoh's defaults, per mode
+            endpoints = endpoints.get("router", [])
+        print(f"amps router: listening on {', '.join(endpoints)}{secured}", flush=True)
         while not done.wait(0.2):
             pass
     return 0

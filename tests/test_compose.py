@@ -46,8 +46,10 @@ def test_compose_config_is_valid_and_has_every_service():
 
 @pytest.mark.parametrize("name", ["environment", "attention", "teacher", "learner", "recorder"])
 def test_compose_runs_the_amps_up_command_line(name):
-    cmd = compose_config()["services"][name]["command"]
+    service = compose_config()["services"][name]
+    cmd = service["command"]
     assert cmd[cmd.index("--connect") + 1] == "tcp/router:7447"
+    assert cmd[cmd.index("--config") + 1] == f"/run/secrets/{name}" and [s["source"] for s in service["secrets"]] == [name]
     expected = service_command(name, SessionConfig(session="compose"), Path("/recordings/compose.mcap"))
     assert without_bus_flags(cmd) == expected
 
@@ -64,3 +66,48 @@ def test_noisy_override_swaps_only_the_attention_service():
     cfg = session_config(service_parser("attention").parse_args(cmd[3:]))
     assert (cfg.attention, cfg.false_negative, cfg.latency, cfg.flicker) == ("noisy", 0.2, 2, 5.0)
     assert cmd == service_command("attention", validate_config(cfg), None)
+
+
+def test_the_compose_services_run_authenticated_and_access_controlled(tmp_path):
+    """The compose command lines, each with its secret, against a router of `amps keys` (as `make
+    compose-keys` makes them, with host paths): the session runs whole."""
+    from helpers import amps, amps_popen, free_port, stop_all
+
+    from amps.storage import read
+
+    port = free_port()
+    made = amps("keys", tmp_path / "keys", "--session", "compose", "--router-listen", f"tcp/127.0.0.1:{port}")
+    assert made.returncode == 0, made.stderr
+    conf = compose_config()
+    secrets = {name: Path(s["file"]) for name, s in conf["secrets"].items()}
+    assert secrets["zenoh-router"] == ROOT / "deploy/keys/router.json5"
+    local = {f"/run/secrets/{name}": str(tmp_path / "keys" / path.relative_to(ROOT / "deploy/keys")) for name, path in secrets.items()}
+    procs = {"router": amps_popen("router", "--config", local["/run/secrets/zenoh-router"])}
+    try:
+        assert "authentication and access control on" in procs["router"].stdout.readline()
+        for name in ("recorder", "environment", "attention", "teacher", "learner"):
+            cmd = [local.get(a, a) for a in conf["services"][name]["command"]]
+            cmd = [f"tcp/127.0.0.1:{port}" if a == "tcp/router:7447" else a for a in cmd]
+            cmd = [str(tmp_path / "c.mcap") if a == "/recordings/compose.mcap" else a for a in cmd]
+            procs[name] = amps_popen(*cmd[1:], "--episodes", 20)
+        codes = {n: p.wait(120) for n, p in procs.items() if n != "router"}
+    finally:
+        stop_all(procs)
+    assert set(codes.values()) == {0}, codes
+    assert read(tmp_path / "c.mcap").complete
+
+
+def test_compose_keys_name_the_router_secret_paths(tmp_path):
+    import json
+    import re
+
+    target = (ROOT / "Makefile").read_text().split("compose-keys: $(STAMP)\n\t$(AMPS) ")[1].split("\n")[0].split()
+    target[target.index("deploy/keys")] = str(tmp_path / "keys")
+    from helpers import amps
+
+    assert amps(*target).returncode == 0
+    router = json.loads((tmp_path / "keys/router.json5").read_text())
+    mounted = {f"/run/secrets/{s['source']}" for s in compose_config()["services"]["router"]["secrets"]}
+    assert router["transport"]["auth"]["usrpwd"]["dictionary_file"] in mounted
+    assert router["listen"]["endpoints"] == ["tcp/0.0.0.0:7447"]
+    assert re.search(r"compose\.teacher\.put", json.dumps(router["access_control"]))
