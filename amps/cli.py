@@ -263,6 +263,9 @@ def add_keys(sub) -> argparse.ArgumentParser:
                    help="where the router reads users.txt, if not at DIR/users.txt (e.g. its path in a container)")
     p.add_argument("--router-listen", action="append", default=[], type=endpoint, metavar="ENDPOINT",
                    help="endpoints the router listens on, written into router.json5 (repeatable)")
+    p.add_argument("--tls", type=existing_dir, metavar="CERTS",
+                   help="folder with ca.pem, router.pem, router-key.pem: the router serves TLS (tls/HOST:PORT endpoints) "
+                        "and every client checks it against the CA")
     return p
 
 
@@ -560,7 +563,13 @@ def cmd_keys(args) -> int:
 
     if args.folder.exists() and any(args.folder.iterdir()):
         raise AmpsError(f"{args.folder} is not empty: keys are made once, in a new folder")
-    keys = write_keys(args.folder, args.sessions, args.users_path, args.router_listen)
+    if args.tls:
+        from amps.services.access import TLS_FILES  # lazy: only to make keys
+
+        missing = [f for f in TLS_FILES.values() if not (args.tls / f).is_file()]
+        if missing:
+            raise AmpsError(f"--tls {args.tls}: no {', '.join(missing)} (README, \"Across hosts\", makes them with openssl)")
+    keys = write_keys(args.folder, args.sessions, args.users_path, args.router_listen, args.tls)
     print(f"wrote {keys.router} (router: `amps router --config {keys.router}`) and {keys.users}")
     for sid in args.sessions:
         print(f"  session {sid}: {', '.join(f'{n}.json5' for n in IDENTITIES)} in {keys.folder / sid} "

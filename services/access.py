@@ -12,6 +12,7 @@ with the in-process wiring): a key names its publishing service, `amps/<session>
 
 from __future__ import annotations
 
+import base64
 import json
 import os
 import secrets
@@ -135,14 +136,26 @@ def _private(path: Path, text: str) -> None:
         f.write(text)
 
 
-def write_keys(folder: Path, sids: list[str], users_path: str | None = None, listen: list[str] = ()) -> Keys:
+TLS_FILES = {"ca": "ca.pem", "certificate": "router.pem", "key": "router-key.pem"}
+"""What `--tls DIR` holds: the certificate authority, the router's certificate and its private key
+(README, "Across hosts": the openssl commands that make them)."""
+
+
+def _base64(path: Path) -> str:
+    return base64.b64encode(path.read_bytes()).decode()
+
+
+def write_keys(folder: Path, sids: list[str], users_path: str | None = None, listen: list[str] = (),
+               tls: Path | None = None) -> Keys:
     """Generate a password per identity and session and write: the router's config (its dictionary
     of users, access control for `sids`), the dictionary, and one client config per identity.
 
     The folder is 0700 and every file 0600: the passwords are never on a command line and never in
     a file another user can read. `users_path` is where the router will find the dictionary (in a
     container, its mount point), by default the file written here; `listen`, the router's endpoints
-    (else the router's default or its --listen)."""
+    (else the router's default or its --listen). With `tls`, a folder of TLS_FILES: the router
+    gets its certificate and key and every client the authority to check it by, each inside the
+    config (base64), so a client's one file is all it needs on another host."""
     keys = Keys(folder)
     folder.mkdir(parents=True, exist_ok=True, mode=0o700)
     os.chmod(folder, 0o700)
@@ -152,17 +165,24 @@ def write_keys(folder: Path, sids: list[str], users_path: str | None = None, lis
         for name in IDENTITIES:
             user, password = username(sid, name), secrets.token_urlsafe(24)
             lines.append(f"{user}:{password}\n")
+            transport = {"auth": {"usrpwd": {"user": user, "password": password}}}
+            if tls:
+                transport["link"] = {"tls": {"root_ca_certificate_base64": _base64(tls / TLS_FILES["ca"])}}
             _private(keys.session(sid).client(name), json.dumps({
                 "mode": "client",
                 "scouting": {"multicast": {"enabled": False}},
-                "transport": {"auth": {"usrpwd": {"user": user, "password": password}}},
+                "transport": transport,
             }, indent=2) + "\n")
     _private(keys.users, "".join(lines))
     _private(keys.router, json.dumps({
         "mode": "router",
         **({"listen": {"endpoints": list(listen)}} if listen else {}),
         "scouting": {"multicast": {"enabled": False}},
-        "transport": {"auth": {"usrpwd": {"dictionary_file": users_path or str(keys.users.resolve())}}},
+        "transport": {
+            "auth": {"usrpwd": {"dictionary_file": users_path or str(keys.users.resolve())}},
+            **({"link": {"tls": {"listen_certificate_base64": _base64(tls / TLS_FILES["certificate"]),
+                                 "listen_private_key_base64": _base64(tls / TLS_FILES["key"])}}} if tls else {}),
+        },
         "access_control": access_control(sids),
     }, indent=2) + "\n")
     return keys

@@ -184,3 +184,43 @@ def test_the_rules_follow_the_nodes():
     assert "amps/s/teacher/feedback" in subscribes("s", "learner")
     assert "amps/s/teacher/feedback" not in subscribes("s", "attention")
     assert publishes("s", "monitor") == []
+
+
+def make_certificates(folder: Path) -> None:
+    """The README's openssl commands ("Across hosts"): a CA, and a router certificate it signs."""
+    import subprocess
+
+    folder.mkdir()
+
+    def run(*args: str) -> None:
+        subprocess.run(["openssl", *args], cwd=folder, check=True, capture_output=True)
+
+    run("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "ca-key.pem", "-out", "ca.pem", "-days", "365",
+        "-subj", "/CN=AMPS CA")
+    run("req", "-newkey", "rsa:2048", "-nodes", "-keyout", "router-key.pem", "-out", "router.csr", "-subj", "/CN=localhost")
+    (folder / "san.cnf").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+    run("x509", "-req", "-in", "router.csr", "-CA", "ca.pem", "-CAkey", "ca-key.pem", "-CAcreateserial", "-out", "router.pem",
+        "-days", "365", "-extfile", "san.cnf")
+
+
+def test_a_session_across_hosts_runs_over_tls(tmp_path):
+    """`amps keys --tls`: the router serves TLS only; a client that does not trust its CA cannot
+    connect; the session's own services can, authenticated, and it runs whole."""
+    make_certificates(tmp_path / "certs")
+    port = free_port()
+    endpoint = f"tls/localhost:{port}"
+    made = amps("keys", tmp_path / "keys", "--session", "far", "--tls", tmp_path / "certs", "--router-listen", endpoint)
+    assert made.returncode == 0, made.stderr
+    procs = {"router": amps_popen("router", "--config", tmp_path / "keys/router.json5")}
+    try:
+        assert f"listening on {endpoint}" in procs["router"].stdout.readline()
+        with pytest.raises(zenoh.ZError):  # TLS, but without the CA: the router's certificate is not trusted
+            zenoh.open(bus_config([endpoint], [], "client"))
+        with pytest.raises(zenoh.ZError):  # plain TCP to a TLS endpoint
+            zenoh.open(bus_config([f"tcp/127.0.0.1:{port}"], [], "client", tmp_path / "keys/far/monitor.json5"))
+        out = amps("up", "--connect", endpoint, "--credentials", tmp_path / "keys/far", "--session", "far",
+                   "--episodes", 20, "--record", tmp_path / "far.mcap", "--timeout", 90, timeout=120)
+    finally:
+        stop_all(procs)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert read(tmp_path / "far.mcap").complete
