@@ -62,6 +62,15 @@ ROOT = Path(__file__).resolve().parent.parent
     (["experiment", "--schedule", "0-200", "--episodes", "100"], "names episode 200, past the 100 episodes"),
     (["export", SAMPLE, "--out", ""], "expected a folder, got an empty name"),
     (["info", SAMPLE, "--colour"], "amps info: error: unrecognized arguments: --colour"),
+    (["up", "--credentials", "tests"], "--credentials goes with --connect"),
+    (["up", "--connect", "tcp/127.0.0.1:7447", "--open-bus"], "--open-bus: --connect joins an existing router"),
+    (["up", "--connect", "tcp/127.0.0.1:7447", "--credentials", "tests"], "no environment.json5 (make them with `amps keys"),
+    (["up", "--connect", "tcp/127.0.0.1:7447", "--credentials", "nosuch"], "--credentials: nosuch: no such folder"),
+    (["keys", "tests", "--session", "s"], "tests is not empty: keys are made once"),
+    (["keys", "/tmp/amps-never-made", "--session", "a/b"], "session id 'a/b'"),
+    (["keys", "/tmp/amps-never-made"], "the following arguments are required: --session"),
+    (["keys", "/tmp/amps-never-made", "--session", "s", "--tls", "tests"], "--tls tests: no ca.pem, router.pem, router-key.pem"),
+    (["router", "--config", "nosuch.json5"], "nosuch.json5: no such file"),
 ])
 def test_a_flag_that_would_be_ignored_is_one_error_line(args, needle):
     out = amps(*args, timeout=60, cwd=ROOT)
