@@ -26,6 +26,8 @@ from amps.flags import (
 )
 from amps.shaping import ALGORITHMS
 
+RESTARTS = 3
+"""How often `amps up` and `amps resume --live` recover a session from a dying service (--restart)."""
 SENSOR_FLAGS = ("false_negative", "false_positive", "latency", "flicker")
 _PROG = "amps"
 """The running command's name, for its warnings (`amps replay verify: warning: ...`)."""
@@ -182,6 +184,9 @@ def add_up(sub) -> argparse.ArgumentParser:
     p.add_argument("--pin", action="store_true",
                    help="place environment, teacher and learner on one CPU; attention, recorder and router on the other")
     p.add_argument("--timeout", type=seconds, default=None, help="give up after this many seconds (default: no limit)")
+    p.add_argument("--restart", type=non_negative_int, default=RESTARTS, metavar="N",
+                   help="recover from a service that dies up to N times: continue from the last checkpoint into a "
+                        f"new recording whose parent is the broken one (default {RESTARTS}; 0: stop at the first death)")
     return p
 
 
@@ -231,8 +236,10 @@ def cmd_up(args) -> int:
     if record is not None:
         record.parent.mkdir(parents=True, exist_ok=True)
     if args.connect:
-        return up(cfg, args.connect, record, args.json, args.pin, args.timeout, external=True, credentials=args.credentials)
-    return up(cfg, args.router or DEFAULT_ROUTER, record, args.json, args.pin, args.timeout, secure=not args.open_bus)
+        return up(cfg, args.connect, record, args.json, args.pin, args.timeout, external=True, credentials=args.credentials,
+                  restarts=args.restart)
+    return up(cfg, args.router or DEFAULT_ROUTER, record, args.json, args.pin, args.timeout, secure=not args.open_bus,
+              restarts=args.restart)
 
 
 def add_router(sub) -> argparse.ArgumentParser:
@@ -529,7 +536,7 @@ def cmd_resume(args) -> int:
         over = [f"{k} {getattr(cfg, k)}" for k in ("schedule", "seed") if getattr(cfg, k) != getattr(start, k)]
         print(f"resuming {start.session} of {rec.path} at episode {args.from_episode} as session {cfg.session} to "
               f"episode {args.episodes}" + (f"; overridden: {', '.join(over)}" if over else ""), flush=True)
-        return up(cfg, args.router or DEFAULT_ROUTER, record, args.json, False)
+        return up(cfg, args.router or DEFAULT_ROUTER, record, args.json, False, restarts=RESTARTS)
     from amps.replay.resume import resume  # lazy: start-up
 
     doc, _ = resume(rec, args.from_episode, args.episodes, args.runs or 100, args.schedule, args.seed, args.session,

@@ -70,6 +70,13 @@ def lane_of(cfg: SessionConfig) -> Lane:
     return Lane(cfg.algorithm, cfg.schedule, cfg.run, sensor_of(cfg), oracle_of(cfg))
 
 
+def continuation(cfg: SessionConfig, parent: str, from_episode: int, **changes) -> SessionConfig:
+    """The config of a session that continues `cfg`'s recording `parent` at `from_episode` (its
+    learner restored from the checkpoint at the end of the episode before): `amps resume --live`,
+    and `amps up --restart` after a crash. From episode 0 there is nothing to continue: a fresh start."""
+    return msgspec.structs.replace(cfg, first_episode=from_episode, parent_recording=parent if from_episode else "", **changes)
+
+
 def validate_config(cfg: SessionConfig) -> SessionConfig:
     """Check every field (ConfigError with one clear sentence) and return the config."""
     validate_session_id(cfg.session)

@@ -10,7 +10,7 @@ import numpy as np
 
 from amps.attention import attended_episodes
 from amps.plots import COLORS, _pyplot, mean_band, save, shade_attended
-from amps.nodes import checkpoint_state, learner_config_of, oracle_of, sensor_of, table_of
+from amps.nodes import checkpoint_state, continuation, learner_config_of, oracle_of, sensor_of, table_of
 from amps.schemas.messages import SessionConfig
 from amps.simulation import Condition, SimConfig, SimResult, simulate
 from amps.storage import Recording, RecordingError
@@ -74,11 +74,9 @@ def live_config(rec: Recording, from_episode: int, episodes: int, schedule: str 
     parent; `schedule` and `seed` override."""
     cfg = rec.session(session).config
     rec.checkpoint_before(from_episode, cfg.session)  # fail early, with the clear message
-    return msgspec.structs.replace(
-        cfg, session=new_session or f"{cfg.session}-from{from_episode}", episodes=episodes,
-        schedule=schedule or cfg.schedule, seed=cfg.seed if seed is None else seed,
-        first_episode=from_episode, parent_recording=str(Path(rec.path).resolve()),
-    )
+    return continuation(cfg, str(Path(rec.path).resolve()), from_episode,
+                        session=new_session or f"{cfg.session}-from{from_episode}", episodes=episodes,
+                        schedule=schedule or cfg.schedule, seed=cfg.seed if seed is None else seed)
 
 
 def plot_resume(doc: dict[str, Any], path: str | Path) -> Path:

@@ -18,12 +18,12 @@ from pathlib import Path
 import msgspec
 import zenoh
 
-from amps.nodes import OWNED
-from amps.schemas.messages import EpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart, decode, key_expr
+from amps.nodes import OWNED, continuation
+from amps.schemas.messages import Checkpoint, EpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart, decode, key_expr
 from amps.bus import bus_config, open_session, stop_on_signals
 from amps.progress import progress_bar
 from amps.services.access import MONITOR, Credentials, write_keys
-from amps.services.runtime import EXIT_PEER_LEFT
+from amps.services.runtime import EXIT_CANNOT_WRITE, EXIT_PEER_LEFT, EXIT_STALLED, restartable
 from amps.services.session import session_argv
 from amps.storage import RecordingError, read
 
@@ -80,16 +80,14 @@ def bus_flags(router: str, keys: Credentials | None, name: str) -> list[str]:
 class Summary:
     """What the launcher heard on the bus."""
 
-    returns: list[float] = field(default_factory=list)
-    dropped: int = 0
     steps: int = 0
     start_ns: int = 0
     end_ns: int = 0
     recorded: int = -1
     episodes: range = range(0)
     """The episodes the session plays."""
-    episodes_seen: set[int] = field(default_factory=set)
-    """One return per episode: a repeated or forged episode end is not counted twice."""
+    by_episode: dict[int, tuple[float, int]] = field(default_factory=dict)
+    """(return, cups dropped) per episode: a repeated or forged episode end is not counted twice."""
     bar: object = None
     """A progress bar over episodes (tqdm; silent when stderr is not a terminal)."""
 
@@ -101,13 +99,12 @@ class Summary:
         match msg:
             case SessionStart():
                 self.start_ns = msg.header.stamp_ns
-            case EpisodeEnd() if msg.header.episode in self.episodes and msg.header.episode not in self.episodes_seen:
-                self.episodes_seen.add(msg.header.episode)
-                self.returns.append(msg.ret)
-                self.dropped += int(msg.dropped)
+            case EpisodeEnd() if msg.header.episode in self.episodes and msg.header.episode not in self.by_episode:
+                self.by_episode[msg.header.episode] = (msg.ret, int(msg.dropped))
                 if self.bar is not None:
                     self.bar.update(1)
-                    self.bar.set_postfix(ret=f"{msg.ret:.0f}", dropped=self.dropped, refresh=False)
+                    self.bar.set_postfix(ret=f"{msg.ret:.0f}", dropped=sum(d for _, d in self.by_episode.values()),
+                                         refresh=False)
             case SessionEnd():
                 self.steps, self.end_ns = msg.steps, msg.header.stamp_ns
             case ServiceReport(service="recorder"):
@@ -131,8 +128,9 @@ def router(listen: list[str], config_file: Path | None = None) -> int:
     return 0
 
 
-def watch_children(procs: dict[str, subprocess.Popen], timeout: float | None) -> str | None:
-    """Wait for every child; return None if all ended well, else what went wrong first.
+def watch_children(procs: dict[str, subprocess.Popen], timeout: float | None) -> tuple[str | None, str | None]:
+    """Wait for every child; return (None, None) if all ended well, else (what went wrong first,
+    the service if it was one that died: runtime.restartable).
 
     The first failure is named by when each child exited (a thread waits on each), not by polling
     order; a child that stopped because a peer left (EXIT_PEER_LEFT) is a consequence, not a cause.
@@ -142,7 +140,7 @@ def watch_children(procs: dict[str, subprocess.Popen], timeout: float | None) ->
     for name, p in procs.items():
         threading.Thread(target=lambda n=name, p=p: exits.put((n, p.wait())), name=f"wait-{name}", daemon=True).start()
     deadline = time.monotonic() + timeout if timeout else None
-    running, stopped, failed = set(procs), [], None
+    running, stopped, failed, died = set(procs), [], None, None
     try:
         while running and failed is None:
             try:
@@ -154,7 +152,9 @@ def watch_children(procs: dict[str, subprocess.Popen], timeout: float | None) ->
             if code == EXIT_PEER_LEFT:
                 stopped.append(name)
             elif code != 0:
-                failed = f"service {name} exited with code {code}"
+                why = {EXIT_STALLED: " (it stalled: --stall-timeout)", EXIT_CANNOT_WRITE: " (it cannot write its recording)"}
+                failed = f"service {name} exited with code {code}{why.get(code, '')}"
+                died = name if restartable(code) else None
     except KeyboardInterrupt:
         failed = "interrupted"
     finally:
@@ -171,7 +171,7 @@ def watch_children(procs: dict[str, subprocess.Popen], timeout: float | None) ->
                 failed = failed or f"service {name} did not stop within {STOP_GRACE:g} s of SIGTERM and was killed"
     if failed is None and stopped:
         failed = f"service {', '.join(stopped)} stopped because a peer left the session"
-    return failed
+    return failed, died
 
 
 def read_back(record: Path) -> str | None:
@@ -188,15 +188,26 @@ def read_back(record: Path) -> str | None:
 
 def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | None, pin: bool,
        timeout: float | None = None, external: bool = False, credentials: Path | None = None,
-       secure: bool = True) -> int:
+       secure: bool = True, restarts: int = 0) -> int:
     """Run one whole session; return an exit code (non-zero naming a service that died).
 
     The embedded router authenticates every service and enforces access control with credentials
     made for this session (amps.services.access), in a private folder removed at the end; without
     `secure`, the services are unauthenticated peers. With `external`, `router` names an existing
     router to join instead, with the credentials in folder `credentials` (`amps keys`) if it needs them.
+
+    A service that dies (runtime.restartable) is recovered up to `restarts` times: the session is
+    continued from its recording's last checkpoint into a new recording whose parent is the one
+    that broke off (the episode that was interrupted is played again from its start), so the chain
+    ends as the uninterrupted session would have (docs/design.md, "Crash recovery").
     """
+    # Ctrl-C and SIGINT stop the session even where the launcher inherited SIGINT ignored (a shell
+    # starts background jobs so): it is the supervisor of its children, and they stop with it.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, _interrupt)  # as from a supervisor (docker, systemd): the same clean stop
+    deadline = time.monotonic() + timeout if timeout else None
     with tempfile.TemporaryDirectory(prefix="amps-keys-") as private:
+        made = None
         if external:
             keys = Credentials(credentials) if credentials else None
             conf = bus_config([router], [], "client", keys.client(MONITOR)) if keys else bus_config([router], [], "peer")
@@ -204,67 +215,147 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
             made = write_keys(Path(private), [cfg.session]) if secure else None
             keys = made.session(cfg.session) if made else None
             conf = bus_config([], [router], "router", made.router if made else None)
-        return _up(cfg, conf, router, record, json_path, pin, timeout, keys, secured=not external and secure)
+        parts: list[Part] = []
+        with open_session(conf) as session:
+            if not external and made:  # the router listens now
+                print(f"amps up: session {cfg.session} on {router}, each service authenticated, access controlled; "
+                      f"observe with --mode client --connect {router} --config {keys.client(MONITOR)}", file=sys.stderr, flush=True)
+            part = Part(cfg, record)
+            while True:
+                left = None if deadline is None else max(0.0, deadline - time.monotonic())
+                part.failed, part.crashed = run_part(session, part.cfg, part.record, router, keys, pin, left, part.summary)
+                parts.append(part)
+                if part.failed is None:
+                    break
+                print(f"amps up: error: {part.failed}; stopped the other services", file=sys.stderr, flush=True)
+                if part.crashed is None or len(parts) > restarts:
+                    if part.crashed is not None and restarts:
+                        print(f"amps up: error: gave up after {restarts} restarts (--restart)", file=sys.stderr)
+                    return 1
+                part = restart_from(part, len(parts), cfg.episodes)
+                if part is None:
+                    print("amps up: error: no recording to restart from (--no-record)", file=sys.stderr)
+                    return 1
+    return finish(parts, json_path)
+
+
+@dataclass
+class Part:
+    """One stretch of a session: to its end, or to a service's death."""
+
+    cfg: SessionConfig
+    record: Path | None
+    summary: Summary = None
+    failed: str | None = None
+    crashed: str | None = None
+    """The service whose death ended this part (None: it ended otherwise)."""
+
+    def __post_init__(self):
+        if self.summary is None:
+            self.summary = Summary(bar=progress_bar(self.cfg.episodes - self.cfg.first_episode,
+                                                    f"session {self.cfg.session}", "episode"),
+                                   episodes=range(self.cfg.first_episode, self.cfg.episodes))
+
+
+def restart_from(part: Part, attempt: int, episodes: int) -> Part | None:
+    """The part that continues `part` after a crash: from the last checkpoint its recording holds
+    (a killed recorder's file is read up to its last good chunk), into a new recording."""
+    if part.record is None:
+        return None
+    try:
+        rec = read(part.record)
+        sid = rec.session(part.cfg.session).config.session
+        done = [m.header.episode for m in rec.of(Checkpoint) if m.header.session == sid]
+    except RecordingError:
+        done = []  # nothing readable: start again from the beginning
+    start = part.cfg.first_episode
+    later = [e for e in done if e >= start]
+    from_episode = min(max(later) + 1, episodes - 1) if later else start
+    parent = part.cfg.parent_recording if from_episode == start else str(part.record.resolve())
+    cfg = continuation(part.cfg, parent, from_episode)
+    record = part.record.with_name(f"{_root(part.record.stem)}.restart{attempt}.mcap")
+    print(f"amps up: restart {attempt}: continuing the session from episode {from_episode} "
+          f"({'its last checkpoint in ' + str(part.record) if from_episode > start else 'its start'}) into {record}",
+          file=sys.stderr, flush=True)
+    return Part(cfg, record)
+
+
+def _root(stem: str) -> str:
+    return stem.split(".restart")[0]
 
 
 def _interrupt(*_) -> None:
     raise KeyboardInterrupt
 
 
-def _up(cfg: SessionConfig, conf: zenoh.Config, router: str, record: Path | None, json_path: Path | None, pin: bool,
-        timeout: float | None, keys: Credentials | None, secured: bool) -> int:
+def run_part(session: zenoh.Session, cfg: SessionConfig, record: Path | None, router: str, keys: Credentials | None,
+             pin: bool, timeout: float | None, summary: Summary) -> tuple[str | None, str | None]:
+    """Start every service of `cfg` and watch them to the end; (what failed or None, the service
+    whose death ended it, if one died in a way worth a restart)."""
     names = list(cfg.services)
-    # Ctrl-C and SIGINT stop the session even where the launcher inherited SIGINT ignored (a shell
-    # starts background jobs so): it is the supervisor of its children, and they stop with it.
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    signal.signal(signal.SIGTERM, _interrupt)  # as from a supervisor (docker, systemd): the same clean stop
-    summary = Summary(bar=progress_bar(cfg.episodes - cfg.first_episode, f"session {cfg.session}", "episode"),
-                      episodes=range(cfg.first_episode, cfg.episodes))
     procs: dict[str, subprocess.Popen] = {}
     cpus = sorted(os.sched_getaffinity(0))
-    with open_session(conf) as session:
-        if secured:  # the router listens now
-            print(f"amps up: session {cfg.session} on {router}, each service authenticated, access controlled; "
-                  f"observe with --mode client --connect {router} --config {keys.client(MONITOR)}", file=sys.stderr, flush=True)
-        subs = [session.declare_subscriber(key_expr(cfg.session, t), summary.on_sample)
-                for t in (SessionStart, EpisodeEnd, SessionEnd)]
-        subs.append(session.declare_subscriber(key_expr(cfg.session, ServiceReport, "recorder"), summary.on_sample))
-        order = (["recorder"] if "recorder" in names else []) + [n for n in names if n != "recorder"]
-        for name in order:
-            cmd = service_command(name, cfg, record) + bus_flags(router, keys, name)
-            procs[name] = subprocess.Popen([sys.executable, "-m", "amps.cli", *cmd[1:]], stdin=subprocess.DEVNULL,
-                                           env={**os.environ, LAUNCHER_PID: str(os.getpid())})
-            if pin and len(cpus) >= 2:
-                os.sched_setaffinity(procs[name].pid, {cpus[0]} if name in CRITICAL_PATH else set(cpus[1:]))
+    subs = [session.declare_subscriber(key_expr(cfg.session, t), summary.on_sample)
+            for t in (SessionStart, EpisodeEnd, SessionEnd)]
+    subs.append(session.declare_subscriber(key_expr(cfg.session, ServiceReport, "recorder"), summary.on_sample))
+    order = (["recorder"] if "recorder" in names else []) + [n for n in names if n != "recorder"]
+    for name in order:
+        cmd = service_command(name, cfg, record) + bus_flags(router, keys, name)
+        procs[name] = subprocess.Popen([sys.executable, "-m", "amps.cli", *cmd[1:]], stdin=subprocess.DEVNULL,
+                                       env={**os.environ, LAUNCHER_PID: str(os.getpid())})
         if pin and len(cpus) >= 2:
-            os.sched_setaffinity(0, set(cpus[1:]))
-        failed = watch_children(procs, timeout)
-        time.sleep(0.05)
-        del subs
+            os.sched_setaffinity(procs[name].pid, {cpus[0]} if name in CRITICAL_PATH else set(cpus[1:]))
+    if pin and len(cpus) >= 2:
+        os.sched_setaffinity(0, set(cpus[1:]))
+    failed, died = watch_children(procs, timeout)
+    time.sleep(0.05)
+    for sub in subs:
+        sub.undeclare()
     summary.bar.close()
-    if failed:
-        print(f"amps up: error: {failed}; stopped the other services", file=sys.stderr)
-        return 1
-    if record is not None:  # exit 0 only for a recording that reads back whole
-        problem = read_back(record)
+    if pin and len(cpus) >= 2:
+        os.sched_setaffinity(0, set(cpus))
+    return failed, died
+
+
+def finish(parts: list[Part], json_path: Path | None) -> int:
+    """Check the last recording reads back whole, print and write the session's summary (over all
+    its parts: each part's episodes up to where the next one took over)."""
+    last = parts[-1]
+    if last.record is not None:  # exit 0 only for a recording that reads back whole
+        problem = read_back(last.record)
         if problem:
             print(f"amps up: error: {problem}", file=sys.stderr)
             return 1
+    cfg, summary = last.cfg, last.summary
+    returns, dropped = [], 0
+    for part, nxt in zip(parts, [*parts[1:], None]):
+        upto = nxt.cfg.first_episode if nxt else cfg.episodes
+        for e in sorted(part.summary.by_episode):
+            if e < upto:
+                returns.append(part.summary.by_episode[e][0])
+                dropped += part.summary.by_episode[e][1]
     elapsed = (summary.end_ns - summary.start_ns) / 1e9 if summary.end_ns > summary.start_ns else float("nan")
     sps = summary.steps / elapsed if elapsed == elapsed and elapsed > 0 else 0.0
-    auc = float(sum(summary.returns))
+    auc = float(sum(returns))
+    names = list(cfg.services)
     doc = {
         "session": cfg.session, "algorithm": cfg.algorithm, "schedule": cfg.schedule, "seed": cfg.seed,
-        "episodes": len(summary.returns), "returns": summary.returns, "auc": auc, "dropped": summary.dropped,
+        "episodes": len(returns), "returns": returns, "auc": auc, "dropped": dropped,
         "steps": summary.steps, "seconds": elapsed, "steps_per_second": sps,
-        "messages_recorded": summary.recorded, "recording": str(record) if record else "",
-        "commands": {n: service_command(n, cfg, record) for n in names},
+        "messages_recorded": summary.recorded, "recording": str(last.record) if last.record else "",
+        "recordings": [str(p.record) for p in parts if p.record],
+        "restarts": [{"service": p.crashed, "failure": p.failed, "continued_from_episode": n.cfg.first_episode,
+                      "recording": str(n.record)} for p, n in zip(parts, parts[1:])],
+        "commands": {n: service_command(n, cfg, last.record) for n in names},
     }
     print(f"session {cfg.session}: {cfg.algorithm} on {cfg.schedule}, seed {cfg.seed}")
-    print(f"  episodes {len(summary.returns)}, AUC {auc:.1f}, cups dropped {summary.dropped}")
-    print(f"  {summary.steps} steps in {elapsed:.2f} s: {sps:,.0f} steps/s")
-    if record:
-        print(f"  {summary.recorded} messages recorded to {record} (read back: complete)")
+    print(f"  episodes {len(returns)}, AUC {auc:.1f}, cups dropped {dropped}")
+    print(f"  {summary.steps} steps in {elapsed:.2f} s: {sps:,.0f} steps/s"
+          + (f" (the last part, from episode {cfg.first_episode})" if len(parts) > 1 else ""))
+    for r in doc["restarts"]:
+        print(f"  restarted after {r['failure']}: continued from episode {r['continued_from_episode']} into {r['recording']}")
+    if last.record:
+        print(f"  {summary.recorded} messages recorded to {last.record} (read back: complete)")
     if json_path:
         json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(json.dumps(doc))

@@ -21,7 +21,7 @@ import zenoh
 
 from amps.bus import LIVELINESS, READY, open_session, stop_on_signals, warn_if_alone
 from amps.schemas.messages import EpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart
-from amps.services.runtime import Inbox, Outbox, Watch, log_for
+from amps.services.runtime import EXIT_CANNOT_WRITE, Inbox, Outbox, Watch, log_for
 from amps.storage import RecordingWriter, parent_reference
 
 POLL = 0.005
@@ -158,7 +158,7 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
         watch.ending = True
         if failed:
             del sub, token, ready, watch
-            return 1
+            return EXIT_CANNOT_WRITE
         missing = missing_from(expected, reports, seqs)
         complete = ended.is_set() and not missing
         if missing:

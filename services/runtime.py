@@ -29,6 +29,17 @@ RECORDER_WAIT_STOPPED = 5.0
 EXIT_PEER_LEFT = 3
 """Exit code of a service that stopped because another left the session early: a consequence,
 which `amps up` does not name as the cause."""
+EXIT_STALLED = 4
+"""Exit code of a service whose watchdog stopped the session (--stall-timeout): a verdict, which
+`amps up --restart` does not overrule."""
+EXIT_CANNOT_WRITE = 5
+"""Exit code of a recorder that cannot write its file (disk full, file gone): restarting would not help."""
+RESTARTABLE = "a service that died: killed by a signal (a negative code) or exited 1 on an error"
+
+
+def restartable(code: int) -> bool:
+    """Whether `amps up --restart` restarts the session after a service exited with `code`."""
+    return code < 0 or code == 1
 
 
 def versions() -> dict[str, str]:
@@ -267,5 +278,5 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         left = watch.left
         del subs, token, ready, queryable, watch
     if failed:
-        return 1
+        return EXIT_STALLED if failed[-1:] == ["stall"] else 1
     return EXIT_PEER_LEFT if left and not node.finished else 0

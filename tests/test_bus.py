@@ -176,7 +176,7 @@ def _session_started(port: int, session: str, err: Lines | None = None) -> None:
 def test_a_dead_service_stops_the_session_and_is_named(tmp_path):
     port = free_port()
     p = amps_popen("up", "--session", "dies", "--router", f"tcp/127.0.0.1:{port}", "--episodes", 100000,
-                   "--record", tmp_path / "dies.mcap", "--timeout", 100)
+                   "--record", tmp_path / "dies.mcap", "--timeout", 100, "--restart", 0)
     lines = Lines(p.stderr)
     _session_started(port, "dies", lines)
     services = children(p.pid)
@@ -325,7 +325,8 @@ def test_a_recorder_that_cannot_write_stops_the_session_loudly(tmp_path):
     out = amps("up", "--record", "/dev/full", "--episodes", 50, "--session", "full", "--router",
                f"tcp/127.0.0.1:{free_port()}", timeout=90)
     assert out.returncode == 1
-    assert "No space left on device" in out.stderr and "service recorder exited with code 1" in out.stderr
+    assert "No space left on device" in out.stderr and "service recorder exited with code 5" in out.stderr
+    assert "amps up: restart" not in out.stderr  # a disk that is full stays full: not worth a restart
     bad = amps("up", "--record", tmp_path, "--episodes", 2)
     assert bad.returncode == 2 and "is a directory" in bad.stderr
 

@@ -1,0 +1,65 @@
+"""A crash is recovered (#12 item 6): kill -9 any service at a random episode; `amps up` continues
+the session from the last checkpoint into a new recording whose parent is the broken one, and the
+finished session equals the uninterrupted one bit for bit."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+
+import pytest
+
+from amps.schemas.messages import EpisodeEnd
+from amps.simulation import Condition, SimConfig, simulate
+from amps.storage import read
+from helpers import Lines, amps, amps_popen, children, free_port, observer, stop_all
+
+EPISODES, SEED = 60, 4
+
+
+@pytest.mark.parametrize("victim", ["environment", "attention", "teacher", "learner", "recorder"])
+def test_a_killed_service_is_recovered_and_the_session_ends_as_if_it_had_not_died(tmp_path, victim):
+    at = random.Random(victim).randrange(2, 40)  # the episode after whose end it dies
+    port, rec, js = free_port(), tmp_path / "k.mcap", tmp_path / "k.json"
+    p = amps_popen("up", "--session", "kill", "--router", f"tcp/127.0.0.1:{port}", "--episodes", EPISODES, "--seed", SEED,
+                   "--record", rec, "--json", js, "--timeout", 150)
+    err = Lines(p.stderr)
+    try:
+        with observer(err, port, "amps/kill/environment/episode_end") as bus:
+            bus.wait_for(lambda m: isinstance(m, EpisodeEnd) and m.header.episode >= at)
+            os.kill(children(p.pid)[victim], signal.SIGKILL)
+        p.wait(150)
+    finally:
+        stop_all({"up": p})
+    text = err.text()
+    assert p.returncode == 0, text[-3000:]
+    assert f"service {victim} exited with code -9" in text and "amps up: restart 1: continuing the session" in text
+    summary = json.loads(js.read_text())
+    clean = simulate([Condition("amps", "two-sessions")], [0], SimConfig(seed=SEED, episodes=EPISODES))
+    assert summary["returns"] == clean.returns[0].tolist()
+    (restart,) = summary["restarts"]
+    assert restart["service"] == victim and summary["recordings"] == [str(rec), restart["recording"]]
+    broken, child = read(rec), read(restart["recording"])
+    assert not broken.complete, "the broken part says it is incomplete"
+    assert child.complete and child.session().config.parent_recording in ("", str(rec.resolve()))
+    assert child.session().config.first_episode == restart["continued_from_episode"] <= at + 1
+    verified = amps("replay", "verify", restart["recording"])
+    assert verified.returncode == 0 and "identical" in verified.stdout, verified.stdout + verified.stderr
+
+
+def test_without_restarts_a_death_stops_the_session(tmp_path):
+    port = free_port()
+    p = amps_popen("up", "--session", "once", "--router", f"tcp/127.0.0.1:{port}", "--episodes", 100000,
+                   "--record", tmp_path / "o.mcap", "--timeout", 100, "--restart", 0)
+    err = Lines(p.stderr)
+    try:
+        with observer(err, port, "amps/once/environment/episode_end") as bus:
+            bus.wait_for(lambda m: isinstance(m, EpisodeEnd))
+            os.kill(children(p.pid)["learner"], signal.SIGKILL)
+        p.wait(120)
+    finally:
+        stop_all({"up": p})
+    assert p.returncode == 1
+    assert "service learner exited with code -9" in err.text() and "amps up: restart" not in err.text()
