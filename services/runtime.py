@@ -34,7 +34,6 @@ EXIT_STALLED = 4
 `amps up --restart` does not overrule."""
 EXIT_CANNOT_WRITE = 5
 """Exit code of a recorder that cannot write its file (disk full, file gone): restarting would not help."""
-RESTARTABLE = "a service that died: killed by a signal (a negative code) or exited 1 on an error"
 
 
 def restartable(code: int) -> bool:
