@@ -10,18 +10,17 @@ from __future__ import annotations
 
 import os
 import stat
-import threading
 from pathlib import Path
 
 import pytest
 import zenoh
 
 from amps.bus import bus_config
-from amps.schemas.messages import Feedback, Header, ServiceReport, encode
 from amps.services.access import IDENTITIES, publishes, subscribes
 from amps.simulation import Condition, SimConfig, simulate
 from amps.storage import read
-from helpers import Lines, amps, amps_popen, children, free_port, read_messages, stop_all, wait_exit
+from bench.attack import Intruder, forged_in
+from helpers import Lines, amps, amps_popen, children, free_port, stop_all, wait_exit
 
 EPISODES, SEED = 40, 3
 
@@ -30,57 +29,11 @@ def clean_returns() -> list[float]:
     return simulate([Condition("amps", "two-sessions")], [0], SimConfig(seed=SEED, episodes=EPISODES)).returns[0].tolist()
 
 
-class Intruder:
-    """A Zenoh session that listens on `listen` keys and floods forged feedback on the session until
-    stopped; with `once`, one round of it after it first hears something."""
-
-    def __init__(self, conf: zenoh.Config, sid: str, listen: tuple[str, ...] = (), once: bool = False):
-        self.session = zenoh.open(conf)
-        self.heard: dict[str, int] = {k: 0 for k in listen}
-        self.first = threading.Event()
-        self.subs = [self.session.declare_subscriber(k, lambda s, k=k: self._count(k)) for k in listen]
-        self.forged = [encode(Feedback(header=Header(session=sid, run=0, episode=e, step=s), value=1))
-                       for e in range(EPISODES) for s in range(20)]
-        self.puts = 0
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._flood, args=(f"amps/{sid}/teacher/feedback", once), daemon=True)
-        self.thread.start()
-
-    def _count(self, key: str) -> None:
-        self.heard[key] += 1
-        self.first.set()
-
-    def _flood(self, key: str, once: bool) -> None:
-        pub = self.session.declare_publisher(key, allowed_destination=zenoh.Locality.REMOTE)  # it hears others only
-        if once:
-            while not (self.first.wait(0.1) or self.stop.is_set()):
-                pass
-        while not self.stop.is_set():
-            for data in self.forged:
-                pub.put(data)
-                self.puts += 1
-            if once:
-                return
-
-    def close(self) -> None:
-        self.stop.set()
-        self.thread.join(30)
-        self.session.close()
-
-
 def _finish(p, err: Lines, intruder: Intruder, ok: bool = True) -> None:
     p.wait(120)
     intruder.close()
     assert p.returncode == 0 or not ok, err.text()[-3000:]
     assert intruder.puts >= len(intruder.forged), "the attack did not run"
-
-
-def _forged_in(rec: Path) -> int:
-    """Feedback messages in the file beyond what the teacher reported sending."""
-    msgs = read_messages(rec)
-    sent = next(m for _, m, _ in msgs if isinstance(m, ServiceReport) and m.service == "teacher").sent
-    key = next(k for k in sent if k.endswith("/teacher/feedback"))
-    return sum(1 for t, _, _ in msgs if t == key) - sent[key]
 
 
 def test_an_outsider_without_credentials_gets_nothing_in_and_nothing_out(tmp_path):
@@ -94,13 +47,13 @@ def test_an_outsider_without_credentials_gets_nothing_in_and_nothing_out(tmp_pat
         with pytest.raises(zenoh.ZError):  # a client without credentials is refused at once
             zenoh.open(bus_config([endpoint], [], "client"))
         # A peer opens on its own, but the router refuses its link: it hears only itself.
-        intruder = Intruder(bus_config([endpoint], ["tcp/127.0.0.1:0"], "peer"), sid, (f"amps/{sid}/**",))
+        intruder = Intruder(bus_config([endpoint], ["tcp/127.0.0.1:0"], "peer"), sid, EPISODES, (f"amps/{sid}/**",))
         _finish(p, err, intruder)
     finally:
         stop_all({"up": p})
     assert intruder.heard == {f"amps/{sid}/**": 0}
     recording = read(rec)
-    assert recording.complete and recording.strays == 0 and _forged_in(rec) == 0
+    assert recording.complete and recording.strays == 0 and forged_in(rec) == 0
     assert [e.ret for e in recording.episode_ends(sid)] == clean_returns()
 
 
@@ -121,13 +74,13 @@ def test_a_service_cannot_speak_for_another(tmp_path):
                                      "--episodes", EPISODES, "--seed", SEED, "--record", tmp_path / "s.mcap", "--timeout", 100)
         err = Lines(p.stderr)
         consumed, action = f"amps/{sid}/environment/transition", f"amps/{sid}/learner/action"
-        intruder = Intruder(bus_config([endpoint], [], None, keys / sid / "attention.json5"), sid, (consumed, action))
+        intruder = Intruder(bus_config([endpoint], [], None, keys / sid / "attention.json5"), sid, EPISODES, (consumed, action))
         _finish(p, err, intruder)
     finally:
         stop_all(procs)
     assert intruder.heard[consumed] > 0 and intruder.heard[action] == 0, intruder.heard
     recording = read(tmp_path / "s.mcap")
-    assert recording.complete and recording.strays == 0 and _forged_in(tmp_path / "s.mcap") == 0
+    assert recording.complete and recording.strays == 0 and forged_in(tmp_path / "s.mcap") == 0
     assert [e.ret for e in recording.episode_ends(sid)] == clean_returns()
 
 
@@ -141,12 +94,12 @@ def test_on_an_open_bus_the_same_attack_gets_in(tmp_path):
                    "--record", rec, "--timeout", 100)
     err = Lines(p.stderr)
     try:
-        intruder = Intruder(bus_config([endpoint], ["tcp/127.0.0.1:0"], "peer"), sid, (f"amps/{sid}/**",), once=True)
+        intruder = Intruder(bus_config([endpoint], ["tcp/127.0.0.1:0"], "peer"), sid, EPISODES, (f"amps/{sid}/**",), once=True)
         _finish(p, err, intruder, ok=False)
     finally:
         stop_all({"up": p})
     assert intruder.heard[f"amps/{sid}/**"] > 0
-    assert _forged_in(rec) > 0 and read(rec).strays > 0
+    assert forged_in(rec) > 0 and read(rec).strays > 0
 
 
 def test_passwords_are_never_on_a_command_line_or_readable_by_others(tmp_path):
