@@ -22,7 +22,7 @@ from amps.attention import check_schedule_fits
 from amps.errors import AmpsError, ConfigError
 from amps.flags import (
     DEFAULT_ROUTER, Parser, add_bus_flags, algorithms_arg, endpoint, existing_dir, existing_file, non_negative_int, output_dir,
-    output_file, positive_float, positive_int, probability, schedule_arg, seconds, seed_arg,
+    output_file, port_number, positive_float, positive_int, probability, schedule_arg, seconds, seed_arg,
 )
 from amps.shaping import ALGORITHMS
 
@@ -184,6 +184,8 @@ def add_up(sub) -> argparse.ArgumentParser:
     p.add_argument("--pin", action="store_true",
                    help="place environment, teacher and learner on one CPU; attention, recorder and router on the other")
     p.add_argument("--timeout", type=seconds, default=None, help="give up after this many seconds (default: no limit)")
+    p.add_argument("--web-host", help="--teacher web: address of the teacher's page (default 127.0.0.1)")
+    p.add_argument("--web-port", type=port_number, help="--teacher web: port of the page (default 0: any free one)")
     p.add_argument("--restart", type=non_negative_int, default=RESTARTS, metavar="N",
                    help="recover from a service that dies up to N times: continue from the last checkpoint into a "
                         f"new recording whose parent is the broken one (default {RESTARTS}; 0: stop at the first death)")
@@ -217,6 +219,8 @@ def check_up(p: argparse.ArgumentParser, args) -> None:
                         f"{args.session}` and pass DIR/{args.session})")
     if args.attention != "noisy":
         refuse(p, [f for f in _sensor_flags_given(args)], "noisy-sensor settings need --attention noisy")
+    if args.teacher != "web":
+        refuse(p, _given(args, "web_host", "web_port"), "goes with --teacher web")
 
 
 def _sensor_flags_given(args) -> list[str]:
@@ -235,11 +239,12 @@ def cmd_up(args) -> int:
     record = None if "recorder" not in services else (args.record or Path("recordings") / f"{cfg.session}.mcap")
     if record is not None:
         record.parent.mkdir(parents=True, exist_ok=True)
+    web = [a for flag, v in (("--web-host", args.web_host), ("--web-port", args.web_port)) if v is not None for a in (flag, str(v))]
     if args.connect:
         return up(cfg, args.connect, record, args.json, args.pin, args.timeout, external=True, credentials=args.credentials,
-                  restarts=args.restart)
+                  restarts=args.restart, web=web)
     return up(cfg, args.router or DEFAULT_ROUTER, record, args.json, args.pin, args.timeout, secure=not args.open_bus,
-              restarts=args.restart)
+              restarts=args.restart, web=web)
 
 
 def add_router(sub) -> argparse.ArgumentParser:

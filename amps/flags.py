@@ -139,6 +139,17 @@ def add_bus_flags(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--config", dest="zenoh_config", type=existing_file, metavar="FILE", help="a Zenoh JSON5 config file")
 
 
+def port_number(text: str) -> int:
+    """A type for a TCP port, 0 for any free one."""
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a port 0-65535, got {text!r}")
+    return v
+
+
 def existing_dir(text: str) -> Path:
     p = Path(text)
     if not p.is_dir():

@@ -47,13 +47,15 @@ SERVICES = ("environment", "attention", "teacher", "learner", "recorder")
 STEP_SERVICES = SERVICES[:4]
 """The services every step needs; the recorder is optional."""
 ATTENTION_KINDS = ("scheduled", "noisy")
-TEACHER_KINDS = ("oracle",)
-"""The simulated teacher; a person at a web page is issue #13."""
+TEACHER_KINDS = ("oracle", "web")
+"""The simulated teacher, or a person at a web page (amps.services.web)."""
+WEB_FIELDS = ("feedback_window", "step_delay", "away_wait")
+"""Settings owned by the teacher service: only it gets them as flags."""
 SENSOR_FIELDS = ("attention", "false_negative", "false_positive", "latency", "flicker")
 """Settings owned by the attention service: only it gets them as flags."""
 
 
-OWNED = {"attention": SENSOR_FIELDS}
+OWNED = {"attention": SENSOR_FIELDS, "teacher": WEB_FIELDS}
 """Services whose own flags are the truth for some settings; the environment adopts them at start."""
 
 
@@ -96,6 +98,9 @@ def validate_config(cfg: SessionConfig) -> SessionConfig:
         raise ConfigError("--parent-recording goes with --first-episode N > 0 (a session resumed at episode N)")
     if cfg.teacher not in TEACHER_KINDS:
         raise ConfigError(f"unknown teacher {cfg.teacher!r}; choose from {', '.join(TEACHER_KINDS)}")
+    if cfg.teacher == "web" and cfg.stall_timeout <= cfg.step_delay + cfg.feedback_window + 1:
+        raise ConfigError(f"--stall-timeout {cfg.stall_timeout:g} must exceed the web teacher's step delay and feedback "
+                          f"window ({cfg.step_delay:g} + {cfg.feedback_window:g} s) by more than a second")
     if len(set(cfg.services)) != len(cfg.services):
         raise ConfigError(f"--services names a service twice: {','.join(cfg.services)}")
     unknown = [s for s in cfg.services if s not in SERVICES]
@@ -338,20 +343,85 @@ class TeacherNode(Node):
         if key not in self.truth or key not in self.transitions:
             return []
         truth, t = self.truth.pop(key), self.transitions.pop(key)
+        fb = self.judge(key, truth, t)
+        return [] if fb is None else [self.answered(t, fb)]
+
+    def judge(self, key: tuple[int, int], truth: bool, t: Transition) -> Feedback | None:
+        """The feedback on transition `t` (None: it is given later, see WebTeacherNode)."""
         state = self.table.state(np.array([t.x]), np.array([t.y]))
         fb = self.oracle.answer(*key, state, np.array([t.action]), np.array([truth]), LANE0)
+        return Feedback(header=t.header, value=int(fb[0]))
+
+    def answered(self, t: Transition, fb: Feedback) -> Feedback:
+        """Move on past transition `t`, which `fb` answers."""
+        e, step = t.header.episode, t.header.step
         if t.terminated or t.truncated:
-            self.episode_done(key[0])
-            self.cursor = (key[0] + 1, 0)
+            self.episode_done(e)
+            self.cursor = (e + 1, 0)
         else:
-            self.cursor = (key[0], key[1] + 1)
-        return [Feedback(header=t.header, value=int(fb[0]))]
+            self.cursor = (e, step + 1)
+        return fb
 
     def waiting_for(self) -> str:
         e, t = self.cursor
         lacks = [what for what, have in (("the environment's transition", self.transitions),
                                          ("the attention service's true attention", self.truth)) if self.cursor not in have]
         return f"{' and '.join(lacks) or 'nothing'} of episode {e}, step {t}"
+
+
+class WebTeacherNode(TeacherNode):
+    """A person as the teacher: each transition the person was watching opens a feedback window;
+    `answer()` closes it with their click (or 0 when the window ran out). While the person is away
+    (true attention false) the answer is 0 at once, unless the session keeps the window
+    (`away_wait`). The timing lives in the service (amps.services.web); this core only orders
+    answers: exactly one per transition, in order."""
+
+    inputs = (TrueAttention, Transition, Action)
+    """Actions too: the page announces each push before it happens."""
+
+    def __init__(self, cfg: SessionConfig):
+        super().__init__(cfg)
+        self.pending: tuple[Transition, bool] | None = None
+        """The transition whose feedback window is open, and whether the person was watching."""
+        self.action: Action | None = None
+        """The learner's last action (its announcement)."""
+
+    def on(self, msg: Message) -> list[Message]:
+        if isinstance(msg, Action):
+            if (msg.header.episode, msg.header.step) in window(self.cursor):
+                self.action = msg
+            else:
+                self.dropped += 1
+            return []
+        if self.pending is not None and isinstance(msg, Transition):
+            self.dropped += 1  # the learner waits for this window's answer: no new push can be the protocol's
+            return []
+        return super().on(msg)
+
+    def judge(self, key: tuple[int, int], truth: bool, t: Transition) -> Feedback | None:
+        if not truth and not self.cfg.away_wait:
+            return Feedback(header=t.header, value=0, source="web")
+        self.pending = (t, truth)
+        return None
+
+    def answer(self, value: int, reaction_ms: int = -1) -> list[Message]:
+        """Close the open window with `value` (+1, -1, or 0 for no click); nothing if none is open."""
+        if self.pending is None:
+            return []
+        t, _ = self.pending
+        self.pending = None
+        return [self.answered(t, Feedback(header=t.header, value=value, source="web", reaction_ms=reaction_ms))]
+
+    def waiting_for(self) -> str:
+        if self.pending is not None:
+            h = self.pending[0].header
+            return f"the person's feedback (web page) of episode {h.episode}, step {h.step}"
+        return super().waiting_for()
+
+
+def teacher_of(cfg: SessionConfig) -> TeacherNode:
+    """The teacher core of a session's teacher kind."""
+    return WebTeacherNode(cfg) if cfg.teacher == "web" else TeacherNode(cfg)
 
 
 class LearnerNode(Node):
@@ -470,6 +540,8 @@ def checkpoint_state(cp: Checkpoint) -> dict[str, np.ndarray]:
 
 
 NODES = {n.name: n for n in (EnvironmentNode, AttentionNode, TeacherNode, LearnerNode)}
+"""The core of each service (the teacher's of the oracle; `teacher_of` picks by kind)."""
+TEACHER_NODES = (TeacherNode, WebTeacherNode)
 
 
 def routes(nodes) -> dict[type[Message], list]:

@@ -32,9 +32,10 @@ Text = Annotated[str, msgspec.Meta(max_length=4096)]
 TABLE_ENTRIES = 1 << 20
 """The most (state, action) entries a checkpoint may carry."""
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 """Version of the message definitions below; recorded in every file (amps.storage).
-Raise it when a change would make an older reader misread a message."""
+Raise it when a change would make an older reader misread a message. 2: the web teacher (Feedback's
+reaction time, Click, PageEvent, the session's feedback window)."""
 
 SESSION_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
@@ -90,7 +91,13 @@ class SessionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     latency: int = _S.latency
     flicker: float = _S.flicker
     teacher: Name = "oracle"
-    """Teacher service kind: oracle."""
+    """Teacher service kind: oracle (simulated) or web (a person at a web page)."""
+    feedback_window: Annotated[float, msgspec.Meta(gt=0.0, le=600.0)] = 3.0
+    """Web teacher: seconds the Good and Bad buttons are open after each push (no click: feedback 0)."""
+    step_delay: Annotated[float, msgspec.Meta(ge=0.0, le=60.0)] = 0.5
+    """Web teacher: seconds a push stays on screen before the feedback window opens."""
+    away_wait: bool = False
+    """Web teacher: keep the feedback window while the person is away (default: answer 0 at once)."""
     services: Annotated[tuple[Name, ...], msgspec.Meta(max_length=16)] = ("environment", "attention", "teacher", "learner", "recorder")
     """Services the environment waits for before it starts, and whose reports the recorder awaits."""
     stall_timeout: float = 10.0
@@ -179,6 +186,30 @@ class Feedback(Message, frozen=True):
     topic = ("teacher", "feedback")
     value: Literal[-1, 0, 1]
     source: Name = "oracle"
+    """Who gave it: oracle, or web (a person)."""
+    reaction_ms: Annotated[int, msgspec.Meta(ge=-1, le=3_600_000)] = -1
+    """Web teacher: milliseconds from the push shown to the click (-1: no click, or the oracle)."""
+
+
+class Click(Message, frozen=True):
+    """A person's click at the web teacher's page, taken or refused (header: the step it was for)."""
+
+    topic = ("teacher", "click")
+    value: Literal[-1, 1]
+    accepted: bool
+    reason: Name = ""
+    """Why it was refused: late (after the window), stale (for an old step), no window open."""
+    reaction_ms: Annotated[int, msgspec.Meta(ge=-1, le=3_600_000)] = -1
+
+
+class PageEvent(Message, frozen=True):
+    """The web teacher's page: a connect, a disconnect, a refused request or a dropped message."""
+
+    topic = ("teacher", "page")
+    event: Literal["connect", "disconnect", "forbidden", "malformed"]
+    pages: Count = 0
+    """Pages connected after the event."""
+    detail: Name = ""
 
 
 class EpisodeEnd(Message, frozen=True):
@@ -232,11 +263,11 @@ class ServiceReport(Message, frozen=True):
 
 
 MESSAGE_TYPES: tuple[type[Message], ...] = (
-    SessionStart, Observation, Attention, TrueAttention, Action, Transition, Feedback,
+    SessionStart, Observation, Attention, TrueAttention, Action, Transition, Feedback, Click, PageEvent,
     EpisodeEnd, Checkpoint, SessionEnd, ServiceReport,
 )
 AnyMessage = Union[
-    SessionStart, Observation, Attention, TrueAttention, Action, Transition, Feedback,
+    SessionStart, Observation, Attention, TrueAttention, Action, Transition, Feedback, Click, PageEvent,
     EpisodeEnd, Checkpoint, SessionEnd, ServiceReport,
 ]
 

@@ -3,16 +3,17 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
 from amps.bus import config_from_args
 from amps.errors import AmpsError, ConfigError
-from amps.flags import Parser, add_bus_flags, output_file, seconds
-from amps.nodes import NODES, SERVICES
+from amps.flags import Parser, add_bus_flags, output_file, port_number, seconds
+from amps.nodes import NODES, SERVICES, teacher_of
 from amps.services.launcher import die_with_parent
 from amps.services.recorder import record
-from amps.services.runtime import serve, versions
+from amps.services.runtime import log_for, serve, versions
 from amps.services.session import add_session_flags, session_config
 from amps.storage import read
 
@@ -29,6 +30,9 @@ def service_parser(name: str) -> argparse.ArgumentParser:
     if name == "environment":
         p.add_argument("--ready-timeout", type=seconds, default=READY_TIMEOUT,
                        help=f"seconds to wait for the other services (default {READY_TIMEOUT:g})")
+    if name == "teacher":
+        p.add_argument("--web-host", default="127.0.0.1", help="--teacher web: address of the page (default 127.0.0.1)")
+        p.add_argument("--web-port", type=port_number, default=0, help="--teacher web: port of the page (default 0: any free one)")
     if name in ("learner", "attention"):
         p.add_argument("--parent", type=Path, metavar="PATH",
                        help="a resumed session's parent recording, where it is not at the path the session names")
@@ -53,6 +57,17 @@ def run_service(name: str, argv: list[str]) -> int:
             node = NODES[name](cfg, versions=versions())
             others = [s for s in cfg.services if s != "environment"]
             return serve(node, conf, wait_for=others, ready_timeout=args.ready_timeout)
+        if name == "teacher":
+            web = args.web_host != "127.0.0.1" or args.web_port != 0
+            if web and cfg.teacher != "web":
+                raise ConfigError("--web-host and --web-port go with --teacher web")
+            node = teacher_of(cfg)
+            if cfg.teacher == "web":
+                from amps.services.web import TOKEN_ENV, WebTeacher  # lazy: aiohttp, only for the web teacher
+
+                page = WebTeacher(node, args.web_host, args.web_port, os.environ.get(TOKEN_ENV), log_for("teacher"))
+                return serve(node, conf, frontend=page)
+            return serve(node, conf)
         node = NODES[name](cfg)
         if cfg.first_episode > 0 and name in ("learner", "attention"):
             parent = read(parent_path(cfg.parent_recording, args.parent))

@@ -188,13 +188,14 @@ def read_back(record: Path) -> str | None:
 
 def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | None, pin: bool,
        timeout: float | None = None, external: bool = False, credentials: Path | None = None,
-       secure: bool = True, restarts: int = 0) -> int:
+       secure: bool = True, restarts: int = 0, web: list[str] = ()) -> int:
     """Run one whole session; return an exit code (non-zero naming a service that died).
 
     The embedded router authenticates every service and enforces access control with credentials
     made for this session (amps.services.access), in a private folder removed at the end; without
     `secure`, the services are unauthenticated peers. With `external`, `router` names an existing
     router to join instead, with the credentials in folder `credentials` (`amps keys`) if it needs them.
+    `web`: the web teacher's page flags (--web-host, --web-port), for the teacher service.
 
     A service that dies (runtime.restartable) is recovered up to `restarts` times: the session is
     continued from its recording's last checkpoint into a new recording whose parent is the one
@@ -223,7 +224,7 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
             part = Part(cfg, record)
             while True:
                 left = None if deadline is None else max(0.0, deadline - time.monotonic())
-                part.failed, part.crashed = run_part(session, part.cfg, part.record, router, keys, pin, left, part.summary)
+                part.failed, part.crashed = run_part(session, part.cfg, part.record, router, keys, pin, left, part.summary, web)
                 parts.append(part)
                 if part.failed is None:
                     break
@@ -289,7 +290,7 @@ def _interrupt(*_) -> None:
 
 
 def run_part(session: zenoh.Session, cfg: SessionConfig, record: Path | None, router: str, keys: Credentials | None,
-             pin: bool, timeout: float | None, summary: Summary) -> tuple[str | None, str | None]:
+             pin: bool, timeout: float | None, summary: Summary, web: list[str] = ()) -> tuple[str | None, str | None]:
     """Start every service of `cfg` and watch them to the end; (what failed or None, the service
     whose death ended it, if one died in a way worth a restart)."""
     names = list(cfg.services)
@@ -300,7 +301,7 @@ def run_part(session: zenoh.Session, cfg: SessionConfig, record: Path | None, ro
     subs.append(session.declare_subscriber(key_expr(cfg.session, ServiceReport, "recorder"), summary.on_sample))
     order = (["recorder"] if "recorder" in names else []) + [n for n in names if n != "recorder"]
     for name in order:
-        cmd = service_command(name, cfg, record) + bus_flags(router, keys, name)
+        cmd = service_command(name, cfg, record) + bus_flags(router, keys, name) + (list(web) if name == "teacher" else [])
         procs[name] = subprocess.Popen([sys.executable, "-m", "amps.cli", *cmd[1:]], stdin=subprocess.DEVNULL,
                                        env={**os.environ, LAUNCHER_PID: str(os.getpid())})
         if pin and len(cpus) >= 2:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.metadata
 import itertools
 import logging
+import sys
 import threading
 import time
 from collections import Counter
@@ -172,8 +173,13 @@ class Watch:
             return self.changed.wait_for(lambda: name not in self.seen or name in self.gone, timeout)
 
 
-def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, ready_timeout: float = 60.0) -> int:
-    """Run `node` on the bus until it finishes or a signal arrives; return an exit code."""
+def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, ready_timeout: float = 60.0,
+          frontend=None) -> int:
+    """Run `node` on the bus until it finishes or a signal arrives; return an exit code.
+
+    A `frontend` (the web teacher's page server) sees every input the node handled, `saw(msg)`,
+    and gives the node input from outside the bus through `start(submit)`: `submit(fn)` runs
+    `fn()` under the node's lock and publishes what it returns."""
     log = log_for(node.name)
     sid = node.cfg.session
     done = threading.Event()
@@ -203,6 +209,8 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
                             out.publish(m)
                         if answers:
                             progress[0] = time.monotonic()
+                        if frontend is not None:
+                            frontend.saw(msg, answers)
                 except zenoh.ZError:
                     if done.is_set():  # leaving: the session closed under a late input
                         return
@@ -217,6 +225,22 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
                     done.set()
 
             return on_sample
+
+        def submit(fn) -> list[Message]:
+            """Input from outside the bus (a person's click): `fn()` under the lock, its answers published."""
+            with lock:
+                if stopping:
+                    return []
+                answers = fn()
+                for m in answers:
+                    out.publish(m)
+                if answers:
+                    progress[0] = time.monotonic()
+                if frontend is not None:
+                    frontend.saw(None, answers)
+            if node.finished:
+                done.set()
+            return answers
 
         subs = [session.declare_subscriber(key_expr(sid, t), on_sample_of(t)) for t in (*node.inputs, SessionEnd)]
         own = msgspec.json.encode(node.cfg)
@@ -233,6 +257,13 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         except AmpsError as e:
             log.error("%s", e)
             return 1
+        if frontend is not None:  # after the ready handshake: what the page makes it publish is recorded
+            try:
+                frontend.start(submit)
+            except OSError as e:
+                log.error("cannot serve the page on %s:%s: %s", frontend.host, frontend.port, e)
+                return 2
+            print(f"amps teacher: teach at {frontend.url}", file=sys.stderr, flush=True)
         if wait_for is not None:
             try:
                 wait_for_services(session, sid, wait_for, ready_timeout, log, stop=done, token=READY)
@@ -264,6 +295,8 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
                     break
         with lock:
             stopping.append(True)
+        if frontend is not None:
+            frontend.stop()
         watch.ending = True
         dropped = node.dropped + inbox.dropped
         out.report(dropped)

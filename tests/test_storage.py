@@ -21,12 +21,16 @@ SAMPLE = DATA / "sample.mcap"  # amps up --episodes 12 --seed 4 --session sample
 FORMAT0 = DATA / "sample-format0.mcap"  # the same session, recorded before files named their version
 
 
-def test_todays_file_names_its_format_and_schema_version():
-    with open(SAMPLE, "rb") as f:
+def test_todays_file_names_its_format_and_schema_version(tmp_path):
+    from amps.storage import RecordingWriter
+
+    w = RecordingWriter(tmp_path / "new.mcap")
+    w.finish()
+    with open(tmp_path / "new.mcap", "rb") as f:
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     assert meta[VERSION_RECORD] == {"format_version": str(FORMAT_VERSION), "schema_version": str(SCHEMA_VERSION)}
-    rec = read(SAMPLE)
-    assert (rec.format_version, rec.schema_version) == (FORMAT_VERSION, SCHEMA_VERSION)
+    rec = read(SAMPLE)  # recorded with schema 1, before the web teacher: still read as such
+    assert (rec.format_version, rec.schema_version) == (FORMAT_VERSION, 1) and SCHEMA_VERSION == 2
 
 
 @pytest.mark.parametrize("path", [SAMPLE, FORMAT0], ids=["format1", "format0"])

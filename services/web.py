@@ -1,0 +1,281 @@
+"""The web teacher's page server: a person clicks Good or Bad on the robot's pushes.
+
+aiohttp, in a thread of the teacher service, beside its Zenoh session (docs/design.md, "The web
+teacher"). The page (amps/web/teacher.html, plain HTML/CSS/JS, no CDN) connects a WebSocket; the
+server sends it the whole page state after every change and takes its clicks. The timing is the
+server's: a push stays on screen `step_delay` seconds, then the feedback window is open for
+`feedback_window` seconds, then it closes with 0 if nobody clicked. Every click, taken or refused,
+and every connect, disconnect, refused request or malformed message is published (and so recorded).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import secrets
+import threading
+import time
+from importlib import resources
+
+from aiohttp import WSMsgType, web
+
+from amps.cup import ACTIONS
+from amps.nodes import WebTeacherNode
+from amps.schemas.messages import Action, Click, EpisodeEnd, Message, Observation, PageEvent, SessionStart, Transition, TrueAttention
+
+TOKEN_ENV = "AMPS_WEB_TOKEN"
+"""Environment variable: the page's token (else the service makes one). Never a command-line flag."""
+DIRECTIONS = {"north": "north", "south": "south", "east": "east", "west": "west", "end": "nowhere: I stay"}
+MAX_MESSAGE = 4096
+"""Bytes a page message may have; a longer one is malformed."""
+
+
+def page_html() -> str:
+    return resources.files("amps").joinpath("web/teacher.html").read_text()
+
+
+class WebTeacher:
+    """The page server of one web-teacher service."""
+
+    def __init__(self, node: WebTeacherNode, host: str, port: int, token: str | None, log: logging.Logger):
+        self.node, self.host, self.port, self.log = node, host, port, log
+        self.token = token or secrets.token_urlsafe(16)
+        self.cfg = node.cfg
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self.pages: set[web.WebSocketResponse] = set()
+        self.forbidden = 0
+        self.malformed = 0
+        self.submit = None
+        # The page's state, changed only in the server's thread.
+        t = self.cfg
+        self.state = {
+            "session": t.session, "algorithm": t.algorithm, "width": t.width, "depth": t.depth, "start": list(t.start),
+            "goal": list(t.goal), "max_pushes": t.max_pushes, "episodes": t.episodes, "window_s": t.feedback_window,
+            "episode": t.first_episode, "step": 0, "cup": list(t.start), "fallen": [], "returns": [], "ret": 0.0,
+            "pushes": 0, "announce": None, "push": None, "phase": "waiting", "closes_in_ms": 0, "window": None,
+            "attending": True, "done": False, "last": None,
+        }
+        self.window: tuple[int, int] | None = None
+        """(episode, step) of the open or showing feedback window."""
+        self.closed: set[tuple[int, int]] = set()
+        """Windows that have closed (a click for one is late)."""
+        self.shown_at = 0.0
+        self.closes_at = 0.0
+        self.started = threading.Event()
+        self.error: OSError | None = None
+
+    # --- the service side (Zenoh threads, under the node's lock) ---------------------------------
+
+    def start(self, submit) -> None:
+        """Serve the page (raises OSError if the address is taken); `submit` gives the node input."""
+        self.submit = submit
+        self.thread = threading.Thread(target=self._run, name="web", daemon=True)
+        self.thread.start()
+        self.started.wait(30)
+        if self.error:
+            raise self.error
+        self.url = f"http://{self.host}:{self.port}/?token={self.token}"
+
+    def saw(self, msg: Message | None, answers: list[Message]) -> None:
+        """An input the node handled (None: a submitted one), and what it answered."""
+        pending = self.node.pending[0].header if self.node.pending else None
+        opened = (pending.episode, pending.step) if pending else None
+        if self.loop is not None:
+            self.loop.call_soon_threadsafe(self._update, msg, answers, opened)
+
+    def stop(self) -> None:
+        if self.loop is not None:
+            try:
+                asyncio.run_coroutine_threadsafe(self._close(), self.loop).result(10)
+            except TimeoutError:
+                self.log.warning("the page server did not close within 10 s")
+            self.loop.call_soon_threadsafe(self.loop.stop)
+            self.thread.join(10)
+
+    # --- the server's thread ---------------------------------------------------------------------
+
+    def _run(self) -> None:
+        self.loop = asyncio.new_event_loop()
+        asyncio.set_event_loop(self.loop)
+        app = web.Application(client_max_size=MAX_MESSAGE)
+        app.router.add_get("/", self._page)
+        app.router.add_get("/ws", self._ws)
+        self.runner = web.AppRunner(app, access_log=None)
+        try:
+            self.loop.run_until_complete(self.runner.setup())
+            site = web.TCPSite(self.runner, self.host, self.port)
+            self.loop.run_until_complete(site.start())
+            self.port = site._server.sockets[0].getsockname()[1]
+        except OSError as e:
+            self.error = e
+            self.started.set()
+            return
+        self.started.set()
+        self.loop.run_forever()
+
+    async def _close(self) -> None:
+        self.state["done"] = True
+        await self._broadcast()
+        for ws in list(self.pages):
+            await ws.close()
+        await self.runner.cleanup()
+
+    def _allowed(self, request: web.Request) -> bool:
+        if secrets.compare_digest(request.query.get("token", ""), self.token):
+            return True
+        self.forbidden += 1
+        self.log.warning("refused a request without the page's token from %s (%d so far)", request.remote, self.forbidden)
+        self._publish(PageEvent(header=self._header(), event="forbidden", pages=len(self.pages),
+                                detail=str(request.remote or "")[:64]))
+        return False
+
+    async def _page(self, request: web.Request) -> web.Response:
+        if not self._allowed(request):
+            return web.Response(status=403, text="403: this page needs the token amps printed\n")
+        return web.Response(text=page_html(), content_type="text/html")
+
+    async def _ws(self, request: web.Request) -> web.StreamResponse:
+        if not self._allowed(request):
+            return web.Response(status=403, text="403\n")
+        ws = web.WebSocketResponse(max_msg_size=MAX_MESSAGE, heartbeat=10)
+        await ws.prepare(request)
+        self.pages.add(ws)
+        self._publish(PageEvent(header=self._header(), event="connect", pages=len(self.pages)))
+        await ws.send_str(json.dumps(self._snapshot()))
+        try:
+            async for m in ws:
+                if m.type == WSMsgType.TEXT:
+                    self._on_page(m.data)
+                elif m.type == WSMsgType.ERROR:
+                    break
+        finally:
+            self.pages.discard(ws)
+            self._publish(PageEvent(header=self._header(), event="disconnect", pages=len(self.pages)))
+        return ws
+
+    def _header(self, episode: int | None = None, step: int | None = None):
+        s = self.state
+        return self.node.header(s["episode"] if episode is None else episode, s["step"] if step is None else step)
+
+    def _publish(self, msg: Message) -> None:
+        """Publish a page message from the server's thread (through the node's lock)."""
+        self.submit(lambda: [msg])
+
+    def _malformed(self, why: str) -> None:
+        self.malformed += 1
+        self.log.warning("dropped a malformed page message (%d so far): %s", self.malformed, why)
+        self._publish(PageEvent(header=self._header(), event="malformed", pages=len(self.pages), detail=why[:64]))
+
+    def _on_page(self, data: str) -> None:
+        try:
+            m = json.loads(data)
+            kind, value, episode, step = m["type"], m["value"], m["episode"], m["step"]
+            if kind != "click" or value not in (-1, 1) or not all(type(v) is int for v in (episode, step)):
+                raise ValueError("not a click of +1 or -1 for an (episode, step)")
+            if not self.node.possible(self._header(episode, step)):
+                raise ValueError(f"no step ({episode}, {step}) in this session")
+        except (ValueError, KeyError, TypeError) as e:
+            self._malformed(str(e))
+            return
+        key = (episode, step)
+        reaction = int((time.monotonic() - self.shown_at) * 1000)
+        if key == self.window and self.state["phase"] == "open":
+            def take():
+                if self.node.pending is None or (self.node.pending[0].header.episode, self.node.pending[0].header.step) != key:
+                    return [Click(header=self.node.header(*key), value=value, accepted=False, reason="late",
+                                  reaction_ms=min(reaction, 3_600_000))]
+                return [Click(header=self.node.header(*key), value=value, accepted=True, reaction_ms=reaction),
+                        *self.node.answer(value, reaction)]
+            self._taking(take)
+            return
+        reason = "late" if key in self.closed else ("early" if key == self.window else "stale")
+        self.log.info("refused a %s click for episode %d, step %d", reason, *key)
+        self.state["last"] = {"episode": episode, "step": step, "value": value, "accepted": False, "reason": reason}
+        self._publish(Click(header=self._header(*key), value=value, accepted=False, reason=reason,
+                            reaction_ms=max(-1, min(reaction, 3_600_000))))
+        asyncio.ensure_future(self._broadcast())
+
+    def _taking(self, take) -> None:
+        self.state["phase"] = "closing"  # one click per window: the next is refused as late
+
+        for c in (a for a in self.submit(take) if isinstance(a, Click)):
+            h = c.header
+            self.state["last"] = {"episode": h.episode, "step": h.step, "value": c.value, "accepted": c.accepted,
+                                  "reason": c.reason}
+        asyncio.ensure_future(self._broadcast())
+
+    def _update(self, msg: Message | None, answers: list[Message], opened: tuple[int, int] | None) -> None:
+        s = self.state
+        match msg:
+            case SessionStart():
+                s["phase"] = "waiting"
+            case Observation(header=h):
+                s["episode"], s["step"], s["cup"] = h.episode, h.step, [msg.x, msg.y]
+                if h.step == 0:
+                    s["pushes"], s["ret"], s["push"] = 0, 0.0, None
+            case Action(header=h):
+                s["episode"], s["step"] = h.episode, h.step
+                s["announce"] = DIRECTIONS[ACTIONS[msg.action]]
+                s["push"] = None
+            case Transition(header=h):
+                s["push"] = {"from": [msg.x, msg.y], "to": [msg.next_x, msg.next_y], "fell": msg.fell,
+                             "direction": ACTIONS[msg.action], "reward": msg.reward}
+                s["cup"] = [msg.next_x, msg.next_y]
+                s["pushes"] += 1
+                s["ret"] += msg.reward
+                if msg.fell:
+                    s["fallen"].append([msg.next_x, msg.next_y])
+                if msg.terminated or msg.truncated:
+                    s["returns"].append(s["ret"])
+                self.shown_at = time.monotonic()
+                if opened == (h.episode, h.step):
+                    self.window = opened
+                    s["phase"], s["window"] = "showing", [h.episode, h.step]
+                    asyncio.ensure_future(self._open(opened))
+                else:
+                    s["phase"], s["window"] = "away", None
+            case TrueAttention():
+                s["attending"] = msg.attending
+            case EpisodeEnd():
+                pass
+        for a in answers:
+            if getattr(a, "topic", None) == ("teacher", "feedback"):
+                key = (a.header.episode, a.header.step)
+                self.closed.add(key)
+                if key == self.window:
+                    self.window, s["phase"], s["window"] = None, "closed", None
+        asyncio.ensure_future(self._broadcast())
+
+    async def _open(self, key: tuple[int, int]) -> None:
+        await asyncio.sleep(self.cfg.step_delay)
+        if self.window != key:
+            return
+        self.state["phase"] = "open"
+        self.closes_at = time.monotonic() + self.cfg.feedback_window
+        await self._broadcast()
+        await asyncio.sleep(self.cfg.feedback_window)
+        if self.window != key or self.state["phase"] != "open":
+            return
+
+        def silence():
+            p = self.node.pending
+            if p is None or (p[0].header.episode, p[0].header.step) != key:
+                return []
+            return self.node.answer(0, -1)
+        self._taking(silence)
+
+    def _snapshot(self) -> dict:
+        s = dict(self.state)
+        s["closes_in_ms"] = max(0, int((self.closes_at - time.monotonic()) * 1000)) if s["phase"] == "open" else 0
+        return s
+
+    async def _broadcast(self) -> None:
+        if not self.pages:
+            return
+        text = json.dumps(self._snapshot())
+        for ws in list(self.pages):
+            try:
+                await ws.send_str(text)
+            except (ConnectionError, RuntimeError):
+                self.pages.discard(ws)
