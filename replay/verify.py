@@ -48,6 +48,8 @@ class Verdict:
     incomplete_from: tuple[int, int] | None = None
     recovered: str = ""
     """What the recording holds of the session, said for people (when it is incomplete)."""
+    teacher: str = "oracle"
+    """The session's teacher kind: a person's feedback (web) is taken as recorded, not re-derived."""
 
     @property
     def identical(self) -> bool:
@@ -61,6 +63,8 @@ class Verdict:
         """The verdict of an identical session, for people."""
         what = (f"session {self.session}, {self.steps} steps, {self.actions} actions and {self.checkpoints} checkpoints "
                 f"recomputed bit for bit ({', '.join(self.checked)})")
+        if self.teacher == "web":
+            what += "; the teacher is a person (web page): their feedback is taken as recorded, not re-derived"
         if self.complete:
             return f"identical: {what}"
         e, t = self.incomplete_from
@@ -248,7 +252,7 @@ def verify(s: Steps, parent: Recording | None = None) -> Verdict:
     learner_found, checkpoints = check_learner(s, parent)
     found += [(k, 20 + i, *rest) for i, (k, *rest) in enumerate(learner_found)]
     if not found:
-        return Verdict(cfg.session, len(s), len(s), checkpoints, checked, None, s.incomplete_from, recovered(s))
+        return Verdict(cfg.session, len(s), len(s), checkpoints, checked, None, s.incomplete_from, recovered(s), cfg.teacher)
     k, _, what, rec, got = min(found, key=lambda f: (f[0], f[1]))
     i = int(k)
     return Verdict(cfg.session, len(s), len(s), checkpoints, checked,

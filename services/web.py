@@ -27,6 +27,9 @@ from amps.schemas.messages import Action, Click, EpisodeEnd, Message, Observatio
 TOKEN_ENV = "AMPS_WEB_TOKEN"
 """Environment variable: the page's token (else the service makes one). Never a command-line flag."""
 DIRECTIONS = {"north": "north", "south": "south", "east": "east", "west": "west", "end": "nowhere: I stay"}
+ANNOUNCE = 0.4
+"""Seconds the robot's announcement ("I will push the cup east") is on the page before its push,
+on steps the person watches."""
 MAX_MESSAGE = 4096
 """Bytes a page message may have; a longer one is malformed."""
 
@@ -111,12 +114,15 @@ class WebTeacher:
             self.error = e
             self.started.set()
             return
+        self.outbox: asyncio.Queue[str] = asyncio.Queue()
+        self.loop.create_task(self._sender())
         self.started.set()
         self.loop.run_forever()
 
     async def _close(self) -> None:
         self.state["done"] = True
-        await self._broadcast()
+        self._changed()
+        await self.outbox.join()
         for ws in list(self.pages):
             await ws.close()
         await self.runner.cleanup()
@@ -194,7 +200,7 @@ class WebTeacher:
         self.state["last"] = {"episode": episode, "step": step, "value": value, "accepted": False, "reason": reason}
         self._publish(Click(header=self._header(*key), value=value, accepted=False, reason=reason,
                             reaction_ms=max(-1, min(reaction, 3_600_000))))
-        asyncio.ensure_future(self._broadcast())
+        self._changed()
 
     def _taking(self, take) -> None:
         self.state["phase"] = "closing"  # one click per window: the next is refused as late
@@ -203,7 +209,7 @@ class WebTeacher:
             h = c.header
             self.state["last"] = {"episode": h.episode, "step": h.step, "value": c.value, "accepted": c.accepted,
                                   "reason": c.reason}
-        asyncio.ensure_future(self._broadcast())
+        self._changed()
 
     def _update(self, msg: Message | None, answers: list[Message], opened: tuple[int, int] | None) -> None:
         s = self.state
@@ -219,21 +225,24 @@ class WebTeacher:
                 s["announce"] = DIRECTIONS[ACTIONS[msg.action]]
                 s["push"] = None
             case Transition(header=h):
-                s["push"] = {"from": [msg.x, msg.y], "to": [msg.next_x, msg.next_y], "fell": msg.fell,
-                             "direction": ACTIONS[msg.action], "reward": msg.reward}
-                s["cup"] = [msg.next_x, msg.next_y]
-                s["pushes"] += 1
-                s["ret"] += msg.reward
-                if msg.fell:
-                    s["fallen"].append([msg.next_x, msg.next_y])
-                if msg.terminated or msg.truncated:
-                    s["returns"].append(s["ret"])
-                self.shown_at = time.monotonic()
-                if opened == (h.episode, h.step):
+                def show(t=msg):
+                    s["push"] = {"from": [t.x, t.y], "to": [t.next_x, t.next_y], "fell": t.fell,
+                                 "direction": ACTIONS[t.action], "reward": t.reward}
+                    s["cup"] = [t.next_x, t.next_y]
+                    s["pushes"] += 1
+                    s["ret"] += t.reward
+                    if t.fell:
+                        s["fallen"].append([t.next_x, t.next_y])
+                    if t.terminated or t.truncated:
+                        s["returns"].append(s["ret"])
+                    self.shown_at = time.monotonic()
+
+                if opened == (h.episode, h.step):  # the person watches: announcement, push, window, in turn
                     self.window = opened
                     s["phase"], s["window"] = "showing", [h.episode, h.step]
-                    asyncio.ensure_future(self._open(opened))
+                    asyncio.ensure_future(self._open(opened, show))
                 else:
+                    show()
                     s["phase"], s["window"] = "away", None
             case TrueAttention():
                 s["attending"] = msg.attending
@@ -245,15 +254,18 @@ class WebTeacher:
                 self.closed.add(key)
                 if key == self.window:
                     self.window, s["phase"], s["window"] = None, "closed", None
-        asyncio.ensure_future(self._broadcast())
+        self._changed()
 
-    async def _open(self, key: tuple[int, int]) -> None:
+    async def _open(self, key: tuple[int, int], show) -> None:
+        await asyncio.sleep(ANNOUNCE)
+        show()
+        self._changed()
         await asyncio.sleep(self.cfg.step_delay)
         if self.window != key:
             return
         self.state["phase"] = "open"
         self.closes_at = time.monotonic() + self.cfg.feedback_window
-        await self._broadcast()
+        self._changed()
         await asyncio.sleep(self.cfg.feedback_window)
         if self.window != key or self.state["phase"] != "open":
             return
@@ -270,12 +282,17 @@ class WebTeacher:
         s["closes_in_ms"] = max(0, int((self.closes_at - time.monotonic()) * 1000)) if s["phase"] == "open" else 0
         return s
 
-    async def _broadcast(self) -> None:
-        if not self.pages:
-            return
-        text = json.dumps(self._snapshot())
-        for ws in list(self.pages):
-            try:
-                await ws.send_str(text)
-            except (ConnectionError, RuntimeError):
-                self.pages.discard(ws)
+    def _changed(self) -> None:
+        """Queue the state as it is now for every page: each change is sent, in order (none coalesced)."""
+        if self.pages:
+            self.outbox.put_nowait(json.dumps(self._snapshot()))
+
+    async def _sender(self) -> None:
+        while True:
+            text = await self.outbox.get()
+            for ws in list(self.pages):
+                try:
+                    await ws.send_str(text)
+                except (ConnectionError, RuntimeError):
+                    self.pages.discard(ws)
+            self.outbox.task_done()

@@ -1,0 +1,106 @@
+"""A person as the teacher (#13), in a real browser: Playwright driving Debian's headless Chromium
+against `amps up --teacher web`, and what the page did checked in the MCAP recording."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from amps.schemas.messages import Click, Feedback, PageEvent, Transition
+from helpers import Lines, amps, amps_popen, free_port, read_messages, stop_all
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+ROOT = Path(__file__).resolve().parent.parent
+WINDOW = 4.0  # seconds: long enough that a click the test makes at once is never late on a loaded machine
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    assert Path(CHROMIUM).exists(), "chromium is missing: `make test` installs Debian's chromium package"
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield b
+        b.close()
+
+
+def status(url: str) -> int:
+    try:
+        with urllib.request.urlopen(url, timeout=10) as r:
+            return r.status
+    except urllib.error.HTTPError as e:
+        return e.code
+
+
+def test_a_person_teaches_through_the_page(tmp_path, browser):
+    rec, js = tmp_path / "web.mcap", tmp_path / "web.json"
+    p = amps_popen("up", "--teacher", "web", "--session", "person", "--router", f"tcp/127.0.0.1:{free_port()}",
+                   "--episodes", 10, "--schedule", "0-8", "--seed", 1, "--feedback-window", WINDOW, "--step-delay", 0.1,
+                   "--record", rec, "--json", js, "--timeout", 170)
+    err = Lines(p.stderr)
+    clicked: dict[tuple[int, int], int] = {}
+    drawn: dict[tuple[int, int], list[int]] = {}
+    try:
+        url = err.wait_for("amps teacher: teach at").split("teach at ")[1].strip()
+        base = url.split("?")[0]
+        assert status(base) == 403 and status(base + "?token=wrong") == 403 and status(base + "ws") == 403
+        page = browser.new_page(viewport={"width": 1100, "height": 760})
+        page.goto(url)
+        last = "null"
+        while True:
+            page.wait_for_function("k => state && (state.done || (state.phase === 'open' && JSON.stringify(state.window) !== k))",
+                                   arg=last, timeout=60_000)
+            s = page.evaluate("state")
+            if s["done"]:
+                break
+            key = tuple(s["window"])
+            last = json.dumps(s["window"], separators=(",", ":"))  # as JSON.stringify writes it
+            drawn[key] = [int(page.get_attribute("#cup", "data-x")), int(page.get_attribute("#cup", "data-y"))]
+            if key == (0, 0):  # silence: the window closes with 0; a click for it after that is refused as late
+                page.wait_for_function("() => state.phase !== 'open' || JSON.stringify(state.window) !== '[0,0]'", timeout=30_000)
+                page.evaluate("ws.send(JSON.stringify({type: 'click', value: 1, episode: 0, step: 0}))")
+                page.wait_for_function("() => state.last && state.last.reason === 'late'", timeout=30_000)
+                assert page.inner_text("#status") == "click refused (late)"
+                continue
+            if len(clicked) == 2:  # the README's picture: a window open, the countdown running
+                page.screenshot(path=str(tmp_path / "teacher.png"))
+            value = 1 if key[1] % 2 else -1
+            (page.click("#good") if value == 1 else page.keyboard.press("b"))
+            clicked[key] = value
+            page.wait_for_function("k => state.last && JSON.stringify([state.last.episode, state.last.step]) === k",
+                                   arg=json.dumps(list(key), separators=(",", ":")), timeout=30_000)
+        seen = page.evaluate("seen")
+        page.close()
+        p.wait(120)
+    finally:
+        stop_all({"up": p})
+    assert p.returncode == 0, err.text()[-3000:]
+    assert clicked, "no feedback window opened in the attended episode"
+    msgs = [m for _, m, _ in read_messages(rec)]
+    feedback = {(m.header.episode, m.header.step): m for m in msgs if isinstance(m, Feedback)}
+    transitions = {(m.header.episode, m.header.step): m for m in msgs if isinstance(m, Transition)}
+    for key, value in clicked.items():  # Good is +1, Bad -1, for exactly the step clicked, with its reaction time
+        assert (feedback[key].value, feedback[key].source) == (value, "web") and feedback[key].reaction_ms >= 0
+    assert feedback[(0, 0)].value == 0 and feedback[(0, 0)].reaction_ms == -1  # silence
+    assert all(fb.value == 0 for k, fb in feedback.items() if k[0] == 9)  # away: 0 at once
+    assert len(feedback) == len(transitions)  # exactly one feedback per transition
+    for key, cell in drawn.items():  # the cup is drawn in the cell the bus says
+        assert cell == [transitions[key].next_x, transitions[key].next_y]
+    clicks = [m for m in msgs if isinstance(m, Click)]
+    assert sum(c.accepted for c in clicks) == len(clicked)
+    assert [(c.header.episode, c.header.step, c.reason) for c in clicks if not c.accepted] == [(0, 0, "late")]
+    events = [m.event for m in msgs if isinstance(m, PageEvent)]
+    assert events.count("forbidden") == 3 and "connect" in events
+    for key in clicked:  # the announcement of each push came before the push
+        kinds = [(k, d) for k, e, s, d in seen if (e, s) == key]
+        assert [k for k, _ in kinds][:2] == ["announce", "push"], (key, seen)
+    verified = amps("replay", "verify", rec)
+    assert verified.returncode == 0 and "the teacher is a person" in verified.stdout, verified.stdout + verified.stderr
+    shutil.copy(tmp_path / "teacher.png", ROOT / "docs" / "teacher.png") if (tmp_path / "teacher.png").exists() else None
