@@ -28,11 +28,15 @@ paper: $(STAMP)
 compose-keys: $(STAMP)
 	$(AMPS) keys deploy/keys --session compose --users-path /run/secrets/zenoh-users --router-listen tcp/0.0.0.0:7447
 
-# Debian packages the tests use: docker-compose (to validate docker-compose.yml without an engine).
+# Debian packages the tests use: docker-compose (to validate docker-compose.yml without an engine),
+# chromium (the web teacher's page, driven by Playwright; its own browser download is not used) and
+# openssl (certificates for the TLS test).
+SYSTEM_DEPS := docker-compose:docker-compose chromium:chromium openssl:openssl
 system-deps:
-	@command -v docker-compose >/dev/null || { \
-		echo "installing Debian's docker-compose"; \
-		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq docker-compose >/dev/null; }
+	@missing=""; for pair in $(SYSTEM_DEPS); do command -v $${pair%%:*} >/dev/null || missing="$$missing $${pair##*:}"; done; \
+	if [ -n "$$missing" ]; then \
+		echo "installing Debian's$$missing"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; fi
 
 test: $(STAMP) system-deps
 	$(PY) -m pytest -q

@@ -53,6 +53,9 @@ def test_the_image_installs_from_what_it_copies_and_runs(tmp_path):
     where = subprocess.run([str(venv / "bin" / "python"), "-c", "import amps.services, amps.replay; print(amps.services.__file__)"],
                            capture_output=True, text=True, cwd=tmp_path, env=env)
     assert where.returncode == 0 and str(venv) in where.stdout, where.stdout + where.stderr
+    page = subprocess.run([str(venv / "bin" / "python"), "-c", "from amps.services.web import page_html; print(page_html()[:15])"],
+                          capture_output=True, text=True, cwd=tmp_path, env=env)
+    assert page.stdout.strip() == "<!doctype html>", page.stdout + page.stderr  # the web teacher's page is in the package
     p = subprocess.Popen([amps, "service", "learner", "--session", "image", "--listen", f"tcp/127.0.0.1:{free_port()}"],
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=tmp_path, env=env)
     try:
