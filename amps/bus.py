@@ -87,13 +87,15 @@ def warn_if_alone(session: zenoh.Session, log: logging.Logger, after: float = 5.
 
 
 def declare_ready(session: zenoh.Session, sid: str, name: str, others: list[str], log: logging.Logger,
-                  stop: threading.Event, timeout: float = float("inf")):
+                  stop: threading.Event, timeout: float = float("inf"), then=None):
     """Wait until every other service of the session is up, then declare this one ready (a READY
     token, returned). The environment starts the session only when every service is ready: then
     every publisher knows every subscriber, the recorder's included, before the first message (a
     service that published before it knew the recorder's subscriber lost its first messages to it
-    on a loaded machine)."""
+    on a loaded machine). `then()` runs between the two (the web teacher waits for its page)."""
     wait_for_services(session, sid, others, timeout, log, stop=stop)
+    if then is not None:
+        then()
     return session.liveliness().declare_token(READY.format(session=sid, service=name))
 
 

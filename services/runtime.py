@@ -251,22 +251,33 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         watch = Watch(session, sid, others, log, done, lambda: node.finished)
         log.info("up in session %s (run %d)", sid, node.cfg.run)
         warn_if_alone(session, log)
-        try:
-            ready = declare_ready(session, sid, node.name, others, log, done,
-                                  ready_timeout if wait_for is not None else float("inf"))
-        except AmpsError as e:
-            log.error("%s", e)
-            return 1
-        if frontend is not None:  # after the ready handshake: what the page makes it publish is recorded
+        def serve_page() -> None:
+            """Once every other service is up (so what the page makes it publish is recorded), serve
+            the page, and be ready only when a person has opened it: the session waits for them."""
             try:
                 frontend.start(submit)
             except OSError as e:
-                log.error("cannot serve the page on %s:%s: %s", frontend.host, frontend.port, e)
-                return 2
+                raise ConfigError(f"cannot serve the page on {frontend.host}:{frontend.port}: {e}") from None
             print(f"amps teacher: teach at {frontend.url}", file=sys.stderr, flush=True)
+            if not frontend.wait_for_page(done):
+                raise BusError("stopped while waiting for the teacher's page to be opened")
+
+        try:
+            ready = declare_ready(session, sid, node.name, others, log, done,
+                                  ready_timeout if wait_for is not None else float("inf"),
+                                  then=serve_page if frontend is not None else None)
+        except ConfigError as e:
+            log.error("%s", e)
+            return 2
+        except AmpsError as e:
+            log.error("%s", e)
+            return 1
         if wait_for is not None:
+            # A person opens the teacher's page when they are ready: no time limit on a web teacher.
+            person = node.cfg.teacher == "web"
             try:
-                wait_for_services(session, sid, wait_for, ready_timeout, log, stop=done, token=READY)
+                wait_for_services(session, sid, wait_for, float("inf") if person else ready_timeout, log, stop=done,
+                                  token=READY)
                 for name in (n for n in wait_for if n != "recorder"):
                     theirs = service_config(session, sid, name)
                     differ = config_differences(node.cfg, theirs)

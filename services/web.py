@@ -66,6 +66,8 @@ class WebTeacher:
         self.shown_at = 0.0
         self.closes_at = 0.0
         self.started = threading.Event()
+        self.opened = threading.Event()
+        """A page has connected (the session starts then)."""
         self.error: OSError | None = None
 
     # --- the service side (Zenoh threads, under the node's lock) ---------------------------------
@@ -79,6 +81,15 @@ class WebTeacher:
         if self.error:
             raise self.error
         self.url = f"http://{self.host}:{self.port}/?token={self.token}"
+
+    def wait_for_page(self, stop: threading.Event) -> bool:
+        """Block until a page connects (True) or `stop` is set (False), saying every 30 s where to go."""
+        while not self.opened.wait(0.1):
+            if stop.is_set():
+                return False
+            if int(time.monotonic() * 10) % 300 == 0:
+                self.log.info("waiting for the teacher's page: open %s", self.url)
+        return True
 
     def saw(self, msg: Message | None, answers: list[Message]) -> None:
         """An input the node handled (None: a submitted one), and what it answered."""
@@ -148,6 +159,7 @@ class WebTeacher:
         await ws.prepare(request)
         self.pages.add(ws)
         self._publish(PageEvent(header=self._header(), event="connect", pages=len(self.pages)))
+        self.opened.set()
         await ws.send_str(json.dumps(self._snapshot()))
         try:
             async for m in ws:
@@ -237,7 +249,12 @@ class WebTeacher:
                         s["returns"].append(s["ret"])
                     self.shown_at = time.monotonic()
 
-                if opened == (h.episode, h.step):  # the person watches: announcement, push, window, in turn
+                if opened == (h.episode, h.step) and not self.pages:  # nobody at the page: no feedback
+                    show()
+                    self.window = opened
+                    s["phase"], s["window"] = "closing", [h.episode, h.step]
+                    self._taking(lambda key=opened: self._silence(key))
+                elif opened == (h.episode, h.step):  # the person watches: announcement, push, window, in turn
                     self.window = opened
                     s["phase"], s["window"] = "showing", [h.episode, h.step]
                     asyncio.ensure_future(self._open(opened, show))
@@ -270,12 +287,14 @@ class WebTeacher:
         if self.window != key or self.state["phase"] != "open":
             return
 
-        def silence():
-            p = self.node.pending
-            if p is None or (p[0].header.episode, p[0].header.step) != key:
-                return []
-            return self.node.answer(0, -1)
-        self._taking(silence)
+        self._taking(lambda: self._silence(key))
+
+    def _silence(self, key: tuple[int, int]) -> list[Message]:
+        """Close window `key` with 0 (nobody clicked in time, or no page is open); under the node's lock."""
+        p = self.node.pending
+        if p is None or (p[0].header.episode, p[0].header.step) != key:
+            return []
+        return self.node.answer(0, -1)
 
     def _snapshot(self) -> dict:
         s = dict(self.state)
