@@ -17,7 +17,7 @@ services:
     command: ["-c", "/run/secrets/zenoh-router"]
     secrets: [zenoh-router, zenoh-users]
     ports:
-      - "7447:7447"
+      - "127.0.0.1:7447:7447"  # this machine only; for other hosts, TLS (README, "Across hosts")
 
   recorder:
     <<: *amps

@@ -6,6 +6,7 @@ import ctypes
 import json
 import os
 import queue
+import shutil
 import signal
 import subprocess
 import sys
@@ -21,6 +22,7 @@ import zenoh
 from amps.nodes import OWNED, continuation
 from amps.schemas.messages import Checkpoint, EpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart, decode, key_expr
 from amps.bus import bus_config, open_session, stop_on_signals
+from amps.flags import DEFAULT_ROUTER
 from amps.progress import progress_bar
 from amps.services.access import MONITOR, Credentials, write_keys
 from amps.services.runtime import EXIT_CANNOT_WRITE, EXIT_PEER_LEFT, EXIT_STALLED, restartable
@@ -117,11 +119,12 @@ def router(listen: list[str], config_file: Path | None = None) -> int:
     done = threading.Event()
     stop_on_signals(done)
     conf = bus_config([], listen, "router", config_file)
+    if not listen and isinstance(json.loads(conf.get_json("listen/endpoints")), dict):  # the file names none: not Zenoh's
+        listen = [DEFAULT_ROUTER]                                                      # all-interfaces default, ours
+        conf = bus_config([], listen, "router", config_file)
     with open_session(conf):
         secured = " (authentication and access control on)" if config_file else ""
         endpoints = listen or json.loads(conf.get_json("listen/endpoints"))
-        if isinstance(endpoints, dict):  # Zenoh's defaults, per mode
-            endpoints = endpoints.get("router", [])
         print(f"amps router: listening on {', '.join(endpoints)}{secured}", flush=True)
         while not done.wait(0.2):
             pass
@@ -207,7 +210,8 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, _interrupt)  # as from a supervisor (docker, systemd): the same clean stop
     deadline = time.monotonic() + timeout if timeout else None
-    with tempfile.TemporaryDirectory(prefix="amps-keys-") as private:
+    remove_stale_keys()
+    with tempfile.TemporaryDirectory(prefix=f"{KEYS_PREFIX}{os.getpid()}-") as private:
         made = None
         if external:
             keys = Credentials(credentials) if credentials else None
@@ -283,6 +287,25 @@ def restart_from(part: Part, attempt: int, episodes: int) -> Part | None:
 
 def _root(stem: str) -> str:
     return stem.split(".restart")[0]
+
+
+KEYS_PREFIX = "amps-keys-"
+"""The private folder of an `amps up`'s credentials: amps-keys-<its pid>-<random>, in the temp folder."""
+
+
+def remove_stale_keys() -> None:
+    """Remove the credentials folders left by an `amps up` that was killed (SIGKILL: no clean-up),
+    those of this user whose pid no longer runs."""
+    for folder in Path(tempfile.gettempdir()).glob(f"{KEYS_PREFIX}*"):
+        try:
+            pid = int(folder.name[len(KEYS_PREFIX):].split("-")[0])
+            if folder.stat().st_uid != os.getuid():
+                continue
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            shutil.rmtree(folder, ignore_errors=True)
+        except (ValueError, OSError):
+            continue
 
 
 def _interrupt(*_) -> None:

@@ -77,6 +77,8 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
     ended, left = threading.Event(), threading.Event()
     failed: list[OSError] = []
     expected = [s for s in cfg.services if s != "recorder"]
+    last_end = [cfg.first_episode - 1]
+    """The last episode end recorded."""
 
     with open_session(conf) as session:
         inbox, out = Inbox(log), Outbox(session, sid, "recorder")
@@ -109,8 +111,18 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
                         "parent_recording": msg.parent_recording, "parent_episode": str(msg.parent_episode),
                         "parent_relative": parent_reference(Path(msg.parent_recording), path) if msg.parent_recording else "",
                     })
+                case EpisodeEnd() if msg.header.session == sid:
+                    last_end[0] = max(last_end[0], msg.header.episode)
                 case SessionEnd():
-                    ended.set()
+                    # Only the session's own end: its id, run and episode count, after its last episode
+                    # (a forged end is kept in the file, as the bus carried it, but ends nothing).
+                    h = msg.header
+                    if (h.session, h.run, msg.episodes) == (sid, cfg.run, cfg.episodes) and last_end[0] >= cfg.episodes - 1:
+                        ended.set()
+                    else:
+                        inbox.dropped += 1
+                        log.warning("a session end that cannot be this session's (episode %d of %d seen): not ending",
+                                    last_end[0], cfg.episodes)
 
         sub = session.declare_subscriber(f"amps/{sid}/**", zenoh.handlers.FifoChannel(CAPACITY))
         token = session.liveliness().declare_token(LIVELINESS.format(session=sid, service="recorder"))

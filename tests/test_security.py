@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import os
 import stat
+import threading
 from pathlib import Path
 
 import pytest
 import zenoh
 
 from amps.bus import bus_config
+from amps.schemas.messages import Header, encode
 from amps.services.access import IDENTITIES, publishes, subscribes
 from amps.simulation import Condition, SimConfig, simulate
 from amps.storage import read
@@ -177,3 +179,49 @@ def test_a_session_across_hosts_runs_over_tls(tmp_path):
         stop_all(procs)
     assert out.returncode == 0, out.stderr[-3000:]
     assert read(tmp_path / "far.mcap").complete
+
+
+def test_a_forged_session_end_ends_nothing(tmp_path):
+    """Even with the environment's own credentials, a session end before the last episode is not
+    this session's: the recorder (like every service) keeps going and the file is complete."""
+    from amps.schemas.messages import SessionEnd
+
+    keys, sid, port = tmp_path / "keys", "ends", free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    assert amps("keys", keys, "--session", sid).returncode == 0
+    procs = {"router": amps_popen("router", "--config", keys / "router.json5", "--listen", endpoint)}
+    try:
+        assert "listening" in procs["router"].stdout.readline()
+        procs["up"] = p = amps_popen("up", "--connect", endpoint, "--credentials", keys / sid, "--session", sid,
+                                     "--episodes", EPISODES, "--seed", SEED, "--record", tmp_path / "e.mcap", "--timeout", 100,
+                                     "--restart", 0)
+        err = Lines(p.stderr)
+        with zenoh.open(bus_config([endpoint], [], None, keys / sid / "environment.json5")) as z:
+            first = threading.Event()
+            sub = z.declare_subscriber(f"amps/{sid}/learner/checkpoint", lambda s: first.set())  # the environment consumes it
+            assert first.wait(60), "no checkpoint heard"
+            z.put(f"amps/{sid}/environment/session_end",
+                  encode(SessionEnd(header=Header(session=sid, run=0, episode=0, step=0), episodes=EPISODES, steps=1)))
+            p.wait(120)
+            sub.undeclare()
+    finally:
+        stop_all(procs)
+    assert p.returncode == 0, err.text()[-3000:]
+    assert "a session end that cannot be this session's" in err.text()
+    recording = read(tmp_path / "e.mcap")
+    assert recording.complete and [e.ret for e in recording.episode_ends(sid)] == clean_returns()
+
+
+def test_credentials_left_by_a_killed_amps_up_are_removed(tmp_path):
+    import subprocess
+    import tempfile
+
+    gone = subprocess.Popen(["true"])
+    gone.wait()
+    stale = Path(tempfile.gettempdir()) / f"amps-keys-{gone.pid}-test"
+    (stale / "s").mkdir(parents=True)
+    (stale / "users.txt").write_text("teacher@s:secret\n")
+    out = amps("up", "--session", "tidy", "--router", f"tcp/127.0.0.1:{free_port()}", "--episodes", 3,
+               "--record", tmp_path / "t.mcap")
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert not stale.exists()
