@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 AMPS   := $(VENV)/bin/amps
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo experiment test bench bench-startup bench-bus bench-replay paper system-deps compose-keys clean
+.PHONY: demo demo-web experiment test bench bench-startup bench-bus bench-replay paper system-deps compose-keys clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -15,6 +15,11 @@ $(STAMP): pyproject.toml constraints.txt
 demo: $(STAMP)
 	$(AMPS) up --algorithm amps --schedule two-sessions --episodes 100 --seed 0 --session demo \
 		--record recordings/demo.mcap --json recordings/demo.json
+
+# Be the teacher: a session taught at a web page (open the URL it prints).
+demo-web: $(STAMP)
+	$(AMPS) up --teacher web --algorithm amps --schedule 0-29 --episodes 40 --seed 0 --session web \
+		--record recordings/web.mcap --json recordings/web.json
 
 # The in-process experiment behind the README figure and table.
 experiment: $(STAMP)

@@ -79,6 +79,8 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
     expected = [s for s in cfg.services if s != "recorder"]
     last_end = [cfg.first_episode - 1]
     """The last episode end recorded."""
+    started: list[SessionConfig | None] = [None]
+    """The config the session's start carries (the environment's: what really ran)."""
 
     with open_session(conf) as session:
         inbox, out = Inbox(log), Outbox(session, sid, "recorder")
@@ -105,6 +107,9 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
                     seqs[key.split("/")[2]].add(msg.header.seq)
             match msg:
                 case SessionStart():
+                    if msg.config.session == sid and started[0] is None:
+                        started[0] = msg.config
+                        last_end[0] = msg.config.first_episode - 1
                     rec.metadata("session_start", {
                         "config": msgspec.json.encode(msg.config).decode(),
                         "versions": json.dumps(msg.versions),
@@ -114,15 +119,16 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
                 case EpisodeEnd() if msg.header.session == sid:
                     last_end[0] = max(last_end[0], msg.header.episode)
                 case SessionEnd():
-                    # Only the session's own end: its id, run and episode count, after its last episode
-                    # (a forged end is kept in the file, as the bus carried it, but ends nothing).
-                    h = msg.header
-                    if (h.session, h.run, msg.episodes) == (sid, cfg.run, cfg.episodes) and last_end[0] >= cfg.episodes - 1:
+                    # Only the session's own end: its id, run and episode count (as its start says: the
+                    # session's config, which may be a replayed one), after its last episode. A forged
+                    # end is kept in the file, as the bus carried it, but ends nothing.
+                    h, own = msg.header, started[0] or cfg
+                    if (h.session, h.run, msg.episodes) == (sid, own.run, own.episodes) and last_end[0] >= own.episodes - 1:
                         ended.set()
                     else:
                         inbox.dropped += 1
                         log.warning("a session end that cannot be this session's (episode %d of %d seen): not ending",
-                                    last_end[0], cfg.episodes)
+                                    last_end[0], own.episodes)
 
         sub = session.declare_subscriber(f"amps/{sid}/**", zenoh.handlers.FifoChannel(CAPACITY))
         token = session.liveliness().declare_token(LIVELINESS.format(session=sid, service="recorder"))

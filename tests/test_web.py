@@ -104,3 +104,63 @@ def test_a_person_teaches_through_the_page(tmp_path, browser):
     verified = amps("replay", "verify", rec)
     assert verified.returncode == 0 and "the teacher is a person" in verified.stdout, verified.stdout + verified.stderr
     shutil.copy(tmp_path / "teacher.png", ROOT / "docs" / "teacher.png") if (tmp_path / "teacher.png").exists() else None
+
+
+def teach(page, until_done: bool = True, windows: int | None = None) -> dict[tuple[int, int], int]:
+    """Click Good on every window the page opens (until the session is done, or `windows` of them)."""
+    clicked, last = {}, "null"
+    while windows is None or len(clicked) < windows:
+        page.wait_for_function("k => state && (state.done || (state.phase === 'open' && JSON.stringify(state.window) !== k))",
+                               arg=last, timeout=60_000)
+        s = page.evaluate("state")
+        if s["done"]:
+            break
+        key = tuple(s["window"])
+        last = json.dumps(s["window"], separators=(",", ":"))
+        page.click("#good")
+        page.wait_for_function("k => state.last && JSON.stringify([state.last.episode, state.last.step]) === k",
+                               arg=last, timeout=30_000)
+        clicked[key] = 1
+    return clicked
+
+
+def test_two_people_two_sessions_garbage_and_a_page_that_comes_back(tmp_path, browser):
+    """Two web sessions on one machine: each page sees and teaches only its own session. One page
+    sends garbage (dropped, counted, recorded; the session goes on); the other is closed after a
+    click and opened again, and picks up the current step."""
+    runs = {}
+    for sid in ("anna", "ben"):
+        runs[sid] = amps_popen("up", "--teacher", "web", "--session", sid, "--router", f"tcp/127.0.0.1:{free_port()}",
+                               "--episodes", 4, "--schedule", "0-3", "--seed", 2, "--feedback-window", WINDOW,
+                               "--step-delay", 0.05, "--record", tmp_path / f"{sid}.mcap", "--timeout", 170)
+    errs = {sid: Lines(p.stderr) for sid, p in runs.items()}
+    try:
+        urls = {sid: e.wait_for("amps teacher: teach at").split("teach at ")[1].strip() for sid, e in errs.items()}
+        pages = {sid: browser.new_page() for sid in runs}
+        for sid, page in pages.items():
+            page.goto(urls[sid])
+        pages["anna"].wait_for_function("() => state !== null")
+        pages["anna"].evaluate("ws.send('garbage'); ws.send(JSON.stringify({type: 'click', value: 7, episode: 0, step: 0}))")
+        first = teach(pages["ben"], windows=1)
+        pages["ben"].close()
+        pages["ben"] = browser.new_page()
+        pages["ben"].goto(urls["ben"])
+        pages["ben"].wait_for_function("() => state !== null")
+        assert pages["ben"].evaluate("state.session") == "ben"
+        taught = {"anna": teach(pages["anna"]), "ben": {**first, **teach(pages["ben"])}}
+        assert pages["anna"].evaluate("state.session") == "anna"
+        for p in runs.values():
+            p.wait(120)
+    finally:
+        stop_all(runs)
+    for sid, p in runs.items():
+        assert p.returncode == 0, errs[sid].text()[-3000:]
+        msgs = [(t, m) for t, m, _ in read_messages(tmp_path / f"{sid}.mcap")]
+        assert all(t.startswith(f"amps/{sid}/") for t, _ in msgs)  # no crossing
+        fb = {(m.header.episode, m.header.step): m.value for _, m in msgs if isinstance(m, Feedback)}
+        assert all(fb[k] == 1 for k in taught[sid]), (sid, taught[sid], fb)
+        events = [m.event for _, m in msgs if isinstance(m, PageEvent)]
+        assert events.count("malformed") == (2 if sid == "anna" else 0), events
+        assert events.count("connect") == (1 if sid == "anna" else 2), events
+        assert amps("replay", "verify", tmp_path / f"{sid}.mcap").returncode == 0
+    assert "dropped a malformed page message" in errs["anna"].text()
