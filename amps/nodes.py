@@ -19,7 +19,7 @@ from amps.errors import ConfigError
 from amps.lanes import Agent, Lane, Oracle, Tracker
 from amps.learner import LearnerConfig
 from amps.schemas.messages import (
-    Action, Attention, Checkpoint, EpisodeEnd, Feedback, Header, Message, Observation, SessionConfig,
+    Action, Attention, Checkpoint, EpisodeEnd, Feedback, Header, Message, Observation, PageSignal, SessionConfig,
     SessionEnd, SessionStart, Transition, TrueAttention, validate_session_id,
 )
 from amps.sensor import SensorConfig
@@ -46,7 +46,7 @@ def oracle_of(cfg: SessionConfig) -> OracleConfig:
 SERVICES = ("environment", "attention", "teacher", "learner", "recorder")
 STEP_SERVICES = SERVICES[:4]
 """The services every step needs; the recorder is optional."""
-ATTENTION_KINDS = ("scheduled", "noisy")
+ATTENTION_KINDS = ("scheduled", "noisy", "page")
 TEACHER_KINDS = ("oracle", "web")
 """The simulated teacher, or a person at a web page (amps.services.web)."""
 WEB_FIELDS = ("feedback_window", "step_delay", "away_wait")
@@ -55,13 +55,13 @@ SENSOR_FIELDS = ("attention", "false_negative", "false_positive", "latency", "fl
 """Settings owned by the attention service: only it gets them as flags."""
 
 
-OWNED = {"attention": SENSOR_FIELDS, "teacher": WEB_FIELDS}
+OWNED = {"attention": (*SENSOR_FIELDS, "idle_after"), "teacher": WEB_FIELDS}
 """Services whose own flags are the truth for some settings; the environment adopts them at start."""
 
 
 def sensor_of(cfg: SessionConfig) -> SensorConfig | None:
-    """The noisy sensor of a config, or None for the scheduled tracker."""
-    if cfg.attention == "scheduled":
+    """The noisy sensor of a config, or None for the scheduled tracker (and the page's)."""
+    if cfg.attention != "noisy":
         return None
     return SensorConfig(false_negative=cfg.false_negative, false_positive=cfg.false_positive,
                         latency=cfg.latency, flicker=cfg.flicker)
@@ -98,6 +98,8 @@ def validate_config(cfg: SessionConfig) -> SessionConfig:
         raise ConfigError("--parent-recording goes with --first-episode N > 0 (a session resumed at episode N)")
     if cfg.teacher not in TEACHER_KINDS:
         raise ConfigError(f"unknown teacher {cfg.teacher!r}; choose from {', '.join(TEACHER_KINDS)}")
+    if cfg.attention == "page" and cfg.teacher != "web":
+        raise ConfigError("--attention page perceives the person at the web teacher's page: it needs --teacher web")
     if cfg.teacher == "web" and cfg.stall_timeout <= cfg.step_delay + cfg.feedback_window + 1:
         raise ConfigError(f"--stall-timeout {cfg.stall_timeout:g} must exceed the web teacher's step delay and feedback "
                           f"window ({cfg.step_delay:g} + {cfg.feedback_window:g} s) by more than a second")
@@ -315,6 +317,37 @@ class AttentionNode(Node):
         return []
 
 
+class PageAttentionNode(AttentionNode):
+    """The attention tracker of a person at the web teacher's page: the truth is their own toggle;
+    perceived attention is what the page shows of them: visible, focused, and an input within
+    `idle_after` seconds, as of the latest signal it had when the step began. (Which signal that is
+    depends on live timing, so replay takes this attention as recorded.)"""
+
+    inputs = (Observation, Transition, PageSignal)
+
+    def __init__(self, cfg: SessionConfig, recorded_truth: dict[tuple[int, int], bool] | None = None):
+        super().__init__(cfg, recorded_truth)
+        self.signal: PageSignal | None = None
+
+    def on(self, msg: Message) -> list[Message]:
+        if isinstance(msg, PageSignal):
+            self.signal = msg
+            return []
+        return super().on(msg)
+
+    def _publish(self, episode: int, step: int) -> list[Message]:
+        self.last_key = (episode, step)
+        s, h = self.signal, self.header(episode, step)
+        truth = s.watching if s else True  # the session starts when they open the page
+        seen = bool(s and s.visible and s.focused and s.idle_ms <= self.cfg.idle_after * 1000)
+        return [Attention(header=h, attending=seen), TrueAttention(header=h, attending=truth)]
+
+
+def attention_of(cfg: SessionConfig, **kw) -> AttentionNode:
+    """The attention core of a session's tracker kind."""
+    return PageAttentionNode(cfg, **kw) if cfg.attention == "page" else AttentionNode(cfg, **kw)
+
+
 class TeacherNode(Node):
     """The simulated teacher: answers each transition with feedback (0 when none)."""
 
@@ -376,8 +409,9 @@ class WebTeacherNode(TeacherNode):
     (`away_wait`). The timing lives in the service (amps.services.web); this core only orders
     answers: exactly one per transition, in order."""
 
-    inputs = (TrueAttention, Transition, Action)
-    """Actions too: the page announces each push before it happens."""
+    inputs = (TrueAttention, Transition, Action, SessionStart)
+    """Actions too: the page announces each push before it happens; and the session's start, whose
+    config (the attention service's kind among it) the page shows."""
 
     def __init__(self, cfg: SessionConfig):
         super().__init__(cfg)
@@ -385,8 +419,12 @@ class WebTeacherNode(TeacherNode):
         """The transition whose feedback window is open, and whether the person was watching."""
         self.action: Action | None = None
         """The learner's last action (its announcement)."""
+        self.present = False
+        """Whether a page is open (the service sets it): with none, there is nobody to give feedback."""
 
     def on(self, msg: Message) -> list[Message]:
+        if isinstance(msg, SessionStart):
+            return []
         if isinstance(msg, Action):
             if (msg.header.episode, msg.header.step) in window(self.cursor):
                 self.action = msg
@@ -399,7 +437,7 @@ class WebTeacherNode(TeacherNode):
         return super().on(msg)
 
     def judge(self, key: tuple[int, int], truth: bool, t: Transition) -> Feedback | None:
-        if not truth and not self.cfg.away_wait:
+        if (not truth and not self.cfg.away_wait) or not self.present:
             return Feedback(header=t.header, value=0, source="web")
         self.pending = (t, truth)
         return None
@@ -541,7 +579,8 @@ def checkpoint_state(cp: Checkpoint) -> dict[str, np.ndarray]:
 
 NODES = {n.name: n for n in (EnvironmentNode, AttentionNode, TeacherNode, LearnerNode)}
 """The core of each service (the teacher's of the oracle; `teacher_of` picks by kind)."""
-TEACHER_NODES = (TeacherNode, WebTeacherNode)
+KINDS = {"teacher": (TeacherNode, WebTeacherNode), "attention": (AttentionNode, PageAttentionNode)}
+"""Every core a service may run (its inputs are what it may subscribe to)."""
 
 
 def routes(nodes) -> dict[type[Message], list]:

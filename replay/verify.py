@@ -244,7 +244,12 @@ def verify(s: Steps, parent: Recording | None = None) -> Verdict:
         e, t, what = s.missing
         return Verdict(cfg.session, len(s), 0, 0, checked,
                        Divergence(cfg.run, e, t, f"{what} message", "none (missing from the recording)", f"a {what}"))
-    for i, (k, *rest) in enumerate(check_environment(s) + check_attention(s, parent)):
+    if cfg.attention == "page":  # perceived from live page signals, true from a person's toggle
+        checked[checked.index("attention")] = "attention from the page taken as recorded"
+        attention = []
+    else:
+        attention = check_attention(s, parent)
+    for i, (k, *rest) in enumerate(check_environment(s) + attention):
         found.append((k, i, *rest))
     if cfg.teacher == "oracle":
         checked.append("teacher (oracle)")

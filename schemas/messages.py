@@ -84,12 +84,15 @@ class SessionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     feedback_prob: float = _O.feedback_prob
     accuracy: float = _O.accuracy
     attention: Name = "scheduled"
-    """Attention service kind: scheduled (perceived = true) or noisy (the sensor below)."""
+    """Attention service kind: scheduled (perceived = true), noisy (the sensor below), or page (the web
+    teacher's page: perceived from what it shows of the person, true from their toggle)."""
     # Noisy sensor settings (amps.sensor.SensorConfig), used when attention is "noisy".
     false_negative: float = _S.false_negative
     false_positive: float = _S.false_positive
     latency: int = _S.latency
     flicker: float = _S.flicker
+    idle_after: Annotated[float, msgspec.Meta(gt=0.0, le=3600.0)] = 10.0
+    """Page attention: seconds without input on the page after which the person is perceived away."""
     teacher: Name = "oracle"
     """Teacher service kind: oracle (simulated) or web (a person at a web page)."""
     feedback_window: Annotated[float, msgspec.Meta(gt=0.0, le=600.0)] = 3.0
@@ -202,6 +205,19 @@ class Click(Message, frozen=True):
     reaction_ms: Annotated[int, msgspec.Meta(ge=-1, le=3_600_000)] = -1
 
 
+class PageSignal(Message, frozen=True):
+    """What the web teacher's page shows of the person (header: the step on screen): the raw signals
+    the `page` attention tracker perceives attention from, and their own toggle (true attention)."""
+
+    topic = ("teacher", "signal")
+    visible: bool
+    focused: bool
+    idle_ms: Annotated[int, msgspec.Meta(ge=0, le=86_400_000)]
+    """Milliseconds since the person's last input on the page."""
+    watching: bool
+    """The person's "I'm watching / I'm away" toggle."""
+
+
 class PageEvent(Message, frozen=True):
     """The web teacher's page: a connect, a disconnect, a refused request or a dropped message."""
 
@@ -263,11 +279,11 @@ class ServiceReport(Message, frozen=True):
 
 
 MESSAGE_TYPES: tuple[type[Message], ...] = (
-    SessionStart, Observation, Attention, TrueAttention, Action, Transition, Feedback, Click, PageEvent,
+    SessionStart, Observation, Attention, TrueAttention, Action, Transition, Feedback, Click, PageEvent, PageSignal,
     EpisodeEnd, Checkpoint, SessionEnd, ServiceReport,
 )
 AnyMessage = Union[
-    SessionStart, Observation, Attention, TrueAttention, Action, Transition, Feedback, Click, PageEvent,
+    SessionStart, Observation, Attention, TrueAttention, Action, Transition, Feedback, Click, PageEvent, PageSignal,
     EpisodeEnd, Checkpoint, SessionEnd, ServiceReport,
 ]
 

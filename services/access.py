@@ -19,7 +19,7 @@ import secrets
 from dataclasses import dataclass
 from pathlib import Path
 
-from amps.nodes import NODES, SERVICES, TEACHER_NODES
+from amps.nodes import KINDS, NODES, SERVICES
 from amps.schemas.messages import MESSAGE_TYPES, ServiceReport, SessionEnd, SessionStart, EpisodeEnd, key_expr
 from amps.bus import LIVELINESS, READY
 from amps.services.runtime import CONFIG
@@ -54,7 +54,7 @@ def subscribes(sid: str, name: str) -> list[str]:
         return [f"amps/{sid}/**"]
     if name == MONITOR:
         return [*(key_expr(sid, t) for t in MONITOR_INPUTS), key_expr(sid, ServiceReport, "recorder")]
-    kinds = TEACHER_NODES if name == "teacher" else (NODES[name],)  # any teacher kind may run under these keys
+    kinds = KINDS.get(name, (NODES[name],))  # any kind of the service may run under these keys
     return sorted({key_expr(sid, t) for node in kinds for t in (*node.inputs, SessionEnd)})
 
 

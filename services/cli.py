@@ -10,7 +10,7 @@ from pathlib import Path
 from amps.bus import config_from_args
 from amps.errors import AmpsError, ConfigError
 from amps.flags import Parser, add_bus_flags, output_file, port_number, seconds
-from amps.nodes import NODES, SERVICES, teacher_of
+from amps.nodes import NODES, SERVICES, attention_of, teacher_of
 from amps.services.launcher import die_with_parent
 from amps.services.recorder import record
 from amps.services.runtime import log_for, serve, versions
@@ -68,7 +68,7 @@ def run_service(name: str, argv: list[str]) -> int:
                 page = WebTeacher(node, args.web_host, args.web_port, os.environ.get(TOKEN_ENV), log_for("teacher"))
                 return serve(node, conf, frontend=page)
             return serve(node, conf)
-        node = NODES[name](cfg)
+        node = attention_of(cfg) if name == "attention" else NODES[name](cfg)
         if cfg.first_episode > 0 and name in ("learner", "attention"):
             parent = read(parent_path(cfg.parent_recording, args.parent))
             if name == "learner":

@@ -22,7 +22,10 @@ from aiohttp import WSMsgType, web
 
 from amps.cup import ACTIONS
 from amps.nodes import WebTeacherNode
-from amps.schemas.messages import Action, Click, EpisodeEnd, Message, Observation, PageEvent, SessionStart, Transition, TrueAttention
+from amps.attention import attended_episodes
+from amps.schemas.messages import (
+    Action, Click, EpisodeEnd, Message, Observation, PageEvent, PageSignal, SessionStart, Transition, TrueAttention,
+)
 
 TOKEN_ENV = "AMPS_WEB_TOKEN"
 """Environment variable: the page's token (else the service makes one). Never a command-line flag."""
@@ -57,8 +60,11 @@ class WebTeacher:
             "goal": list(t.goal), "max_pushes": t.max_pushes, "episodes": t.episodes, "window_s": t.feedback_window,
             "episode": t.first_episode, "step": 0, "cup": list(t.start), "fallen": [], "returns": [], "ret": 0.0,
             "pushes": 0, "announce": None, "push": None, "phase": "waiting", "closes_in_ms": 0, "window": None,
-            "attending": True, "done": False, "last": None,
+            "attending": True, "done": False, "last": None, "watching": True, "asked": True,
+            "page_attention": False,
         }
+        self.asked = attended_episodes(t.schedule, t.episodes)
+        """The schedule: in which episodes the person is asked to watch (the page says when to look away)."""
         self.window: tuple[int, int] | None = None
         """(episode, step) of the open or showing feedback window."""
         self.closed: set[tuple[int, int]] = set()
@@ -66,6 +72,7 @@ class WebTeacher:
         self.shown_at = 0.0
         self.closes_at = 0.0
         self.started = threading.Event()
+        self.tasks: set[asyncio.Task] = set()
         self.opened = threading.Event()
         """A page has connected (the session starts then)."""
         self.error: OSError | None = None
@@ -126,9 +133,10 @@ class WebTeacher:
             self.started.set()
             return
         self.outbox: asyncio.Queue[str] = asyncio.Queue()
-        self.loop.create_task(self._sender())
+        self._spawn(self._sender())
         self.started.set()
         self.loop.run_forever()
+        self.loop.close()
 
     async def _close(self) -> None:
         self.state["done"] = True
@@ -137,6 +145,10 @@ class WebTeacher:
         for ws in list(self.pages):
             await ws.close()
         await self.runner.cleanup()
+        others = [t for t in self.tasks if t is not asyncio.current_task()]
+        for t in others:
+            t.cancel()
+        await asyncio.gather(*others, return_exceptions=True)
 
     def _allowed(self, request: web.Request) -> bool:
         if secrets.compare_digest(request.query.get("token", ""), self.token):
@@ -158,7 +170,7 @@ class WebTeacher:
         ws = web.WebSocketResponse(max_msg_size=MAX_MESSAGE, heartbeat=10)
         await ws.prepare(request)
         self.pages.add(ws)
-        self._publish(PageEvent(header=self._header(), event="connect", pages=len(self.pages)))
+        self._present(PageEvent(header=self._header(), event="connect", pages=len(self.pages)))
         self.opened.set()
         await ws.send_str(json.dumps(self._snapshot()))
         try:
@@ -169,7 +181,7 @@ class WebTeacher:
                     break
         finally:
             self.pages.discard(ws)
-            self._publish(PageEvent(header=self._header(), event="disconnect", pages=len(self.pages)))
+            self._present(PageEvent(header=self._header(), event="disconnect", pages=len(self.pages)))
         return ws
 
     def _header(self, episode: int | None = None, step: int | None = None):
@@ -180,14 +192,32 @@ class WebTeacher:
         """Publish a page message from the server's thread (through the node's lock)."""
         self.submit(lambda: [msg])
 
+    def _present(self, event: PageEvent) -> None:
+        """Tell the core whether a page is open (none: it answers 0 at once), with the page event."""
+        def change():
+            self.node.present = event.pages > 0
+            return [event]
+        self.submit(change)
+
     def _malformed(self, why: str) -> None:
         self.malformed += 1
         self.log.warning("dropped a malformed page message (%d so far): %s", self.malformed, why)
         self._publish(PageEvent(header=self._header(), event="malformed", pages=len(self.pages), detail=why[:64]))
 
+    def _on_signal(self, m: dict) -> None:
+        """What the page shows of the person: published for the `page` attention tracker (and recorded)."""
+        fields = {k: m[k] for k in ("visible", "focused", "watching")}
+        if not all(type(v) is bool for v in fields.values()) or type(m["idle_ms"]) is not int or not 0 <= m["idle_ms"] <= 86_400_000:
+            raise ValueError("a signal needs visible, focused, watching (true/false) and idle_ms (0 to a day)")
+        self.state["watching"] = fields["watching"]
+        self._publish(PageSignal(header=self._header(), idle_ms=m["idle_ms"], **fields))
+        self._changed()
+
     def _on_page(self, data: str) -> None:
         try:
             m = json.loads(data)
+            if isinstance(m, dict) and m.get("type") == "signal":
+                return self._on_signal(m)
             kind, value, episode, step = m["type"], m["value"], m["episode"], m["step"]
             if kind != "click" or value not in (-1, 1) or not all(type(v) is int for v in (episode, step)):
                 raise ValueError("not a click of +1 or -1 for an (episode, step)")
@@ -228,8 +258,10 @@ class WebTeacher:
         match msg:
             case SessionStart():
                 s["phase"] = "waiting"
+                s["page_attention"] = msg.config.attention == "page"  # the attention service's own setting
             case Observation(header=h):
                 s["episode"], s["step"], s["cup"] = h.episode, h.step, [msg.x, msg.y]
+                s["asked"] = bool(self.asked[h.episode])
                 if h.step == 0:
                     s["pushes"], s["ret"], s["push"] = 0, 0.0, None
             case Action(header=h):
@@ -249,15 +281,10 @@ class WebTeacher:
                         s["returns"].append(s["ret"])
                     self.shown_at = time.monotonic()
 
-                if opened == (h.episode, h.step) and not self.pages:  # nobody at the page: no feedback
-                    show()
-                    self.window = opened
-                    s["phase"], s["window"] = "closing", [h.episode, h.step]
-                    self._taking(lambda key=opened: self._silence(key))
-                elif opened == (h.episode, h.step):  # the person watches: announcement, push, window, in turn
+                if opened == (h.episode, h.step):  # the person watches: announcement, push, window, in turn
                     self.window = opened
                     s["phase"], s["window"] = "showing", [h.episode, h.step]
-                    asyncio.ensure_future(self._open(opened, show))
+                    self._spawn(self._open(opened, show))
                 else:
                     show()
                     s["phase"], s["window"] = "away", None
@@ -272,6 +299,14 @@ class WebTeacher:
                 if key == self.window:
                     self.window, s["phase"], s["window"] = None, "closed", None
         self._changed()
+
+    def _spawn(self, coro) -> None:
+        """Run `coro` as a task the server holds on to: the event loop keeps only weak references to
+        tasks, and a window's timer that was collected mid-sleep never closed its window (the
+        session stalled)."""
+        task = self.loop.create_task(coro)
+        self.tasks.add(task)
+        task.add_done_callback(self.tasks.discard)
 
     async def _open(self, key: tuple[int, int], show) -> None:
         await asyncio.sleep(ANNOUNCE)

@@ -5,7 +5,7 @@ import msgspec
 import pytest
 
 from amps.schemas.messages import (
-    MESSAGE_TYPES, Action, Attention, Checkpoint, Click, EpisodeEnd, Feedback, Header, Observation, PageEvent, ServiceReport,
+    MESSAGE_TYPES, Action, Attention, Checkpoint, Click, EpisodeEnd, Feedback, Header, Observation, PageEvent, PageSignal, ServiceReport,
     SessionConfig, SessionEnd, SessionStart, Transition, TrueAttention, decode, encode, json_schema, key_expr,
     type_for_key,
 )
@@ -23,6 +23,7 @@ SAMPLES = {
     Feedback: Feedback(header=H, value=-1),
     Click: Click(header=H, value=1, accepted=False, reason="late", reaction_ms=3456),
     PageEvent: PageEvent(header=H, event="connect", pages=1),
+    PageSignal: PageSignal(header=H, visible=True, focused=False, idle_ms=1234, watching=True),
     EpisodeEnd: EpisodeEnd(header=H, ret=96.0, steps=6, dropped=False, truncated=False),
     Checkpoint: Checkpoint(header=H, algorithm="amps", n_states=1, q=[0.1, -0.2, 1 / 3, 0.0, 1e-300],
                            positive=[1, 0, 0, 0, 0], negative=[0, 2, 0, 0, 0],

@@ -129,10 +129,13 @@ def test_two_people_two_sessions_garbage_and_a_page_that_comes_back(tmp_path, br
     sends garbage (dropped, counted, recorded; the session goes on); the other is closed after a
     click and opened again, and picks up the current step."""
     runs = {}
-    for sid in ("anna", "ben"):
+    # Ben's session is long: while no page is open it runs on (every step answered 0 at once), and
+    # it must still be running when his page comes back.
+    for sid, episodes in (("anna", 4), ("ben", 800)):
         runs[sid] = amps_popen("up", "--teacher", "web", "--session", sid, "--router", f"tcp/127.0.0.1:{free_port()}",
-                               "--episodes", 4, "--schedule", "0-3", "--seed", 2, "--feedback-window", WINDOW,
-                               "--step-delay", 0.05, "--record", tmp_path / f"{sid}.mcap", "--timeout", 170)
+                               "--episodes", episodes, "--schedule", f"0-{episodes - 1}", "--seed", 2,
+                               "--feedback-window", WINDOW, "--step-delay", 0.05, "--record", tmp_path / f"{sid}.mcap",
+                               "--timeout", 170)
     errs = {sid: Lines(p.stderr) for sid, p in runs.items()}
     try:
         urls = {sid: e.wait_for("amps teacher: teach at").split("teach at ")[1].strip() for sid, e in errs.items()}
@@ -147,7 +150,10 @@ def test_two_people_two_sessions_garbage_and_a_page_that_comes_back(tmp_path, br
         pages["ben"].goto(urls["ben"])
         pages["ben"].wait_for_function("() => state !== null")
         assert pages["ben"].evaluate("state.session") == "ben"
-        taught = {"anna": teach(pages["anna"]), "ben": {**first, **teach(pages["ben"])}}
+        again = teach(pages["ben"], windows=1)  # the current step, taught from the new page
+        assert min(again) > min(first)
+        pages["ben"].close()  # and gone again: the rest is answered 0 at once
+        taught = {"anna": teach(pages["anna"]), "ben": {**first, **again}}
         assert pages["anna"].evaluate("state.session") == "anna"
         for p in runs.values():
             p.wait(120)
@@ -164,3 +170,46 @@ def test_two_people_two_sessions_garbage_and_a_page_that_comes_back(tmp_path, br
         assert events.count("connect") == (1 if sid == "anna" else 2), events
         assert amps("replay", "verify", tmp_path / f"{sid}.mcap").returncode == 0
     assert "dropped a malformed page message" in errs["anna"].text()
+
+
+def test_the_page_is_the_attention_sensor(tmp_path, browser):
+    """`--attention page`: true attention is the person's toggle; perceived is what the page shows
+    of them (visible, focused, input lately). Hiding the page makes the learner perceive no
+    attention while the person still says they watch; "I'm away" makes the truth false and the
+    teacher answers 0 at once. Both are in the recording, and it verifies."""
+    from amps.schemas.messages import Attention, PageSignal, TrueAttention
+
+    rec = tmp_path / "page.mcap"
+    p = amps_popen("up", "--teacher", "web", "--attention", "page", "--session", "sensed", "--router",
+                   f"tcp/127.0.0.1:{free_port()}", "--episodes", 12, "--schedule", "0-11", "--seed", 3,
+                   "--feedback-window", WINDOW, "--step-delay", 0.05, "--record", rec, "--timeout", 170)
+    err = Lines(p.stderr)
+    try:
+        url = err.wait_for("amps teacher: teach at").split("teach at ")[1].strip()
+        page = browser.new_page()
+        page.goto(url)
+        teach(page, windows=2)
+        page.evaluate("Object.defineProperty(document, 'visibilityState', {value: 'hidden', configurable: true});"
+                      "document.dispatchEvent(new Event('visibilitychange'))")
+        teach(page, windows=3)  # the person still clicks: the truth is they watch, the page says hidden
+        page.evaluate("Object.defineProperty(document, 'visibilityState', {value: 'visible', configurable: true});"
+                      "document.dispatchEvent(new Event('visibilitychange'))")
+        page.click("#toggle")  # "I'm away"
+        page.wait_for_function("() => state.phase === 'away'", timeout=60_000)
+        page.click("#toggle")  # back
+        teach(page)
+        p.wait(120)
+    finally:
+        stop_all({"up": p})
+    assert p.returncode == 0, err.text()[-3000:]
+    msgs = [m for _, m, _ in read_messages(rec)]
+    signals = [m for m in msgs if isinstance(m, PageSignal)]
+    assert any(not s.visible for s in signals) and any(not s.watching for s in signals)
+    truth = {(m.header.episode, m.header.step): m.attending for m in msgs if isinstance(m, TrueAttention)}
+    perceived = {(m.header.episode, m.header.step): m.attending for m in msgs if isinstance(m, Attention)}
+    assert any(truth[k] and not perceived[k] for k in truth), "hidden page: watched but not perceived"
+    assert any(not v for v in truth.values()), "the toggle made the truth false"
+    fb = {(m.header.episode, m.header.step): m for m in msgs if isinstance(m, Feedback)}
+    assert all(fb[k].value == 0 and fb[k].reaction_ms == -1 for k, v in truth.items() if not v)  # away: 0 at once
+    out = amps("replay", "verify", rec)
+    assert out.returncode == 0 and "attention from the page" in out.stdout, out.stdout + out.stderr
