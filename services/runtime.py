@@ -193,6 +193,20 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         stopping = []
         """Set (under the lock) when the service stops stepping: later input is not handled."""
 
+        def step(msg: Message | None, fn) -> list[Message]:
+            """Under the lock: the node's answers to one input (`fn()`), published; the watchdog's
+            clock and the frontend told. Nothing once the service is leaving (its session may be closing)."""
+            if stopping:
+                return []
+            answers = fn()
+            for m in answers:
+                out.publish(m)
+            if answers:
+                progress[0] = time.monotonic()
+            if frontend is not None:
+                frontend.saw(msg, answers)
+            return answers
+
         def on_sample_of(t: type[Message]):
             decode_one = inbox.typed(t)
 
@@ -202,15 +216,7 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
                     return
                 try:
                     with lock:
-                        if stopping:  # the service is leaving: its session may already be closing
-                            return
-                        answers = node.handle(msg)
-                        for m in answers:
-                            out.publish(m)
-                        if answers:
-                            progress[0] = time.monotonic()
-                        if frontend is not None:
-                            frontend.saw(msg, answers)
+                        step(msg, lambda: node.handle(msg))
                 except zenoh.ZError:
                     if done.is_set():  # leaving: the session closed under a late input
                         return
@@ -229,15 +235,7 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         def submit(fn) -> list[Message]:
             """Input from outside the bus (a person's click): `fn()` under the lock, its answers published."""
             with lock:
-                if stopping:
-                    return []
-                answers = fn()
-                for m in answers:
-                    out.publish(m)
-                if answers:
-                    progress[0] = time.monotonic()
-                if frontend is not None:
-                    frontend.saw(None, answers)
+                answers = step(None, fn)
             if node.finished:
                 done.set()
             return answers
