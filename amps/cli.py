@@ -266,6 +266,22 @@ def session_id(text: str) -> str:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
+def add_watch(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser("watch", help="watch a live (or played) session in the browser: the teacher's page without the buttons")
+    p.add_argument("--session", type=session_id, required=True, metavar="ID", help="the session to watch")
+    add_bus_flags(p)
+    p.add_argument("--web-host", default="127.0.0.1", help="address of the page (default 127.0.0.1)")
+    p.add_argument("--web-port", type=port_number, default=0, help="port of the page (default 0: any free one)")
+    return p
+
+
+def cmd_watch(args) -> int:
+    from amps.bus import config_from_args  # lazy: Zenoh, only for bus commands
+    from amps.services.web import watch  # lazy: aiohttp
+
+    return watch(args.session, config_from_args(args), args.web_host, args.web_port)
+
+
 def add_keys(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("keys", help="make the credentials and access control of a secured router and its sessions")
     p.add_argument("folder", type=Path, metavar="DIR", help="folder to write (0700): router.json5, users.txt, SESSION/NAME.json5")
@@ -309,7 +325,7 @@ def add_replay(sub) -> dict[str, argparse.ArgumentParser]:
     pl.add_argument("--start-episode", type=non_negative_int, default=0, help="skip the episodes before this one")
     pl.add_argument("--session", dest="new_session", type=session_arg, metavar="NEW_ID", help="publish under another session id")
     pl.add_argument("--loop", action="store_true", help="start again at the end, until interrupted")
-    pl.add_argument("--wait-for", default="", metavar="SERVICES", help="comma list of services to wait for first, e.g. recorder")
+    pl.add_argument("--wait-for", default="", metavar="SERVICES", help="comma list of services to wait for first, e.g. recorder (or watch: an `amps watch`)")
     pl.add_argument("--wait-timeout", type=seconds, help=f"seconds to wait for --wait-for (default {PLAY_WAIT:g})")
     pl.add_argument("--require-listener", action="store_true",
                     help="exit 1 if no subscriber heard any message (default: say so and exit 0)")
@@ -344,9 +360,10 @@ def check_play(p: argparse.ArgumentParser, args) -> None:
     wait = [w for w in args.wait_for.split(",") if w]
     from amps.nodes import SERVICES  # lazy: start-up
 
-    unknown = [w for w in wait if w not in SERVICES]
+    known = (*SERVICES, "watch")  # `amps watch` declares itself too
+    unknown = [w for w in wait if w not in known]
     if unknown:
-        p.error(f"--wait-for {','.join(unknown)}: not a service; choose from {', '.join(SERVICES)}")
+        p.error(f"--wait-for {','.join(unknown)}: not a service; choose from {', '.join(known)}")
     if not wait:
         refuse(p, _given(args, "wait_timeout"), "goes with --wait-for")
     if args.loop:
@@ -600,6 +617,7 @@ def build_parser(command: str | None) -> tuple[Parser, dict[str, argparse.Argume
         sub.add_parser("up", help="run a whole session: embedded Zenoh router and every service as a process")
     parsers["router"] = add_router(sub)
     parsers["keys"] = add_keys(sub)
+    parsers["watch"] = add_watch(sub)
     parsers.update(add_replay(sub))
     sub.add_parser("service", help="run one service: amps service environment|attention|teacher|learner|recorder ...")
     return parser, parsers
@@ -636,7 +654,7 @@ def main(argv: list[str] | None = None) -> int:
         case "play":
             check_play(parsers["play"], args)
     run = {"experiment": cmd_experiment, "up": cmd_up, "info": cmd_info, "export": cmd_export, "resume": cmd_resume,
-           "verify": cmd_verify, "play": cmd_play, "router": cmd_router, "keys": cmd_keys}[command]
+           "verify": cmd_verify, "play": cmd_play, "router": cmd_router, "keys": cmd_keys, "watch": cmd_watch}[command]
     try:
         return run(args)
     except KeyboardInterrupt:

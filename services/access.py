@@ -20,18 +20,17 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from amps.nodes import KINDS, NODES, SERVICES
-from amps.schemas.messages import MESSAGE_TYPES, ServiceReport, SessionEnd, SessionStart, EpisodeEnd, key_expr
+from amps.schemas.messages import MESSAGE_TYPES, ServiceReport, SessionEnd, key_expr
 from amps.bus import LIVELINESS, READY
 from amps.services.runtime import CONFIG
 
 MONITOR = "monitor"
-"""The identity of `amps up` joining an external router: it hears the session's start, episode ends,
-end and the recorder's report (for its summary) and says nothing."""
+"""The observer's identity (`amps up` joining an external router, `amps watch`): it may hear all of
+its session and say nothing."""
 IDENTITIES = (*SERVICES, MONITOR)
 ALL_MESSAGES = ("put", "delete", "declare_subscriber", "declare_queryable", "query", "reply",
                 "liveliness_token", "liveliness_query", "declare_liveliness_subscriber")
 """Every message kind Zenoh's access control filters."""
-MONITOR_INPUTS = (SessionStart, EpisodeEnd, SessionEnd)
 
 
 def username(sid: str, identity: str) -> str:
@@ -52,8 +51,8 @@ def subscribes(sid: str, name: str) -> list[str]:
     all of the session."""
     if name == "recorder":
         return [f"amps/{sid}/**"]
-    if name == MONITOR:
-        return [*(key_expr(sid, t) for t in MONITOR_INPUTS), key_expr(sid, ServiceReport, "recorder")]
+    if name == MONITOR:  # an observer (amps up's summary, amps watch) may hear all of its session
+        return [f"amps/{sid}/**"]
     kinds = KINDS.get(name, (NODES[name],))  # any kind of the service may run under these keys
     return sorted({key_expr(sid, t) for node in kinds for t in (*node.inputs, SessionEnd)})
 
@@ -69,7 +68,8 @@ def ingress_rules(sid: str, name: str) -> list[dict]:
 
     allow("put", ["put"], publishes(sid, name))
     allow("sub", ["declare_subscriber"], subscribes(sid, name))
-    if name == MONITOR:
+    if name == MONITOR:  # `amps watch` says it is there (for `amps replay play --wait-for watch`)
+        allow("token", ["liveliness_token"], [LIVELINESS.format(session=sid, service="watch")])
         return rules
     alive, ready = (t.format(session=sid, service=name) for t in (LIVELINESS, READY))
     allow("token", ["liveliness_token"], [alive, ready])

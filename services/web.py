@@ -13,18 +13,24 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import os
 import secrets
+import sys
 import threading
 import time
 from importlib import resources
 
+import zenoh
 from aiohttp import WSMsgType, web
 
 from amps.cup import ACTIONS
 from amps.nodes import WebTeacherNode
+from amps.services.runtime import Inbox, log_for
 from amps.attention import attended_episodes
+from amps.bus import LIVELINESS, open_session, stop_on_signals
 from amps.schemas.messages import (
-    Action, Click, EpisodeEnd, Message, Observation, PageEvent, PageSignal, SessionStart, Transition, TrueAttention,
+    Action, Attention, Click, Header, Message, Observation, PageEvent, PageSignal, SessionConfig, SessionEnd, SessionStart,
+    Transition, TrueAttention,
 )
 
 TOKEN_ENV = "AMPS_WEB_TOKEN"
@@ -33,6 +39,8 @@ DIRECTIONS = {"north": "north", "south": "south", "east": "east", "west": "west"
 ANNOUNCE = 0.4
 """Seconds the robot's announcement ("I will push the cup east") is on the page before its push,
 on steps the person watches."""
+TIMELINE = 200
+"""Steps of true vs perceived attention the page shows."""
 MAX_MESSAGE = 4096
 """Bytes a page message may have; a longer one is malformed."""
 
@@ -41,34 +49,30 @@ def page_html() -> str:
     return resources.files("amps").joinpath("web/teacher.html").read_text()
 
 
-class WebTeacher:
-    """The page server of one web-teacher service."""
+class PageServer:
+    """The page over aiohttp in a thread of its own, with the page's state built from the session's
+    messages: the teacher's page (WebTeacher) and the watcher's (Watcher) are this with more."""
 
-    def __init__(self, node: WebTeacherNode, host: str, port: int, token: str | None, log: logging.Logger):
-        self.node, self.host, self.port, self.log = node, host, port, log
+    def __init__(self, cfg: SessionConfig, host: str, port: int, token: str | None, log: logging.Logger, watch: bool = False):
+        self.cfg, self.host, self.port, self.log = cfg, host, port, log
         self.token = token or secrets.token_urlsafe(16)
-        self.cfg = node.cfg
         self.loop: asyncio.AbstractEventLoop | None = None
         self.pages: set[web.WebSocketResponse] = set()
         self.forbidden = 0
         self.malformed = 0
-        self.submit = None
         # The page's state, changed only in the server's thread.
-        t = self.cfg
+        t = cfg
         self.state = {
             "session": t.session, "algorithm": t.algorithm, "width": t.width, "depth": t.depth, "start": list(t.start),
             "goal": list(t.goal), "max_pushes": t.max_pushes, "episodes": t.episodes, "window_s": t.feedback_window,
             "episode": t.first_episode, "step": 0, "cup": list(t.start), "fallen": [], "returns": [], "ret": 0.0,
             "pushes": 0, "announce": None, "push": None, "phase": "waiting", "closes_in_ms": 0, "window": None,
             "attending": True, "done": False, "last": None, "watching": True, "asked": True,
-            "page_attention": False,
+            "page_attention": False, "watch": watch, "timeline": [],
         }
         self.asked = attended_episodes(t.schedule, t.episodes)
         """The schedule: in which episodes the person is asked to watch (the page says when to look away)."""
-        self.window: tuple[int, int] | None = None
-        """(episode, step) of the open or showing feedback window."""
-        self.closed: set[tuple[int, int]] = set()
-        """Windows that have closed (a click for one is late)."""
+        self.perceived: dict[tuple[int, int], bool] = {}
         self.shown_at = 0.0
         self.closes_at = 0.0
         self.started = threading.Event()
@@ -77,33 +81,14 @@ class WebTeacher:
         """A page has connected (the session starts then)."""
         self.error: OSError | None = None
 
-    # --- the service side (Zenoh threads, under the node's lock) ---------------------------------
-
-    def start(self, submit) -> None:
-        """Serve the page (raises OSError if the address is taken); `submit` gives the node input."""
-        self.submit = submit
+    def serve(self) -> None:
+        """Serve the page (raises OSError if the address is taken)."""
         self.thread = threading.Thread(target=self._run, name="web", daemon=True)
         self.thread.start()
         self.started.wait(30)
         if self.error:
             raise self.error
         self.url = f"http://{self.host}:{self.port}/?token={self.token}"
-
-    def wait_for_page(self, stop: threading.Event) -> bool:
-        """Block until a page connects (True) or `stop` is set (False), saying every 30 s where to go."""
-        while not self.opened.wait(0.1):
-            if stop.is_set():
-                return False
-            if int(time.monotonic() * 10) % 300 == 0:
-                self.log.info("waiting for the teacher's page: open %s", self.url)
-        return True
-
-    def saw(self, msg: Message | None, answers: list[Message]) -> None:
-        """An input the node handled (None: a submitted one), and what it answered."""
-        pending = self.node.pending[0].header if self.node.pending else None
-        opened = (pending.episode, pending.step) if pending else None
-        if self.loop is not None:
-            self.loop.call_soon_threadsafe(self._update, msg, answers, opened)
 
     def stop(self) -> None:
         if self.loop is not None:
@@ -113,6 +98,55 @@ class WebTeacher:
                 self.log.warning("the page server did not close within 10 s")
             self.loop.call_soon_threadsafe(self.loop.stop)
             self.thread.join(10)
+
+    def _publish(self, msg: Message) -> None:
+        """A page message (a connect, a refused request...): the watcher's page has nobody to tell."""
+
+    def _present(self, event: PageEvent) -> None:
+        self._publish(event)
+
+    def _on_page(self, data: str) -> None:
+        self._malformed("a watching page sends nothing")
+
+    def apply(self, msg: Message) -> None:
+        """Change the page's state by one message of the session (in the server's thread)."""
+        s = self.state
+        match msg:
+            case SessionStart():
+                c = msg.config  # the session's own settings (a watcher may have started with none)
+                s["phase"] = "waiting"
+                s["page_attention"] = c.attention == "page"  # the attention service's own setting
+                s.update(session=c.session, algorithm=c.algorithm, width=c.width, depth=c.depth, start=list(c.start),
+                         goal=list(c.goal), max_pushes=c.max_pushes, episodes=c.episodes, window_s=c.feedback_window)
+                self.asked = attended_episodes(c.schedule, c.episodes)
+            case Observation(header=h):
+                s["episode"], s["step"], s["cup"] = h.episode, h.step, [msg.x, msg.y]
+                s["asked"] = bool(self.asked[h.episode]) if h.episode < len(self.asked) else True
+                if h.step == 0:
+                    s["pushes"], s["ret"], s["push"] = 0, 0.0, None
+            case Action(header=h):
+                s["episode"], s["step"] = h.episode, h.step
+                s["announce"] = DIRECTIONS[ACTIONS[msg.action]]
+                s["push"] = None
+            case Transition():
+                s["push"] = {"from": [msg.x, msg.y], "to": [msg.next_x, msg.next_y], "fell": msg.fell,
+                             "direction": ACTIONS[msg.action], "reward": msg.reward}
+                s["cup"] = [msg.next_x, msg.next_y]
+                s["pushes"] += 1
+                s["ret"] += msg.reward
+                if msg.fell:
+                    s["fallen"].append([msg.next_x, msg.next_y])
+                if msg.terminated or msg.truncated:
+                    s["returns"].append(s["ret"])
+                self.shown_at = time.monotonic()
+            case Attention(header=h):
+                self.perceived[(h.episode, h.step)] = msg.attending
+            case TrueAttention(header=h):
+                s["attending"] = msg.attending
+                seen = self.perceived.pop((h.episode, h.step), msg.attending)
+                s["timeline"] = [*s["timeline"][-(TIMELINE - 1):], [h.episode, h.step, msg.attending, seen]]
+            case SessionEnd():
+                s["done"] = True
 
     # --- the server's thread ---------------------------------------------------------------------
 
@@ -184,9 +218,80 @@ class WebTeacher:
             self._present(PageEvent(header=self._header(), event="disconnect", pages=len(self.pages)))
         return ws
 
-    def _header(self, episode: int | None = None, step: int | None = None):
-        s = self.state
-        return self.node.header(s["episode"] if episode is None else episode, s["step"] if step is None else step)
+    def _header(self, episode: int | None = None, step: int | None = None) -> Header:
+        """A header at the step on screen (or the one given)."""
+        s, c = self.state, self.cfg
+        return Header(session=c.session, run=c.run, episode=s["episode"] if episode is None else episode,
+                      step=s["step"] if step is None else step)
+
+    def _malformed(self, why: str) -> None:
+        self.malformed += 1
+        self.log.warning("dropped a malformed page message (%d so far): %s", self.malformed, why)
+        self._publish(PageEvent(header=self._header(), event="malformed", pages=len(self.pages), detail=why[:64]))
+
+    def _spawn(self, coro) -> None:
+        """Run `coro` as a task the server holds on to: the event loop keeps only weak references to
+        tasks, and a window's timer that was collected mid-sleep never closed its window (the
+        session stalled)."""
+        task = self.loop.create_task(coro)
+        self.tasks.add(task)
+        task.add_done_callback(self.tasks.discard)
+
+    def _snapshot(self) -> dict:
+        s = dict(self.state)
+        s["closes_in_ms"] = max(0, int((self.closes_at - time.monotonic()) * 1000)) if s["phase"] == "open" else 0
+        return s
+
+    def _changed(self) -> None:
+        """Queue the state as it is now for every page: each change is sent, in order (none coalesced)."""
+        if self.pages:
+            self.outbox.put_nowait(json.dumps(self._snapshot()))
+
+    async def _sender(self) -> None:
+        while True:
+            text = await self.outbox.get()
+            for ws in list(self.pages):
+                try:
+                    await ws.send_str(text)
+                except (ConnectionError, RuntimeError):
+                    self.pages.discard(ws)
+            self.outbox.task_done()
+
+
+class WebTeacher(PageServer):
+    """The page server of one web-teacher service: the page's clicks are the core's answers."""
+
+    def __init__(self, node: WebTeacherNode, host: str, port: int, token: str | None, log: logging.Logger):
+        super().__init__(node.cfg, host, port, token, log)
+        self.node = node
+        self.submit = None
+        self.window: tuple[int, int] | None = None
+        """(episode, step) of the open or showing feedback window."""
+        self.closed: set[tuple[int, int]] = set()
+        """Windows that have closed (a click for one is late)."""
+
+    # --- the service side (Zenoh threads, under the node's lock) ---------------------------------
+
+    def start(self, submit) -> None:
+        """Serve the page (raises OSError if the address is taken); `submit` gives the node input."""
+        self.submit = submit
+        self.serve()
+
+    def wait_for_page(self, stop: threading.Event) -> bool:
+        """Block until a page connects (True) or `stop` is set (False), saying every 30 s where to go."""
+        while not self.opened.wait(0.1):
+            if stop.is_set():
+                return False
+            if int(time.monotonic() * 10) % 300 == 0:
+                self.log.info("waiting for the teacher's page: open %s", self.url)
+        return True
+
+    def saw(self, msg: Message | None, answers: list[Message]) -> None:
+        """An input the node handled (None: a submitted one), and what it answered."""
+        pending = self.node.pending[0].header if self.node.pending else None
+        opened = (pending.episode, pending.step) if pending else None
+        if self.loop is not None:
+            self.loop.call_soon_threadsafe(self._update, msg, answers, opened)
 
     def _publish(self, msg: Message) -> None:
         """Publish a page message from the server's thread (through the node's lock)."""
@@ -198,11 +303,6 @@ class WebTeacher:
             self.node.present = event.pages > 0
             return [event]
         self.submit(change)
-
-    def _malformed(self, why: str) -> None:
-        self.malformed += 1
-        self.log.warning("dropped a malformed page message (%d so far): %s", self.malformed, why)
-        self._publish(PageEvent(header=self._header(), event="malformed", pages=len(self.pages), detail=why[:64]))
 
     def _on_signal(self, m: dict) -> None:
         """What the page shows of the person: published for the `page` attention tracker (and recorded)."""
@@ -255,43 +355,17 @@ class WebTeacher:
 
     def _update(self, msg: Message | None, answers: list[Message], opened: tuple[int, int] | None) -> None:
         s = self.state
-        match msg:
-            case SessionStart():
-                s["phase"] = "waiting"
-                s["page_attention"] = msg.config.attention == "page"  # the attention service's own setting
-            case Observation(header=h):
-                s["episode"], s["step"], s["cup"] = h.episode, h.step, [msg.x, msg.y]
-                s["asked"] = bool(self.asked[h.episode])
-                if h.step == 0:
-                    s["pushes"], s["ret"], s["push"] = 0, 0.0, None
-            case Action(header=h):
-                s["episode"], s["step"] = h.episode, h.step
-                s["announce"] = DIRECTIONS[ACTIONS[msg.action]]
-                s["push"] = None
-            case Transition(header=h):
-                def show(t=msg):
-                    s["push"] = {"from": [t.x, t.y], "to": [t.next_x, t.next_y], "fell": t.fell,
-                                 "direction": ACTIONS[t.action], "reward": t.reward}
-                    s["cup"] = [t.next_x, t.next_y]
-                    s["pushes"] += 1
-                    s["ret"] += t.reward
-                    if t.fell:
-                        s["fallen"].append([t.next_x, t.next_y])
-                    if t.terminated or t.truncated:
-                        s["returns"].append(s["ret"])
-                    self.shown_at = time.monotonic()
-
-                if opened == (h.episode, h.step):  # the person watches: announcement, push, window, in turn
-                    self.window = opened
-                    s["phase"], s["window"] = "showing", [h.episode, h.step]
-                    self._spawn(self._open(opened, show))
-                else:
-                    show()
-                    s["phase"], s["window"] = "away", None
-            case TrueAttention():
-                s["attending"] = msg.attending
-            case EpisodeEnd():
-                pass
+        if isinstance(msg, Transition):
+            h = msg.header
+            if opened == (h.episode, h.step):  # the person watches: announcement, push, window, in turn
+                self.window = opened
+                s["phase"], s["window"] = "showing", [h.episode, h.step]
+                self._spawn(self._open(opened, lambda t=msg: self.apply(t)))
+            else:
+                self.apply(msg)
+                s["phase"], s["window"] = "away", None
+        elif msg is not None:
+            self.apply(msg)
         for a in answers:
             if getattr(a, "topic", None) == ("teacher", "feedback"):
                 key = (a.header.episode, a.header.step)
@@ -299,14 +373,6 @@ class WebTeacher:
                 if key == self.window:
                     self.window, s["phase"], s["window"] = None, "closed", None
         self._changed()
-
-    def _spawn(self, coro) -> None:
-        """Run `coro` as a task the server holds on to: the event loop keeps only weak references to
-        tasks, and a window's timer that was collected mid-sleep never closed its window (the
-        session stalled)."""
-        task = self.loop.create_task(coro)
-        self.tasks.add(task)
-        task.add_done_callback(self.tasks.discard)
 
     async def _open(self, key: tuple[int, int], show) -> None:
         await asyncio.sleep(ANNOUNCE)
@@ -331,22 +397,53 @@ class WebTeacher:
             return []
         return self.node.answer(0, -1)
 
-    def _snapshot(self) -> dict:
-        s = dict(self.state)
-        s["closes_in_ms"] = max(0, int((self.closes_at - time.monotonic()) * 1000)) if s["phase"] == "open" else 0
-        return s
 
-    def _changed(self) -> None:
-        """Queue the state as it is now for every page: each change is sent, in order (none coalesced)."""
-        if self.pages:
-            self.outbox.put_nowait(json.dumps(self._snapshot()))
+class Watcher(PageServer):
+    """`amps watch`: the same page without the buttons, for a live session of any teacher (or one
+    that `amps replay play` puts on the bus). It only subscribes: nothing it does reaches the session."""
 
-    async def _sender(self) -> None:
-        while True:
-            text = await self.outbox.get()
-            for ws in list(self.pages):
-                try:
-                    await ws.send_str(text)
-                except (ConnectionError, RuntimeError):
-                    self.pages.discard(ws)
-            self.outbox.task_done()
+    def __init__(self, cfg: SessionConfig, host: str, port: int, token: str | None, log: logging.Logger):
+        super().__init__(cfg, host, port, token, log, watch=True)
+        self.heard = 0
+
+    def hear(self, msg: Message) -> None:
+        """A message of the session (from a Zenoh thread)."""
+        self.heard += 1
+        if self.loop is not None:
+            self.loop.call_soon_threadsafe(self._hear, msg)
+
+    def _hear(self, msg: Message) -> None:
+        self.apply(msg)
+        self._changed()
+
+
+def watch(sid: str, conf, host: str, port: int) -> int:
+    """Serve the watching page of session `sid` until SIGINT/SIGTERM; return an exit code."""
+    log = log_for("watch")
+    done = threading.Event()
+    stop_on_signals(done)
+    page = Watcher(SessionConfig(session=sid), host, port, os.environ.get(TOKEN_ENV), log)
+    with open_session(conf) as session:
+        inbox = Inbox(log)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            msg = inbox.decode(sample)
+            if msg is not None and msg.header.session == sid:
+                page.hear(msg)
+
+        sub = session.declare_subscriber(f"amps/{sid}/**", on_sample)
+        # After the subscriber: `amps replay play --wait-for watch` then knows it before its first message.
+        token = session.liveliness().declare_token(LIVELINESS.format(session=sid, service="watch"))
+        try:
+            page.serve()
+        except OSError as e:
+            log.error("cannot serve the page on %s:%s: %s", host, port, e)
+            return 2
+        print(f"amps watch: session {sid} at {page.url}", file=sys.stderr, flush=True)
+        while not done.wait(0.2):
+            pass
+        sub.undeclare()
+        token.undeclare()
+        page.stop()
+    log.info("heard %d messages of session %s, dropped %d", page.heard, sid, inbox.dropped)
+    return 0

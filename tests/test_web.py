@@ -213,3 +213,33 @@ def test_the_page_is_the_attention_sensor(tmp_path, browser):
     assert all(fb[k].value == 0 and fb[k].reaction_ms == -1 for k, v in truth.items() if not v)  # away: 0 at once
     out = amps("replay", "verify", rec)
     assert out.returncode == 0 and "attention from the page" in out.stdout, out.stdout + out.stderr
+
+
+def test_watch_a_played_recording_in_the_browser(tmp_path, browser):
+    """`amps watch` serves the page without the buttons; `amps replay play` puts a recording on the
+    bus and the page shows it: every episode's return, the timeline of true vs perceived attention."""
+    from amps.schemas.messages import EpisodeEnd
+    from helpers import standalone_router
+
+    sample = ROOT / "tests" / "data" / "sample.mcap"
+    returns = [m.ret for _, m, _ in read_messages(sample) if isinstance(m, EpisodeEnd)]
+    with standalone_router() as (_, bus):
+        w = amps_popen("watch", "--session", "shown", *bus)
+        try:
+            err = Lines(w.stderr)
+            url = err.wait_for("amps watch: session shown at").split(" at ")[1].strip()
+            page = browser.new_page()
+            page.goto(url)
+            page.wait_for_function("() => state !== null")
+            assert not page.is_visible("#good") and not page.is_visible("#bad")  # it only watches
+            out = amps("replay", "play", sample, "--as-fast-as-possible", "--session", "shown", *bus, "--wait-for", "watch")
+            assert out.returncode == 0, out.stderr
+            page.wait_for_function(f"() => state.returns.length === {len(returns)}", timeout=60_000)
+            assert page.evaluate("state.returns") == returns
+            assert len(page.evaluate("state.timeline")) > 0
+            page.screenshot(path=str(tmp_path / "watch.png"))
+            page.close()
+        finally:
+            w.terminate()
+            w.wait(30)
+    shutil.copy(tmp_path / "watch.png", ROOT / "docs" / "watch.png")
