@@ -11,7 +11,7 @@ from amps.schemas.messages import SessionConfig
 from amps.services.launcher import service_command
 
 ROOT = Path(__file__).resolve().parent.parent
-BUS_FLAGS = {"--connect", "--listen", "--mode", "--config"}
+BUS_FLAGS = {"--connect", "--listen", "--mode", "--config", "--web-host", "--web-port"}
 
 
 def compose_config(*overrides: str) -> dict:
@@ -111,3 +111,16 @@ def test_compose_keys_name_the_router_secret_paths(tmp_path):
     assert router["transport"]["auth"]["usrpwd"]["dictionary_file"] in mounted
     assert router["listen"]["endpoints"] == ["tcp/0.0.0.0:7447"]
     assert re.search(r"compose\.teacher\.put", json.dumps(router["access_control"]))
+
+
+@pytest.mark.parametrize("name", ["environment", "attention", "teacher", "learner", "recorder"])
+def test_the_web_override_runs_amps_up_teacher_web(name):
+    from amps.nodes import validate_config
+
+    service = compose_config("docker-compose.web.yml")["services"][name]
+    cfg = validate_config(SessionConfig(session="compose", teacher="web"))
+    assert without_bus_flags(service["command"]) == service_command(name, cfg, Path("/recordings/compose.mcap"))
+    if name == "teacher":
+        cmd = service["command"]
+        assert cmd[cmd.index("--web-port") + 1] == "8080"
+        assert service["ports"] == ["127.0.0.1:8080:8080/tcp"]  # this machine only

@@ -57,3 +57,32 @@ def test_flip_rate_matches_accuracy():
 def test_bad_probabilities_rejected(field):
     with pytest.raises(ValueError, match=field):
         OracleConfig(**{field: 1.5})
+
+
+def test_the_web_teacher_core_orders_a_persons_answers():
+    """WebTeacherNode: a watched step opens a window (no answer until `answer()`), an away step is
+    answered 0 at once (or keeps its window with away_wait), no page open answers 0; one answer per
+    transition, in order."""
+    from amps.nodes import WebTeacherNode
+    from amps.schemas.messages import Header, SessionConfig, Transition, TrueAttention
+
+    def step(node, e, s, truth):
+        h = Header(session="w", run=0, episode=e, step=s)
+        t = Transition(header=h, x=2, y=1, action=2, reward=-1.0, next_x=3, next_y=1, terminated=False, truncated=False,
+                       fell=False)
+        return node.handle(TrueAttention(header=h, attending=truth)) + node.handle(t)
+
+    cfg = SessionConfig(session="w", teacher="web", episodes=3)
+    node = WebTeacherNode(cfg)
+    node.present = True
+    assert step(node, 0, 0, True) == [] and node.pending is not None  # a window, for the person
+    assert node.answer(0) and node.answer(1) == []  # one answer per transition
+    [away] = step(node, 0, 1, False)
+    assert (away.value, away.source, away.reaction_ms) == (0, "web", -1)
+    [fb] = (step(node, 0, 2, True), node.answer(-1, 640))[1]
+    assert (fb.header.step, fb.value, fb.reaction_ms) == (2, -1, 640)
+    node.present = False  # the page closed: nobody to answer
+    assert [f.value for f in step(node, 0, 3, True)] == [0]
+    waiting = WebTeacherNode(SessionConfig(session="w", teacher="web", episodes=3, away_wait=True))
+    waiting.present = True
+    assert step(waiting, 0, 0, False) == [] and waiting.pending is not None  # away, but the window is kept

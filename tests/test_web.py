@@ -103,6 +103,8 @@ def test_a_person_teaches_through_the_page(tmp_path, browser):
         assert [k for k, _ in kinds][:2] == ["announce", "push"], (key, seen)
     verified = amps("replay", "verify", rec)
     assert verified.returncode == 0 and "the teacher is a person" in verified.stdout, verified.stdout + verified.stderr
+    resumed = amps("resume", rec, "--from-episode", 5, "--episodes", 20, "--runs", 3)  # learning finished in simulation
+    assert resumed.returncode == 0 and "continuation AUC" in resumed.stdout, resumed.stdout + resumed.stderr
     shutil.copy(tmp_path / "teacher.png", ROOT / "docs" / "teacher.png") if (tmp_path / "teacher.png").exists() else None
 
 
