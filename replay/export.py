@@ -24,7 +24,8 @@ def tables(s: Steps) -> dict[str, pd.DataFrame]:
         "state": table_of(cfg).state(s.x, s.y), "action": pd.Categorical.from_codes(s.action, ACTIONS),
         "perceived_attention": s.perceived, "true_attention": s.truth, "reward": s.reward,
         "next_x": s.next_x, "next_y": s.next_y, "terminated": s.terminated, "truncated": s.truncated,
-        "fell": s.fell, "feedback": s.feedback, "tau": s.tau,
+        "fell": s.fell, "feedback": s.feedback, "feedback_source": pd.Categorical(s.feedback_source),
+        "reaction_ms": s.reaction_ms, "tau": s.tau,
         **{f"p_{a}": s.probs[:, i] for i, a in enumerate(ACTIONS)},
         **{f"candidate_{a}": s.candidates[:, i] for i, a in enumerate(ACTIONS)},
     })
@@ -36,7 +37,8 @@ def tables(s: Steps) -> dict[str, pd.DataFrame]:
     attended = steps.groupby("episode")["true_attention"].first()
     episodes["true_attention"] = episodes["episode"].map(attended)
     feedback = steps.loc[steps["feedback"] != 0, ["session", "run", "episode", "step", "x", "y", "state", "action",
-                                                   "true_attention", "feedback"]].reset_index(drop=True)
+                                                   "true_attention", "feedback", "feedback_source",
+                                                   "reaction_ms"]].reset_index(drop=True)
     return {"steps": steps, "episodes": episodes, "feedback": feedback}
 
 

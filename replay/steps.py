@@ -34,6 +34,10 @@ class Steps:
     truncated: np.ndarray
     fell: np.ndarray
     feedback: np.ndarray
+    feedback_source: np.ndarray
+    """Who gave each feedback: oracle or web (a person)."""
+    reaction_ms: np.ndarray
+    """A person's reaction time per feedback (-1: no click, or the oracle)."""
     probs: np.ndarray
     candidates: np.ndarray
     tau: np.ndarray
@@ -112,7 +116,8 @@ def steps_of(rec: Recording, session: str | None = None) -> Steps:
         reward=col(Transition, "reward", np.float64), next_x=col(Transition, "next_x", np.int64),
         next_y=col(Transition, "next_y", np.int64), terminated=col(Transition, "terminated", bool),
         truncated=col(Transition, "truncated", bool), fell=col(Transition, "fell", bool),
-        feedback=col(Feedback, "value", np.int64), probs=probs, candidates=cand, tau=col(Action, "tau", np.float64),
+        feedback=col(Feedback, "value", np.int64), feedback_source=col(Feedback, "source", object),
+        reaction_ms=col(Feedback, "reaction_ms", np.int64), probs=probs, candidates=cand, tau=col(Action, "tau", np.float64),
         checkpoints={k[0]: v for k, v in by[Checkpoint].items()}, episode_ends={k[0]: v for k, v in by[EpisodeEnd].items()},
         missing=missing, incomplete_from=incomplete_from, truncated_file=rec.truncated,
     )

@@ -103,6 +103,14 @@ def test_a_person_teaches_through_the_page(tmp_path, browser):
         assert [k for k, _ in kinds][:2] == ["announce", "push"], (key, seen)
     verified = amps("replay", "verify", rec)
     assert verified.returncode == 0 and "the teacher is a person" in verified.stdout, verified.stdout + verified.stderr
+    exported = amps("export", rec, "--out", tmp_path / "tables")
+    assert exported.returncode == 0, exported.stderr
+    import pandas as pd
+
+    steps = pd.read_parquet(tmp_path / "tables" / "steps.parquet").set_index(["episode", "step"])
+    for key, value in clicked.items():  # the tables carry who gave the feedback and how fast
+        row = steps.loc[key]
+        assert (row["feedback"], row["feedback_source"]) == (value, "web") and row["reaction_ms"] >= 0
     resumed = amps("resume", rec, "--from-episode", 5, "--episodes", 20, "--runs", 3)  # learning finished in simulation
     assert resumed.returncode == 0 and "continuation AUC" in resumed.stdout, resumed.stdout + resumed.stderr
     shutil.copy(tmp_path / "teacher.png", ROOT / "docs" / "teacher.png") if (tmp_path / "teacher.png").exists() else None
