@@ -44,7 +44,7 @@ def one_round(n: int, episodes: int, folder: Path, r: int) -> tuple[int, int, in
         procs = {sid: subprocess.Popen(
             [*amps, "up", "--connect", f"tcp/127.0.0.1:{port}", "--credentials", str(keys / sid), "--session", sid,
              "--episodes", str(episodes), "--seed", str(i), "--record", str(folder / f"{sid}.mcap"), "--timeout", "300"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for i, sid in enumerate(sids)}
+            stdout=subprocess.DEVNULL, stderr=open(folder / f"{sid}.log", "w")) for i, sid in enumerate(sids)}
         codes = {sid: p.wait(600) for sid, p in procs.items()}
     finally:
         router.terminate()
@@ -52,6 +52,10 @@ def one_round(n: int, episodes: int, folder: Path, r: int) -> tuple[int, int, in
     ok = complete = identical = 0
     for sid, code in codes.items():
         ok += code == 0
+        if code != 0:  # say why: the session's own account of it
+            lines = (folder / f"{sid}.log").read_text().splitlines()
+            print(f"session {sid} exited {code}:", *[ln for ln in lines if "ERROR" in ln or "amps up" in ln or "WARNING" in ln][-8:],
+                  sep="\n  ", file=sys.stderr)
         try:
             rec = read(folder / f"{sid}.mcap")
         except RecordingError:
