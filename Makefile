@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 AMPS   := $(VENV)/bin/amps
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo demo-web experiment test bench bench-startup bench-bus bench-replay paper system-deps compose-keys clean
+.PHONY: demo demo-web experiment test bench bench-startup bench-bus bench-replay paper system-deps compose-keys screenshots clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -45,6 +45,10 @@ system-deps:
 
 test: $(STAMP) system-deps
 	$(PY) -m pytest -q
+
+# The README's pictures of the web pages, taken by the browser tests.
+screenshots: $(STAMP) system-deps
+	AMPS_SCREENSHOTS=1 $(PY) -m pytest -q tests/test_web.py
 
 bench: $(STAMP)
 	$(PY) bench/bench_experiment.py

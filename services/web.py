@@ -35,7 +35,8 @@ from amps.schemas.messages import (
 
 TOKEN_ENV = "AMPS_WEB_TOKEN"
 """Environment variable: the page's token (else the service makes one). Never a command-line flag."""
-DIRECTIONS = {"north": "north", "south": "south", "east": "east", "west": "west", "end": "nowhere: I stay"}
+DIRECTIONS = {"north": "north", "south": "south", "east": "east", "west": "west", "end": "end"}
+"""The learner's action names as the page says them (end: the robot stays, and the episode ends)."""
 ANNOUNCE = 0.4
 """Seconds the robot's announcement ("I will push the cup east") is on the page before its push,
 on steps the person watches."""
@@ -68,7 +69,7 @@ class PageServer:
             "episode": t.first_episode, "step": 0, "cup": list(t.start), "fallen": [], "returns": [], "ret": 0.0,
             "pushes": 0, "announce": None, "push": None, "phase": "waiting", "closes_in_ms": 0, "window": None,
             "attending": True, "done": False, "last": None, "watching": True, "asked": True,
-            "page_attention": False, "watch": watch, "timeline": [],
+            "page_attention": False, "watch": watch, "timeline": [], "stopped": False,
         }
         self.asked = attended_episodes(t.schedule, t.episodes)
         """The schedule: in which episodes the person is asked to watch (the page says when to look away)."""
@@ -156,6 +157,7 @@ class PageServer:
         app = web.Application(client_max_size=MAX_MESSAGE)
         app.router.add_get("/", self._page)
         app.router.add_get("/ws", self._ws)
+        app.router.add_get("/favicon.ico", lambda request: web.Response(status=204))  # a browser asks; nothing to refuse
         self.runner = web.AppRunner(app, access_log=None)
         try:
             self.loop.run_until_complete(self.runner.setup())
@@ -173,7 +175,9 @@ class PageServer:
         self.loop.close()
 
     async def _close(self) -> None:
-        self.state["done"] = True
+        s = self.state
+        s["stopped"] = not s["done"]  # stopped before its end (interrupted, a service gone)
+        s["done"], s["phase"], s["window"] = True, "closed", None
         self._changed()
         await self.outbox.join()
         for ws in list(self.pages):
@@ -338,7 +342,7 @@ class WebTeacher(PageServer):
             self._taking(take)
             return
         reason = "late" if key in self.closed else ("early" if key == self.window else "stale")
-        self.log.info("refused a %s click for episode %d, step %d", reason, *key)
+        self.log.info("refused a click for episode %d, step %d (%s)", *key, reason)
         self.state["last"] = {"episode": episode, "step": step, "value": value, "accepted": False, "reason": reason}
         self._publish(Click(header=self._header(*key), value=value, accepted=False, reason=reason,
                             reaction_ms=max(-1, min(reaction, 3_600_000))))

@@ -31,6 +31,14 @@ def browser():
         b.close()
 
 
+def keep(shot: Path) -> None:
+    """`make screenshots` (AMPS_SCREENSHOTS=1) puts the tests' screenshots in docs/; `make test` leaves docs/ alone."""
+    import os
+
+    if os.environ.get("AMPS_SCREENSHOTS") and shot.exists():
+        shutil.copy(shot, ROOT / "docs" / shot.name)
+
+
 def status(url: str) -> int:
     try:
         with urllib.request.urlopen(url, timeout=10) as r:
@@ -113,7 +121,7 @@ def test_a_person_teaches_through_the_page(tmp_path, browser):
         assert (row["feedback"], row["feedback_source"]) == (value, "web") and row["reaction_ms"] >= 0
     resumed = amps("resume", rec, "--from-episode", 5, "--episodes", 20, "--runs", 3)  # learning finished in simulation
     assert resumed.returncode == 0 and "continuation AUC" in resumed.stdout, resumed.stdout + resumed.stderr
-    shutil.copy(tmp_path / "teacher.png", ROOT / "docs" / "teacher.png") if (tmp_path / "teacher.png").exists() else None
+    keep(tmp_path / "teacher.png")
 
 
 def teach(page, until_done: bool = True, windows: int | None = None) -> dict[tuple[int, int], int]:
@@ -252,4 +260,4 @@ def test_watch_a_played_recording_in_the_browser(tmp_path, browser):
         finally:
             w.terminate()
             w.wait(30)
-    shutil.copy(tmp_path / "watch.png", ROOT / "docs" / "watch.png")
+    keep(tmp_path / "watch.png")
