@@ -56,6 +56,8 @@ def add_experiment(sub) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=seed_arg, default=0, help="session seed S (default 0)")
     p.add_argument("--feedback-prob", type=probability, help="oracle: chance of feedback while attending (default 0.9)")
     p.add_argument("--accuracy", type=probability, help="oracle: chance a label is right (default 1)")
+    p.add_argument("--confusion", type=probability,
+                   help="oracle: chance it judges the mirror-image push, north for south, east for west (default 0)")
     p.add_argument("--attention", choices=("scheduled", "noisy"), default="scheduled",
                    help="what the learner perceives: the schedule's truth, or the truth through a noisy sensor")
     p.add_argument("--false-negative", type=probability, help="noisy sensor: missed-attention rate (default 0)")
@@ -99,7 +101,7 @@ def cmd_experiment(args) -> int:
     from amps.simulation import SimConfig  # lazy: start-up
     from amps.teacher import OracleConfig  # lazy: start-up
 
-    oracle = {k: getattr(args, k) for k in ("feedback_prob", "accuracy") if getattr(args, k) is not None}
+    oracle = {k: getattr(args, k) for k in ("feedback_prob", "accuracy", "confusion") if getattr(args, k) is not None}
     config = SimConfig(seed=args.seed, episodes=args.episodes, oracle=OracleConfig(**oracle))
     sensor = None
     if args.attention == "noisy":
@@ -407,7 +409,7 @@ def _parent(rec, session: str | None, override: Path | None):
 
 
 REPLACEABLE = ("algorithm", "schedule", "seed", "alpha", "gamma", "tau", "tau_decay", "confidence", "unseen_prob",
-               "feedback_prob", "accuracy", "attention", *SENSOR_FLAGS)
+               "feedback_prob", "accuracy", "confusion", "attention", *SENSOR_FLAGS)
 """Settings a counterfactual may change: what decides and what the simulated sources do. The table,
 the episodes, the session and run are what was recorded."""
 

@@ -31,7 +31,7 @@ from amps.learner import Decision, Learner, LearnerConfig
 from amps.randomness import Uniforms, purpose
 from amps.sensor import NoisySensor, SensorConfig
 from amps.shaping import algorithm_code, sample
-from amps.teacher import OracleConfig, feedback_for, true_label
+from amps.teacher import MIRROR, OracleConfig, feedback_for, true_label
 
 COIN, DRAW = purpose("learner", "amps_coin"), purpose("learner", "action")
 GIVE, FLIP = purpose("teacher", "give"), purpose("teacher", "flip")
@@ -112,15 +112,23 @@ class Oracle:
     def __init__(self, seed: int, table: Table, lanes: Sequence[Lane]):
         self.config = SimpleNamespace(  # per-lane parameters: a sweep of the teacher runs as one batch
             feedback_prob=np.array([ln.oracle.feedback_prob for ln in lanes]),
-            accuracy=np.array([ln.oracle.accuracy for ln in lanes]))
+            accuracy=np.array([ln.oracle.accuracy for ln in lanes]),
+            confusion=np.array([ln.oracle.confusion for ln in lanes]))
         self.uniforms = LaneUniforms(seed, [ln.run for ln in lanes], "teacher", table.max_pushes)
+        confused = bool(self.config.confusion.any())
+        self.mirror = LaneUniforms(seed, [ln.run for ln in lanes], "confusion", table.max_pushes) if confused else None
+        """Its own stream: a teacher without confusion draws exactly what it drew before there was any."""
+        self.table = table
         o = Outcomes(table)
         self.labels = true_label(table, o.x, o.y, o.action, o.all.x, o.all.y, o.all.fell)
         """The true label of every (state, action), index state * N_ACTIONS + action."""
 
     def feedback(self, u: np.ndarray, states: np.ndarray, actions: np.ndarray, attending: np.ndarray,
-                 lanes: np.ndarray) -> np.ndarray:
-        """Feedback (+1, -1, 0) on `actions` from `states` given the teacher's uniforms `u` (rows aligned)."""
+                 lanes: np.ndarray, u_mirror: np.ndarray | None = None) -> np.ndarray:
+        """Feedback (+1, -1, 0) on `actions` from `states` given the teacher's uniforms `u` (rows
+        aligned); with confusion, the mirror image of an action is judged where `u_mirror` says so."""
+        if u_mirror is not None:
+            actions = np.where(u_mirror < self.config.confusion[lanes], MIRROR[actions], actions)
         label = self.labels[states * N_ACTIONS + actions]
         params = SimpleNamespace(feedback_prob=self.config.feedback_prob[lanes], accuracy=self.config.accuracy[lanes])
         return feedback_for(params, label, attending, u[:, GIVE], u[:, FLIP])
@@ -128,7 +136,14 @@ class Oracle:
     def answer(self, episode: int, step: int, states: np.ndarray, actions: np.ndarray, attending: np.ndarray,
                lanes: np.ndarray) -> np.ndarray:
         """Feedback on the push (episode, step) of the given lanes."""
-        return self.feedback(self.uniforms.at(episode, step, lanes), states, actions, attending, lanes)
+        mirror = self.mirror.at(episode, step, lanes)[:, 0] if self.mirror else None
+        return self.feedback(self.uniforms.at(episode, step, lanes), states, actions, attending, lanes, mirror)
+
+    def replayed(self, s) -> np.ndarray:
+        """Lane 0's feedback recomputed at recorded steps `s` (amps.replay.steps.Steps): verify."""
+        mirror = self.mirror.gather(s.episode, s.step)[:, 0] if self.mirror else None
+        return self.feedback(self.uniforms.gather(s.episode, s.step), self.table.state(s.x, s.y), s.action, s.truth,
+                             np.zeros(len(s), dtype=np.int64), mirror)
 
 
 class Agent:

@@ -40,7 +40,7 @@ def learner_config_of(cfg: SessionConfig) -> LearnerConfig:
 
 
 def oracle_of(cfg: SessionConfig) -> OracleConfig:
-    return OracleConfig(feedback_prob=cfg.feedback_prob, accuracy=cfg.accuracy)
+    return OracleConfig(feedback_prob=cfg.feedback_prob, accuracy=cfg.accuracy, confusion=cfg.confusion)
 
 
 SERVICES = ("environment", "attention", "teacher", "learner", "recorder")

@@ -17,6 +17,7 @@ STREAMS: dict[str, tuple[int, tuple[str, ...]]] = {
     "learner": (0, ("amps_coin", "action")),
     "teacher": (1, ("give", "flip")),
     "sensor": (2, ("noise",)),
+    "confusion": (3, ("mirror",)),
 }
 """Stream name -> (stream id, the purposes drawn at every step)."""
 

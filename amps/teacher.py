@@ -8,7 +8,10 @@ import numpy as np
 
 from amps.errors import ConfigError
 
-from amps.cup import END, Table
+from amps.cup import ACTIONS, END, Table
+
+MIRROR = np.array([ACTIONS.index(m) for m in ("south", "north", "west", "east", "end")], dtype=np.int64)
+"""The mirror image of each action (north <-> south, east <-> west; end is its own)."""
 
 
 @dataclass(frozen=True)
@@ -19,9 +22,12 @@ class OracleConfig:
     """Probability of giving feedback on a step while truly attending."""
     accuracy: float = 1.0
     """Probability that a given label is right; 1 - accuracy flips it."""
+    confusion: float = 0.0
+    """Probability of judging the mirror-image push (north for south, east for west), the error the
+    study saw people make."""
 
     def __post_init__(self) -> None:
-        for name in ("feedback_prob", "accuracy"):
+        for name in ("feedback_prob", "accuracy", "confusion"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ConfigError(f"{name} must be in [0, 1], got {v}")

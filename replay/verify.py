@@ -133,8 +133,7 @@ def check_teacher(s: Steps) -> list[tuple[int, str, str, str]]:
     cfg = s.config
     table = table_of(cfg)
     oracle = Oracle(cfg.seed, table, [lane_of(cfg)])
-    fb = oracle.feedback(oracle.uniforms.gather(s.episode, s.step), table.state(s.x, s.y), s.action, s.truth,
-                         np.zeros(len(s), dtype=np.int64))
+    fb = oracle.replayed(s)
     k = _first(fb != s.feedback)
     return [] if k is None else [(k, "feedback", _fmt(s.feedback[k]), _fmt(fb[k]))]
 

@@ -83,6 +83,7 @@ class SessionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     unseen_prob: float = _L.unseen_prob
     feedback_prob: float = _O.feedback_prob
     accuracy: float = _O.accuracy
+    confusion: float = _O.confusion
     attention: Name = "scheduled"
     """Attention service kind: scheduled (perceived = true), noisy (the sensor below), or page (the web
     teacher's page: perceived from what it shows of the person, true from their toggle)."""

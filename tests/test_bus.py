@@ -315,6 +315,19 @@ def test_router_port_in_use_is_one_line(tmp_path):
     assert "Address already in use" in out.stderr and len(out.stderr.strip().splitlines()) == 1, out.stderr
 
 
+def test_a_confused_oracle_over_the_bus_is_the_in_process_one(tmp_path):
+    """--confusion in amps up: the session equals amps experiment's run with the same confusion,
+    and verify re-derives the confused teacher."""
+    from amps.teacher import OracleConfig
+
+    summary, rec, _ = up(tmp_path, "--confusion", 0.4, "--episodes", 30, "--seed", 6, session="confused")
+    sim = simulate([Condition("amps", "two-sessions")], [0], SimConfig(seed=6, episodes=30, oracle=OracleConfig(confusion=0.4)))
+    clean = simulate([Condition("amps", "two-sessions")], [0], SimConfig(seed=6, episodes=30))
+    assert summary["returns"] == sim.returns[0].tolist() != clean.returns[0].tolist()
+    out = amps("replay", "verify", rec)
+    assert out.returncode == 0 and "teacher (oracle)" in out.stdout, out.stdout + out.stderr
+
+
 def test_pinned_session_is_the_same_session(tmp_path):
     summary, _, out = up(tmp_path, "--pin", "--episodes", 20, "--seed", 8, session="pinned")
     sim = simulate([Condition("amps", "two-sessions")], [0], SimConfig(seed=8, episodes=20))

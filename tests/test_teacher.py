@@ -86,3 +86,31 @@ def test_the_web_teacher_core_orders_a_persons_answers():
     waiting = WebTeacherNode(SessionConfig(session="w", teacher="web", episodes=3, away_wait=True))
     waiting.present = True
     assert step(waiting, 0, 0, False) == [] and waiting.pending is not None  # away, but the window is kept
+
+
+def test_a_confused_oracle_judges_the_mirror_image_push():
+    """--confusion p: with probability p the oracle labels the mirror-image push (north for south,
+    east for west), from its own random stream: p = 0 draws exactly what it drew before."""
+    import numpy as np
+
+    from amps.cup import ACTIONS, Table
+    from amps.lanes import Lane, Oracle
+    from amps.teacher import MIRROR
+
+    table = Table()
+    states = np.arange(table.n_states).repeat(5)
+    actions = np.tile(np.arange(5), table.n_states)
+    every, lanes = np.ones(len(states), dtype=bool), np.zeros(len(states), dtype=np.int64)
+    sure = OracleConfig(feedback_prob=1.0)
+    plain = Oracle(0, table, [Lane("amps", "two-sessions", 0, oracle=sure)])
+    mirrored = Oracle(0, table, [Lane("amps", "two-sessions", 0, oracle=OracleConfig(feedback_prob=1.0, confusion=1.0))])
+    assert plain.mirror is None  # no confusion, no extra stream
+    u = np.zeros((len(states), 2))
+    judged = mirrored.feedback(u, states, actions, every, lanes, np.zeros(len(states)))
+    assert np.array_equal(judged, plain.labels[states * 5 + MIRROR[actions]])
+    assert [ACTIONS[m] for m in MIRROR] == ["south", "north", "west", "east", "end"]
+    some = Oracle(0, table, [Lane("amps", "two-sessions", 0, oracle=OracleConfig(feedback_prob=1.0, confusion=0.3))])
+    u_mirror = np.linspace(0, 1, len(states), endpoint=False)
+    mixed = some.feedback(u, states, actions, every, lanes, u_mirror)
+    flipped = u_mirror < 0.3
+    assert np.array_equal(mixed[flipped], judged[flipped]) and np.array_equal(mixed[~flipped], plain.labels[states * 5 + actions][~flipped])
