@@ -21,7 +21,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
-from helpers import Lines, amps_popen, free_port  # noqa: E402
+from helpers import Lines, amps_popen, free_port, teach  # noqa: E402
 
 
 def good(push: dict, goal: list[int]) -> int:
@@ -49,24 +49,12 @@ def main() -> None:
                        "--schedule", f"0-{args.episodes - 1}", "--step-delay", "0.05", "--record", rec, "--json", js)
         err = Lines(p.stderr)
         url = err.wait_for("amps teacher: teach at").split("teach at ")[1].strip()
-        clicks = 0
         with sync_playwright() as pw:
             b = pw.chromium.launch(executable_path="/usr/bin/chromium",
                                    args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
             page = b.new_page()
             page.goto(url)
-            last = "null"
-            while True:
-                page.wait_for_function("k => state && (state.done || (state.phase === 'open' && JSON.stringify(state.window) !== k))",
-                                       arg=last, timeout=120_000)
-                s = page.evaluate("state")
-                if s["done"]:
-                    break
-                last = json.dumps(s["window"], separators=(",", ":"))
-                page.keyboard.press("g" if good(s["push"], s["goal"]) > 0 else "b")
-                clicks += 1
-                page.wait_for_function("k => state.last && JSON.stringify([state.last.episode, state.last.step]) === k",
-                                       arg=last, timeout=30_000)
+            clicks = len(teach(page, lambda st: good(st["push"], st["goal"])))
             b.close()
         p.wait(120)
         took = time.monotonic() - t0

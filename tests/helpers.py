@@ -234,3 +234,26 @@ class Listener:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def teach(page, judge=lambda state: 1, windows: int | None = None) -> dict[tuple[int, int], int]:
+    """Be the person at a web teacher's page (Playwright): for every feedback window it opens,
+    `judge(state)` says +1 (Good, clicked) or -1 (Bad, key B), or None (no click: the caller does
+    what it wants with that window); until the session is done, or `windows` answers. Returns the
+    answers by (episode, step); each waited for until the page shows it taken."""
+    clicked, last = {}, "null"
+    while windows is None or len(clicked) < windows:
+        page.wait_for_function("k => state && (state.done || (state.phase === 'open' && JSON.stringify(state.window) !== k))",
+                               arg=last, timeout=120_000)
+        s = page.evaluate("state")
+        if s["done"]:
+            break
+        last = json.dumps(s["window"], separators=(",", ":"))  # as JSON.stringify writes it
+        value = judge(s)
+        if value is None:
+            continue
+        page.click("#good") if value == 1 else page.keyboard.press("b")
+        page.wait_for_function("k => state.last && JSON.stringify([state.last.episode, state.last.step]) === k",
+                               arg=last, timeout=30_000)
+        clicked[tuple(s["window"])] = value
+    return clicked

@@ -3,7 +3,6 @@ against `amps up --teacher web`, and what the page did checked in the MCAP recor
 
 from __future__ import annotations
 
-import json
 import shutil
 import urllib.error
 import urllib.request
@@ -12,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from amps.schemas.messages import Click, Feedback, PageEvent, Transition
-from helpers import Lines, amps, amps_popen, free_port, read_messages, stop_all
+from helpers import Lines, amps, amps_popen, free_port, read_messages, stop_all, teach
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
@@ -53,7 +52,6 @@ def test_a_person_teaches_through_the_page(tmp_path, browser):
                    "--episodes", 10, "--schedule", "0-8", "--seed", 1, "--feedback-window", WINDOW, "--step-delay", 0.1,
                    "--record", rec, "--json", js, "--timeout", 170)
     err = Lines(p.stderr)
-    clicked: dict[tuple[int, int], int] = {}
     drawn: dict[tuple[int, int], list[int]] = {}
     try:
         url = err.wait_for("amps teacher: teach at").split("teach at ")[1].strip()
@@ -61,29 +59,20 @@ def test_a_person_teaches_through_the_page(tmp_path, browser):
         assert status(base) == 403 and status(base + "?token=wrong") == 403 and status(base + "ws") == 403
         page = browser.new_page(viewport={"width": 1100, "height": 760})
         page.goto(url)
-        last = "null"
-        while True:
-            page.wait_for_function("k => state && (state.done || (state.phase === 'open' && JSON.stringify(state.window) !== k))",
-                                   arg=last, timeout=60_000)
-            s = page.evaluate("state")
-            if s["done"]:
-                break
+        def judge(s):
             key = tuple(s["window"])
-            last = json.dumps(s["window"], separators=(",", ":"))  # as JSON.stringify writes it
             drawn[key] = [int(page.get_attribute("#cup", "data-x")), int(page.get_attribute("#cup", "data-y"))]
             if key == (0, 0):  # silence: the window closes with 0; a click for it after that is refused as late
                 page.wait_for_function("() => state.phase !== 'open' || JSON.stringify(state.window) !== '[0,0]'", timeout=30_000)
                 page.evaluate("ws.send(JSON.stringify({type: 'click', value: 1, episode: 0, step: 0}))")
                 page.wait_for_function("() => state.last && state.last.reason === 'late'", timeout=30_000)
                 assert page.inner_text("#status") == "click refused (late)"
-                continue
-            if len(clicked) == 2:  # the README's picture: a window open, the countdown running
+                return None
+            if len(drawn) == 3:  # the README's picture: a window open, the countdown running
                 page.screenshot(path=str(tmp_path / "teacher.png"))
-            value = 1 if key[1] % 2 else -1
-            (page.click("#good") if value == 1 else page.keyboard.press("b"))
-            clicked[key] = value
-            page.wait_for_function("k => state.last && JSON.stringify([state.last.episode, state.last.step]) === k",
-                                   arg=json.dumps(list(key), separators=(",", ":")), timeout=30_000)
+            return 1 if key[1] % 2 else -1
+
+        clicked = teach(page, judge)
         seen = page.evaluate("seen")
         page.close()
         p.wait(120)
@@ -122,24 +111,6 @@ def test_a_person_teaches_through_the_page(tmp_path, browser):
     resumed = amps("resume", rec, "--from-episode", 5, "--episodes", 20, "--runs", 3)  # learning finished in simulation
     assert resumed.returncode == 0 and "continuation AUC" in resumed.stdout, resumed.stdout + resumed.stderr
     keep(tmp_path / "teacher.png")
-
-
-def teach(page, until_done: bool = True, windows: int | None = None) -> dict[tuple[int, int], int]:
-    """Click Good on every window the page opens (until the session is done, or `windows` of them)."""
-    clicked, last = {}, "null"
-    while windows is None or len(clicked) < windows:
-        page.wait_for_function("k => state && (state.done || (state.phase === 'open' && JSON.stringify(state.window) !== k))",
-                               arg=last, timeout=60_000)
-        s = page.evaluate("state")
-        if s["done"]:
-            break
-        key = tuple(s["window"])
-        last = json.dumps(s["window"], separators=(",", ":"))
-        page.click("#good")
-        page.wait_for_function("k => state.last && JSON.stringify([state.last.episode, state.last.step]) === k",
-                               arg=last, timeout=30_000)
-        clicked[key] = 1
-    return clicked
 
 
 def test_two_people_two_sessions_garbage_and_a_page_that_comes_back(tmp_path, browser):
