@@ -586,7 +586,7 @@ def cmd_router(args) -> int:
     from amps.services.launcher import router  # lazy: Zenoh, only for bus commands
 
     # The endpoints: --listen, else the config file's (`amps keys --router-listen`), else the default.
-    return router(args.listen or ([] if args.zenoh_config else [DEFAULT_ROUTER]), args.zenoh_config)
+    return router(args.listen, args.zenoh_config)
 
 
 def cmd_keys(args) -> int:

@@ -415,8 +415,8 @@ class WebTeacherNode(TeacherNode):
 
     def __init__(self, cfg: SessionConfig):
         super().__init__(cfg)
-        self.pending: tuple[Transition, bool] | None = None
-        """The transition whose feedback window is open, and whether the person was watching."""
+        self.pending: Transition | None = None
+        """The transition whose feedback window is open."""
         self.action: Action | None = None
         """The learner's last action (its announcement)."""
         self.present = False
@@ -439,20 +439,24 @@ class WebTeacherNode(TeacherNode):
     def judge(self, key: tuple[int, int], truth: bool, t: Transition) -> Feedback | None:
         if (not truth and not self.cfg.away_wait) or not self.present:
             return Feedback(header=t.header, value=0, source="web")
-        self.pending = (t, truth)
+        self.pending = t
         return None
+
+    @property
+    def open_key(self) -> tuple[int, int] | None:
+        """(episode, step) of the open window, if one is."""
+        return None if self.pending is None else (self.pending.header.episode, self.pending.header.step)
 
     def answer(self, value: int, reaction_ms: int = -1) -> list[Message]:
         """Close the open window with `value` (+1, -1, or 0 for no click); nothing if none is open."""
         if self.pending is None:
             return []
-        t, _ = self.pending
-        self.pending = None
+        t, self.pending = self.pending, None
         return [self.answered(t, Feedback(header=t.header, value=value, source="web", reaction_ms=reaction_ms))]
 
     def waiting_for(self) -> str:
         if self.pending is not None:
-            h = self.pending[0].header
+            h = self.pending.header
             return f"the person's feedback (web page) of episode {h.episode}, step {h.step}"
         return super().waiting_for()
 

@@ -119,12 +119,12 @@ def router(listen: list[str], config_file: Path | None = None) -> int:
     done = threading.Event()
     stop_on_signals(done)
     conf = bus_config([], listen, "router", config_file)
-    if not listen and isinstance(json.loads(conf.get_json("listen/endpoints")), dict):  # the file names none: not Zenoh's
-        listen = [DEFAULT_ROUTER]                                                      # all-interfaces default, ours
-        conf = bus_config([], listen, "router", config_file)
+    endpoints = listen or json.loads(conf.get_json("listen/endpoints"))
+    if isinstance(endpoints, dict):  # the file names none: ours, not Zenoh's all-interfaces default
+        endpoints = [DEFAULT_ROUTER]
+        conf = bus_config([], endpoints, "router", config_file)
     with open_session(conf):
         secured = " (authentication and access control on)" if config_file else ""
-        endpoints = listen or json.loads(conf.get_json("listen/endpoints"))
         print(f"amps router: listening on {', '.join(endpoints)}{secured}", flush=True)
         while not done.wait(0.2):
             pass
@@ -222,7 +222,7 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
             conf = bus_config([], [router], "router", made.router if made else None)
         parts: list[Part] = []
         with open_session(conf) as session:
-            if not external and made:  # the router listens now
+            if made:  # the embedded router authenticates, and it listens now
                 print(f"amps up: session {cfg.session} on {router}, each service authenticated, access controlled; "
                       f"observe with --mode client --connect {router} --config {keys.client(MONITOR)}", file=sys.stderr, flush=True)
             part = Part(cfg, record)

@@ -292,8 +292,7 @@ class WebTeacher(PageServer):
 
     def saw(self, msg: Message | None, answers: list[Message]) -> None:
         """An input the node handled (None: a submitted one), and what it answered."""
-        pending = self.node.pending[0].header if self.node.pending else None
-        opened = (pending.episode, pending.step) if pending else None
+        opened = self.node.open_key
         if self.loop is not None:
             self.loop.call_soon_threadsafe(self._update, msg, answers, opened)
 
@@ -334,7 +333,7 @@ class WebTeacher(PageServer):
         reaction = int((time.monotonic() - self.shown_at) * 1000)
         if key == self.window and self.state["phase"] == "open":
             def take():
-                if self.node.pending is None or (self.node.pending[0].header.episode, self.node.pending[0].header.step) != key:
+                if self.node.open_key != key:
                     return [Click(header=self.node.header(*key), value=value, accepted=False, reason="late",
                                   reaction_ms=min(reaction, 3_600_000))]
                 return [Click(header=self.node.header(*key), value=value, accepted=True, reaction_ms=reaction),
@@ -396,8 +395,7 @@ class WebTeacher(PageServer):
 
     def _silence(self, key: tuple[int, int]) -> list[Message]:
         """Close window `key` with 0 (nobody clicked in time, or no page is open); under the node's lock."""
-        p = self.node.pending
-        if p is None or (p[0].header.episode, p[0].header.step) != key:
+        if self.node.open_key != key:
             return []
         return self.node.answer(0, -1)
 
