@@ -171,8 +171,7 @@ class Node:
 
     def handle(self, msg: Message) -> list[Message]:
         if isinstance(msg, SessionEnd):
-            h = msg.header
-            if (h.session, h.run, msg.episodes) == (self.cfg.session, self.cfg.run, self.cfg.episodes) and self.played_out():
+            if own_end(msg, self.cfg, self.last_done):
                 self.finished = True
             else:  # another session's end, or an end the protocol cannot be at yet
                 self.dropped += 1
@@ -182,11 +181,6 @@ class Node:
             return []
         return self.on(msg)
 
-    def played_out(self) -> bool:
-        """Whether this node has seen the session's last episode end (a session end before that is
-        not the environment's)."""
-        return self.last_done >= self.cfg.episodes - 1
-
     @property
     def last_done(self) -> int:
         """The last episode this node saw end."""
@@ -194,6 +188,13 @@ class Node:
 
     def episode_done(self, episode: int) -> None:
         self._last_done = max(self.last_done, episode)
+
+
+def own_end(msg: SessionEnd, cfg: SessionConfig, last_done: int) -> bool:
+    """Whether `msg` is the session's own end: its id, run and episode count, once its last episode
+    has ended (`last_done`: the last episode seen end). Nodes and the recorder judge ends by it."""
+    h = msg.header
+    return (h.session, h.run, msg.episodes) == (cfg.session, cfg.run, cfg.episodes) and last_done >= cfg.episodes - 1
 
 
 def window(cursor: tuple[int, int]) -> tuple[tuple[int, int], ...]:

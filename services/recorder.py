@@ -20,6 +20,7 @@ import msgspec
 import zenoh
 
 from amps.bus import LIVELINESS, READY, open_session, stop_on_signals, warn_if_alone
+from amps.nodes import own_end
 from amps.schemas.messages import EpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart
 from amps.services.runtime import EXIT_CANNOT_WRITE, Inbox, Outbox, Watch, log_for
 from amps.storage import RecordingWriter, parent_reference
@@ -122,8 +123,8 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
                     # Only the session's own end: its id, run and episode count (as its start says: the
                     # session's config, which may be a replayed one), after its last episode. A forged
                     # end is kept in the file, as the bus carried it, but ends nothing.
-                    h, own = msg.header, started[0] or cfg
-                    if (h.session, h.run, msg.episodes) == (sid, own.run, own.episodes) and last_end[0] >= own.episodes - 1:
+                    own = started[0] or cfg
+                    if own_end(msg, own, last_end[0]):
                         ended.set()
                     else:
                         inbox.dropped += 1
