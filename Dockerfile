@@ -6,5 +6,6 @@ COPY amps ./amps
 COPY schemas ./schemas
 COPY services ./services
 COPY replay ./replay
+COPY study ./study
 RUN pip install --no-cache-dir -c constraints.txt .
 ENTRYPOINT []

@@ -31,7 +31,7 @@ from amps.learner import Decision, Learner, LearnerConfig
 from amps.randomness import Uniforms, purpose
 from amps.sensor import NoisySensor, SensorConfig
 from amps.shaping import algorithm_code, sample
-from amps.teacher import MIRROR, OracleConfig, feedback_for, true_label
+from amps.teacher import MIRROR, OracleConfig, feedback_for, reaction_times, true_label
 
 COIN, DRAW = purpose("learner", "amps_coin"), purpose("learner", "action")
 GIVE, FLIP = purpose("teacher", "give"), purpose("teacher", "flip")
@@ -118,6 +118,9 @@ class Oracle:
         confused = bool(self.config.confusion.any())
         self.mirror = LaneUniforms(seed, [ln.run for ln in lanes], "confusion", table.max_pushes) if confused else None
         """Its own stream: a teacher without confusion draws exactly what it drew before there was any."""
+        self.reaction_ms = np.array([ln.oracle.reaction_ms for ln in lanes])
+        self.delay = LaneUniforms(seed, [ln.run for ln in lanes], "reaction", table.max_pushes) if self.reaction_ms.any() else None
+        """Reaction times, only stamped on the messages: a stream of their own, drawn only when asked for."""
         self.table = table
         o = Outcomes(table)
         self.labels = true_label(table, o.x, o.y, o.action, o.all.x, o.all.y, o.all.fell)
@@ -138,6 +141,14 @@ class Oracle:
         """Feedback on the push (episode, step) of the given lanes."""
         mirror = self.mirror.at(episode, step, lanes)[:, 0] if self.mirror else None
         return self.feedback(self.uniforms.at(episode, step, lanes), states, actions, attending, lanes, mirror)
+
+    def reaction(self, episode: int, step: int, lanes: np.ndarray) -> np.ndarray:
+        """The simulated reaction time in ms of the push (episode, step) of the given lanes; -1 where
+        the lane's teacher has none."""
+        if self.delay is None:
+            return np.full(len(lanes), -1, dtype=np.int64)
+        median = self.reaction_ms[lanes]
+        return np.where(median > 0, reaction_times(median, self.delay.at(episode, step, lanes)[:, 0]), -1)
 
     def replayed(self, s) -> np.ndarray:
         """Lane 0's feedback recomputed at recorded steps `s` (amps.replay.steps.Steps): verify."""

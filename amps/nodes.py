@@ -40,7 +40,8 @@ def learner_config_of(cfg: SessionConfig) -> LearnerConfig:
 
 
 def oracle_of(cfg: SessionConfig) -> OracleConfig:
-    return OracleConfig(feedback_prob=cfg.feedback_prob, accuracy=cfg.accuracy, confusion=cfg.confusion)
+    return OracleConfig(feedback_prob=cfg.feedback_prob, accuracy=cfg.accuracy, confusion=cfg.confusion,
+                        reaction_ms=cfg.reaction_ms)
 
 
 SERVICES = ("environment", "attention", "teacher", "learner", "recorder")
@@ -51,6 +52,8 @@ TEACHER_KINDS = ("oracle", "web")
 """The simulated teacher, or a person at a web page (amps.services.web)."""
 WEB_FIELDS = ("feedback_window", "step_delay", "away_wait")
 """Settings owned by the teacher service: only it gets them as flags."""
+ORACLE_FIELDS = ("feedback_prob", "accuracy", "confusion", "reaction_ms")
+"""Settings of the simulated teacher (a person at the web page has none)."""
 SENSOR_FIELDS = ("attention", "false_negative", "false_positive", "latency", "flicker")
 """Settings owned by the attention service: only it gets them as flags."""
 
@@ -98,6 +101,10 @@ def validate_config(cfg: SessionConfig) -> SessionConfig:
         raise ConfigError("--parent-recording goes with --first-episode N > 0 (a session resumed at episode N)")
     if cfg.teacher not in TEACHER_KINDS:
         raise ConfigError(f"unknown teacher {cfg.teacher!r}; choose from {', '.join(TEACHER_KINDS)}")
+    if cfg.teacher == "web":
+        oracle = [f"--{f.replace('_', '-')} {getattr(cfg, f)}" for f in ORACLE_FIELDS if getattr(cfg, f) != getattr(SessionConfig(), f)]
+        if oracle:
+            raise ConfigError(f"{', '.join(oracle)}: settings of the simulated teacher; with --teacher web a person gives the feedback")
     if cfg.attention == "page" and cfg.teacher != "web":
         raise ConfigError("--attention page perceives the person at the web teacher's page: it needs --teacher web")
     if cfg.teacher == "web" and cfg.stall_timeout <= cfg.step_delay + cfg.feedback_window + 1:
@@ -383,8 +390,8 @@ class TeacherNode(Node):
     def judge(self, key: tuple[int, int], truth: bool, t: Transition) -> Feedback | None:
         """The feedback on transition `t` (None: it is given later, see WebTeacherNode)."""
         state = self.table.state(np.array([t.x]), np.array([t.y]))
-        fb = self.oracle.answer(*key, state, np.array([t.action]), np.array([truth]), LANE0)
-        return Feedback(header=t.header, value=int(fb[0]))
+        fb = int(self.oracle.answer(*key, state, np.array([t.action]), np.array([truth]), LANE0)[0])
+        return Feedback(header=t.header, value=fb, reaction_ms=int(self.oracle.reaction(*key, LANE0)[0]) if fb else -1)
 
     def answered(self, t: Transition, fb: Feedback) -> Feedback:
         """Move on past transition `t`, which `fb` answers."""

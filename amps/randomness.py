@@ -18,6 +18,7 @@ STREAMS: dict[str, tuple[int, tuple[str, ...]]] = {
     "teacher": (1, ("give", "flip")),
     "sensor": (2, ("noise",)),
     "confusion": (3, ("mirror",)),
+    "reaction": (4, ("delay",)),
 }
 """Stream name -> (stream id, the purposes drawn at every step)."""
 

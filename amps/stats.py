@@ -119,3 +119,13 @@ def ci95(values: np.ndarray) -> np.ndarray:
     if n < 2:
         return np.zeros(values.shape[1:])
     return t_ppf(0.975, n - 1) * values.std(axis=0, ddof=1) / np.sqrt(n)
+
+
+def student(a: Sequence[float], b: Sequence[float]) -> TTest:
+    """Student's two-sample t test with pooled variance, df = n_a + n_b - 2 (the study's t(8))."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    df = len(a) + len(b) - 2
+    pooled = ((len(a) - 1) * a.var(ddof=1) + (len(b) - 1) * b.var(ddof=1)) / df if df > 0 else float("nan")
+    se = math.sqrt(pooled * (1 / len(a) + 1 / len(b))) if pooled == pooled else float("nan")
+    t = float((a.mean() - b.mean()) / se) if se > 0 else float("nan")
+    return TTest(increase_pct=_increase(a, b), t=t, df=float(df), p=t_sf2(t, df))

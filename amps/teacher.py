@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from statistics import NormalDist
 
 import numpy as np
 
@@ -25,12 +26,29 @@ class OracleConfig:
     confusion: float = 0.0
     """Probability of judging the mirror-image push (north for south, east for west), the error the
     study saw people make."""
+    reaction_ms: float = 0.0
+    """Median reaction time in ms a simulated participant's feedback is stamped with (log-normal
+    around it, REACTION_SPREAD); 0: none (-1 on the message). It changes no feedback value."""
 
     def __post_init__(self) -> None:
         for name in ("feedback_prob", "accuracy", "confusion"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ConfigError(f"{name} must be in [0, 1], got {v}")
+        if not 0.0 <= self.reaction_ms <= MAX_REACTION_MS:
+            raise ConfigError(f"reaction_ms must be in [0, {MAX_REACTION_MS:g}], got {self.reaction_ms}")
+
+
+MAX_REACTION_MS = 60_000.0
+REACTION_SPREAD = 0.4
+"""Sigma of the log-normal reaction time (ln ms): half of a person's clicks within about 0.76-1.3x the median."""
+
+
+def reaction_times(median_ms, u: np.ndarray) -> np.ndarray:
+    """Reaction times in ms (int) from uniforms `u` in (0, 1): log-normal around `median_ms` (a
+    number, or one per uniform)."""
+    z = np.array([NormalDist().inv_cdf(min(max(float(v), 1e-12), 1 - 1e-12)) for v in np.ravel(u)]).reshape(np.shape(u))
+    return np.minimum(np.rint(median_ms * np.exp(REACTION_SPREAD * z)), MAX_REACTION_MS).astype(np.int64)
 
 
 def true_label(table: Table, x, y, action, nx, ny, fell) -> np.ndarray:

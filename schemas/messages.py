@@ -84,6 +84,8 @@ class SessionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     feedback_prob: float = _O.feedback_prob
     accuracy: float = _O.accuracy
     confusion: float = _O.confusion
+    reaction_ms: float = _O.reaction_ms
+    """Oracle: median reaction time in ms stamped on its feedback (a simulated participant; 0: none)."""
     attention: Name = "scheduled"
     """Attention service kind: scheduled (perceived = true), noisy (the sensor below), or page (the web
     teacher's page: perceived from what it shows of the person, true from their toggle)."""

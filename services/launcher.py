@@ -279,6 +279,9 @@ def restart_from(part: Part, attempt: int, episodes: int) -> Part | None:
     parent = part.cfg.parent_recording if from_episode == start else str(part.record.resolve())
     cfg = continuation(part.cfg, parent, from_episode)
     record = part.record.with_name(f"{_root(part.record.stem)}.restart{attempt}.mcap")
+    while record.exists():  # a session continued before (amps study run after a crash): never overwrite a part
+        attempt += 1
+        record = part.record.with_name(f"{_root(part.record.stem)}.restart{attempt}.mcap")
     print(f"amps up: restart {attempt}: continuing the session from episode {from_episode} "
           f"({'its last checkpoint in ' + str(part.record) if from_episode > start else 'its start'}) into {record}",
           file=sys.stderr, flush=True)

@@ -37,6 +37,9 @@ TOKEN_ENV = "AMPS_WEB_TOKEN"
 """Environment variable: the page's token (else the service makes one). Never a command-line flag."""
 DIRECTIONS = {"north": "north", "south": "south", "east": "east", "west": "west", "end": "end"}
 """The learner's action names as the page says them (end: the robot stays, and the episode ends)."""
+SURVEY_ENV = "AMPS_SURVEY_URL"
+"""Environment variable: the study's survey page (with its token), shown on the teacher's page while
+the participant is away (`amps study run`)."""
 ANNOUNCE = 0.4
 """Seconds the robot's announcement ("I will push the cup east") is on the page before its push,
 on steps the person watches."""
@@ -50,37 +53,28 @@ def page_html() -> str:
     return resources.files("amps").joinpath("web/teacher.html").read_text()
 
 
-class PageServer:
-    """The page over aiohttp in a thread of its own, with the page's state built from the session's
-    messages: the teacher's page (WebTeacher) and the watcher's (Watcher) are this with more."""
+class AppThread:
+    """An aiohttp application in a thread of its own, bound to `host`:`port` (0: any free port), that
+    serves only requests carrying its token: the teacher's page, the watcher's, the study's survey."""
 
-    def __init__(self, cfg: SessionConfig, host: str, port: int, token: str | None, log: logging.Logger, watch: bool = False):
-        self.cfg, self.host, self.port, self.log = cfg, host, port, log
+    def __init__(self, host: str, port: int, token: str | None, log: logging.Logger):
+        self.host, self.port, self.log = host, port, log
         self.token = token or secrets.token_urlsafe(16)
         self.loop: asyncio.AbstractEventLoop | None = None
-        self.pages: set[web.WebSocketResponse] = set()
         self.forbidden = 0
-        self.malformed = 0
-        # The page's state, changed only in the server's thread.
-        t = cfg
-        self.state = {
-            "session": t.session, "algorithm": t.algorithm, "width": t.width, "depth": t.depth, "start": list(t.start),
-            "goal": list(t.goal), "max_pushes": t.max_pushes, "episodes": t.episodes, "window_s": t.feedback_window,
-            "episode": t.first_episode, "step": 0, "cup": list(t.start), "fallen": [], "returns": [], "ret": 0.0,
-            "pushes": 0, "announce": None, "push": None, "phase": "waiting", "closes_in_ms": 0, "window": None,
-            "attending": True, "done": False, "last": None, "watching": True, "asked": True,
-            "page_attention": False, "watch": watch, "timeline": [], "stopped": False,
-        }
-        self.asked = attended_episodes(t.schedule, t.episodes)
-        """The schedule: in which episodes the person is asked to watch (the page says when to look away)."""
-        self.perceived: dict[tuple[int, int], bool] = {}
-        self.shown_at = 0.0
-        self.closes_at = 0.0
         self.started = threading.Event()
         self.tasks: set[asyncio.Task] = set()
-        self.opened = threading.Event()
-        """A page has connected (the session starts then)."""
         self.error: OSError | None = None
+
+    def routes(self, app: web.Application) -> None:
+        """Add the application's routes."""
+        raise NotImplementedError
+
+    async def running(self) -> None:
+        """Called in the server's thread once it listens."""
+
+    async def closing(self) -> None:
+        """Called in the server's thread before it closes."""
 
     def serve(self) -> None:
         """Serve the page (raises OSError if the address is taken)."""
@@ -99,6 +93,84 @@ class PageServer:
                 self.log.warning("the page server did not close within 10 s")
             self.loop.call_soon_threadsafe(self.loop.stop)
             self.thread.join(10)
+
+    def _run(self) -> None:
+        self.loop = asyncio.new_event_loop()
+        asyncio.set_event_loop(self.loop)
+        app = web.Application(client_max_size=MAX_MESSAGE)
+        self.routes(app)
+        app.router.add_get("/favicon.ico", lambda request: web.Response(status=204))  # a browser asks; nothing to refuse
+        self.runner = web.AppRunner(app, access_log=None)
+        try:
+            self.loop.run_until_complete(self.runner.setup())
+            site = web.TCPSite(self.runner, self.host, self.port)
+            self.loop.run_until_complete(site.start())
+            self.port = site._server.sockets[0].getsockname()[1]
+        except OSError as e:
+            self.error = e
+            self.started.set()
+            return
+        self.loop.run_until_complete(self.running())
+        self.started.set()
+        self.loop.run_forever()
+        self.loop.close()
+
+    async def _close(self) -> None:
+        await self.closing()
+        await self.runner.cleanup()
+        others = [t for t in self.tasks if t is not asyncio.current_task()]
+        for t in others:
+            t.cancel()
+        await asyncio.gather(*others, return_exceptions=True)
+
+    def allowed(self, request: web.Request) -> bool:
+        """Whether the request carries the token; a refusal is counted, logged and told (refused)."""
+        if secrets.compare_digest(request.query.get("token", ""), self.token):
+            return True
+        self.forbidden += 1
+        self.log.warning("refused a request without the page's token from %s (%d so far)", request.remote, self.forbidden)
+        self.refused(request)
+        return False
+
+    def refused(self, request: web.Request) -> None:
+        """A request without the token was refused."""
+
+    def _spawn(self, coro) -> None:
+        """Run `coro` as a task the server holds on to: the event loop keeps only weak references to
+        tasks, and a window's timer that was collected mid-sleep never closed its window (the
+        session stalled)."""
+        task = self.loop.create_task(coro)
+        self.tasks.add(task)
+        task.add_done_callback(self.tasks.discard)
+
+
+class PageServer(AppThread):
+    """The page over aiohttp in a thread of its own, with the page's state built from the session's
+    messages: the teacher's page (WebTeacher) and the watcher's (Watcher) are this with more."""
+
+    def __init__(self, cfg: SessionConfig, host: str, port: int, token: str | None, log: logging.Logger, watch: bool = False):
+        super().__init__(host, port, token, log)
+        self.cfg = cfg
+        self.pages: set[web.WebSocketResponse] = set()
+        self.malformed = 0
+        # The page's state, changed only in the server's thread.
+        t = cfg
+        self.state = {
+            "session": t.session, "algorithm": t.algorithm, "width": t.width, "depth": t.depth, "start": list(t.start),
+            "goal": list(t.goal), "max_pushes": t.max_pushes, "episodes": t.episodes, "window_s": t.feedback_window,
+            "episode": t.first_episode, "step": 0, "cup": list(t.start), "fallen": [], "returns": [], "ret": 0.0,
+            "pushes": 0, "announce": None, "push": None, "phase": "waiting", "closes_in_ms": 0, "window": None,
+            "attending": True, "done": False, "last": None, "watching": True, "asked": True,
+            "page_attention": False, "watch": watch, "timeline": [], "stopped": False,
+            "survey": "" if watch else os.environ.get(SURVEY_ENV, ""),
+        }
+        self.asked = attended_episodes(t.schedule, t.episodes)
+        """The schedule: in which episodes the person is asked to watch (the page says when to look away)."""
+        self.perceived: dict[tuple[int, int], bool] = {}
+        self.shown_at = 0.0
+        self.closes_at = 0.0
+        self.opened = threading.Event()
+        """A page has connected (the session starts then)."""
 
     def _publish(self, msg: Message) -> None:
         """A page message (a connect, a refused request...): the watcher's page has nobody to tell."""
@@ -151,30 +223,15 @@ class PageServer:
 
     # --- the server's thread ---------------------------------------------------------------------
 
-    def _run(self) -> None:
-        self.loop = asyncio.new_event_loop()
-        asyncio.set_event_loop(self.loop)
-        app = web.Application(client_max_size=MAX_MESSAGE)
+    def routes(self, app: web.Application) -> None:
         app.router.add_get("/", self._page)
         app.router.add_get("/ws", self._ws)
-        app.router.add_get("/favicon.ico", lambda request: web.Response(status=204))  # a browser asks; nothing to refuse
-        self.runner = web.AppRunner(app, access_log=None)
-        try:
-            self.loop.run_until_complete(self.runner.setup())
-            site = web.TCPSite(self.runner, self.host, self.port)
-            self.loop.run_until_complete(site.start())
-            self.port = site._server.sockets[0].getsockname()[1]
-        except OSError as e:
-            self.error = e
-            self.started.set()
-            return
+
+    async def running(self) -> None:
         self.outbox: asyncio.Queue[str] = asyncio.Queue()
         self._spawn(self._sender())
-        self.started.set()
-        self.loop.run_forever()
-        self.loop.close()
 
-    async def _close(self) -> None:
+    async def closing(self) -> None:
         s = self.state
         s["stopped"] = not s["done"]  # stopped before its end (interrupted, a service gone)
         s["done"], s["phase"], s["window"] = True, "closed", None
@@ -182,28 +239,18 @@ class PageServer:
         await self.outbox.join()
         for ws in list(self.pages):
             await ws.close()
-        await self.runner.cleanup()
-        others = [t for t in self.tasks if t is not asyncio.current_task()]
-        for t in others:
-            t.cancel()
-        await asyncio.gather(*others, return_exceptions=True)
 
-    def _allowed(self, request: web.Request) -> bool:
-        if secrets.compare_digest(request.query.get("token", ""), self.token):
-            return True
-        self.forbidden += 1
-        self.log.warning("refused a request without the page's token from %s (%d so far)", request.remote, self.forbidden)
+    def refused(self, request: web.Request) -> None:
         self._publish(PageEvent(header=self._header(), event="forbidden", pages=len(self.pages),
                                 detail=str(request.remote or "")[:64]))
-        return False
 
     async def _page(self, request: web.Request) -> web.Response:
-        if not self._allowed(request):
+        if not self.allowed(request):
             return web.Response(status=403, text="403: this page needs the token amps printed\n")
         return web.Response(text=page_html(), content_type="text/html")
 
     async def _ws(self, request: web.Request) -> web.StreamResponse:
-        if not self._allowed(request):
+        if not self.allowed(request):
             return web.Response(status=403, text="403\n")
         ws = web.WebSocketResponse(max_msg_size=MAX_MESSAGE, heartbeat=10)
         await ws.prepare(request)
@@ -232,14 +279,6 @@ class PageServer:
         self.malformed += 1
         self.log.warning("dropped a malformed page message (%d so far): %s", self.malformed, why)
         self._publish(PageEvent(header=self._header(), event="malformed", pages=len(self.pages), detail=why[:64]))
-
-    def _spawn(self, coro) -> None:
-        """Run `coro` as a task the server holds on to: the event loop keeps only weak references to
-        tasks, and a window's timer that was collected mid-sleep never closed its window (the
-        session stalled)."""
-        task = self.loop.create_task(coro)
-        self.tasks.add(task)
-        task.add_done_callback(self.tasks.discard)
 
     def _snapshot(self) -> dict:
         s = dict(self.state)

@@ -12,7 +12,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = {"amps": ROOT / "amps", "amps.schemas": ROOT / "schemas", "amps.services": ROOT / "services",
-            "amps.replay": ROOT / "replay"}
+            "amps.replay": ROOT / "replay", "amps.study": ROOT / "study"}
 FLOORS = [
     ("core", {"amps", "amps.errors", "amps.cup", "amps.randomness", "amps.learner", "amps.shaping", "amps.teacher",
               "amps.attention", "amps.sensor", "amps.lanes", "amps.simulation", "amps.experiment", "amps.sweep",
@@ -20,6 +20,7 @@ FLOORS = [
     ("schemas", {"amps.schemas", "amps.schemas.messages"}),
     ("nodes, storage, bus", {"amps.nodes", "amps.storage", "amps.bus"}),
     ("services and replay", None),  # every module of amps.services and amps.replay
+    ("study", "amps.study"),  # every module of amps.study
     ("cli", {"amps.cli"}),
 ]
 THIRD_PARTY = {"zenoh": {"amps.bus", "amps.services", "amps.replay.play"}, "mcap": {"amps.storage"}}
@@ -37,6 +38,8 @@ def modules() -> dict[str, Path]:
 def floor(mod: str) -> int:
     for i, (_, names) in enumerate(FLOORS):
         if names is None and mod.startswith(("amps.services", "amps.replay")):
+            return i
+        if isinstance(names, str) and (mod == names or mod.startswith(names + ".")):
             return i
         if names is not None and mod in names:
             return i

@@ -1,0 +1,270 @@
+"""`amps study analyze`: the study's analysis of a folder of participant sessions.
+
+Per participant: the AUC of its live episodes (from its recording), then its learner continued
+from the last checkpoint in simulation `runs` times to `to_episode` (amps.replay.resume, the same
+function as `amps resume`, so continuation r equals `amps resume` run r) and the mean AUC of that
+continuation. Between the algorithms: mean, SD, Student's t with pooled variance (the study's t(8))
+and Welch's t. The numbers are a function of the recordings (and `seed`, if given): run twice, the
+same. Figures: the mean return per episode with the attention periods shaded, and the survey's
+heat maps beside those of the feedback given in the sessions.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from amps.attention import attended_episodes
+from amps.cup import ACTIONS
+from amps.errors import ConfigError
+from amps.plots import COLORS, LABELS, _pyplot, save, shade_attended
+from amps.progress import progress_bar
+from amps.replay.resume import resume
+from amps.replay.steps import steps_of
+from amps.stats import student, welch
+from amps.study import survey
+from amps.study.protocol import ALGORITHMS, EPISODES, PAPER, SCHEDULE, Participant, scan
+
+TEACHERS = ("none", "oracle")
+"""The continuation's teacher: none (the study's: the robot alone from episode 19 on), or the
+participant's oracle watching every continued episode."""
+
+
+def continuation_schedule(teacher: str, to_episode: int) -> str:
+    """The schedule of the live episodes, then the continuation's attention."""
+    return SCHEDULE if teacher == "none" else f"0-9,15-18,{EPISODES}-{to_episode - 1}"
+
+
+def participant_numbers(p: Participant, runs: int, to_episode: int, teacher: str, seed: int | None) -> dict[str, Any]:
+    """One participant's row: its live returns and AUC, and its simulated continuation."""
+    got = p.returns()
+    live = [got[e] for e in range(EPISODES)]
+    parent = p.parts[-2] if len(p.parts) > 1 else None
+    doc, _ = resume(p.last, EPISODES, to_episode, runs, continuation_schedule(teacher, to_episode), seed, parent=parent)
+    auc = [float(sum(r)) for r in doc["returns"]]
+    cfg = p.config
+    return {
+        "participant": p.pid, "algorithm": cfg.algorithm, "teacher": cfg.teacher, "seed": cfg.seed,
+        "recordings": [str(r.path.name) for r in p.parts],
+        "traits": ({k: getattr(cfg, k) for k in ("feedback_prob", "accuracy", "confusion", "reaction_ms")}
+                   if cfg.teacher == "oracle" else None),
+        "live_returns": live, "live_auc": float(sum(live)),
+        "continuation_runs": doc["run_ids"], "continuation_auc": auc,
+        "continuation_auc_mean": float(np.mean(auc)), "continuation_auc_sd": float(np.std(auc, ddof=1)) if runs > 1 else None,
+        "continuation_mean_return": doc["mean_return"],
+    }
+
+
+def compare(rows: list[dict], key: str) -> tuple[dict[str, Any], list[str]]:
+    """The two algorithms on one measure: n, mean, SD each; Student's and Welch's t where both have two."""
+    out: dict[str, Any] = {}
+    lines: list[str] = []
+    for a in ALGORITHMS:
+        v = [r[key] for r in rows if r["algorithm"] == a]
+        out[a] = {"n": len(v), "mean": float(np.mean(v)) if v else None, "sd": float(np.std(v, ddof=1)) if len(v) > 1 else None}
+    small = [a for a in ALGORITHMS if out[a]["n"] < 2]
+    if small:
+        lines = [f"{a}: {'no participants' if out[a]['n'] == 0 else 'one participant'}: no t tests between the algorithms"
+                 for a in small]
+        return out, lines
+    a, b = ([r[key] for r in rows if r["algorithm"] == x] for x in ALGORITHMS)
+    for name, test in (("student", student(a, b)), ("welch", welch(a, b))):
+        out[name] = {"t": test.t, "df": test.df, "p": test.p}
+    return out, lines
+
+
+def feedback_counts(participants: list[Participant], width: int, depth: int) -> np.ndarray:
+    """(2, width, depth, actions): the good and bad feedback given in the live sessions per cell and action."""
+    out = np.zeros((2, width, depth, len(ACTIONS)), dtype=np.int64)
+    for p in participants:
+        for part, a, b in p.ranges():
+            s = steps_of(part, p.pid)
+            keep = (s.episode >= a) & (s.episode < b)
+            for i, v in enumerate((1, -1)):
+                sel = keep & (s.feedback == v)
+                np.add.at(out[i], (s.x[sel], s.y[sel], s.action[sel]), 1)
+    return out
+
+
+def survey_counts(surveys: list[survey.Survey], width: int, depth: int) -> np.ndarray:
+    """(3, width, depth, actions): the good, bad and neutral answers per cell and action."""
+    out = np.zeros((3, width, depth, len(ACTIONS)), dtype=np.int64)
+    for s in surveys:
+        for a in s.answers:
+            out[survey.ANSWERS.index(a.answer), a.x, a.y, ACTIONS.index(a.action)] += 1
+    return out
+
+
+def read_surveys(folder: Path, participants: dict[str, Participant]) -> tuple[list[survey.Survey], list[str]]:
+    found, lines = [], []
+    for path in sorted(folder.glob("*.survey.json")):
+        try:
+            s = survey.load(path)
+        except ConfigError as e:
+            lines.append(f"{e}: left out")
+            continue
+        if s.participant not in participants:
+            lines.append(f"{path.name}: {s.participant} has no recording in the analysis: its answers are in the survey "
+                         "heat maps only")
+        if not s.complete:
+            lines.append(f"{path.name}: {len(s.answers)} of {survey.total(s)} answered")
+        found.append(s)
+    for pid in participants:
+        if not survey.path_of(folder, pid).is_file():
+            lines.append(f"{pid}: no survey answers")
+    return found, lines
+
+
+def analyze(folder: Path, runs: int, to_episode: int, teacher: str = "none", seed: int | None = None) -> dict[str, Any]:
+    """The analysis document of a study folder (see the module's doc)."""
+    if not folder.is_dir():
+        raise ConfigError(f"{folder}: no such study folder")
+    if to_episode <= EPISODES:
+        raise ConfigError(f"--to-episode {to_episode} must be past the {EPISODES} live episodes")
+    if teacher not in TEACHERS:
+        raise ConfigError(f"--teacher {teacher}: one of {', '.join(TEACHERS)}")
+    participants, problems = scan(folder)
+    whole = {}
+    for pid, p in participants.items():
+        if p.complete:
+            whole[pid] = p
+        else:
+            problems.append(f"{pid}: recorded to episode {p.episodes_done} of {EPISODES} ({p.files()}): left out; "
+                            f"`amps study run --participant {pid}` continues it")
+    others = sorted({p.algorithm for p in whole.values()} - set(ALGORITHMS))
+    for a in others:
+        problems.append(f"{', '.join(q for q, p in whole.items() if p.algorithm == a)}: algorithm {a} is not one the study "
+                        "compares: left out")
+    whole = {k: p for k, p in whole.items() if p.algorithm in ALGORITHMS}
+    bar = progress_bar(len(whole), "participants", "participant")
+    rows = []
+    for p in whole.values():
+        rows.append(participant_numbers(p, runs, to_episode, teacher, seed))
+        bar.update()
+    bar.close()
+    surveys, lines = read_surveys(folder, whole)
+    problems += lines
+    comparisons = {}
+    for key in ("live_auc", "continuation_auc_mean"):
+        comparisons[key], lines = compare(rows, key)
+        problems += [line for line in lines if line not in problems]
+    cfgs = [p.config for p in whole.values()]
+    width, depth = (cfgs[0].width, cfgs[0].depth) if cfgs else (surveys[0].width, surveys[0].depth) if surveys else (6, 8)
+    goal = list(cfgs[0].goal) if cfgs else list(surveys[0].goal) if surveys else [5, 3]
+    return {
+        "folder": str(folder), "runs": runs, "to_episode": to_episode, "teacher": teacher, "seed": seed,
+        "schedule": continuation_schedule(teacher, to_episode), "live_episodes": EPISODES,
+        "participants": rows, "comparisons": comparisons, "problems": problems, "paper": PAPER,
+        "table": {"width": width, "depth": depth, "goal": goal},
+        "survey_counts": survey_counts(surveys, width, depth).tolist(),
+        "feedback_counts": feedback_counts(list(whole.values()), width, depth).tolist(),
+        "surveys": [s.participant for s in surveys],
+    }
+
+
+def _fmt(x: float | None, digits: int = 1) -> str:
+    return "-" if x is None else f"{x:,.{digits}f}"
+
+
+def summary_markdown(doc: dict[str, Any]) -> str:
+    """The results beside the study's."""
+    rows = doc["participants"]
+    counts = ", ".join(f"{sum(r['algorithm'] == a for r in rows)} {a}" for a in ALGORITHMS)
+    lines = [f"# Study analysis of {doc['folder']}", "",
+             f"{len(rows)} participants ({counts}); "
+             f"live episodes 0-{EPISODES - 1}; continuation in simulation to episode {doc['to_episode']}, {doc['runs']} runs "
+             f"per participant, teacher {doc['teacher']} (schedule {doc['schedule']}).", "",
+             "| measure | AMPS M (SD) | PS M (SD) | Student t (df), p | Welch t (df), p | the study: AMPS | PS | t(8), p |",
+             "|---|---|---|---|---|---|---|---|"]
+    for key, name, paper in (("live_auc", f"AUC, live episodes 0-{EPISODES - 1}", PAPER["live"]),
+                             ("continuation_auc_mean", f"AUC, episodes {EPISODES}-{doc['to_episode'] - 1} in simulation",
+                              PAPER["continuation"])):
+        c = doc["comparisons"][key]
+        cell = {a: f"{_fmt(c[a]['mean'])} ({_fmt(c[a]['sd'])}), n={c[a]['n']}" for a in ALGORITHMS}
+        tests = {n: (f"{c[n]['t']:.3f} ({c[n]['df']:.1f}), p={c[n]['p']:.3f}" if n in c else "-") for n in ("student", "welch")}
+        lines.append(f"| {name} | {cell['amps']} | {cell['ps']} | {tests['student']} | {tests['welch']} | "
+                     f"{paper['amps'][0]:,} ({paper['amps'][1]:,}) | {paper['ps'][0]:,} ({paper['ps'][1]:,}) | "
+                     f"{paper['t']}, p={paper['p']} |")
+    lines += ["", "| participant | algorithm | teacher | traits | live AUC | continuation AUC M (SD) |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        traits = ", ".join(f"{k} {v:g}" for k, v in r["traits"].items()) if r["traits"] else "a person"
+        lines.append(f"| {r['participant']} | {r['algorithm']} | {r['teacher']} | {traits} | {r['live_auc']:.1f} | "
+                     f"{r['continuation_auc_mean']:.1f} ({_fmt(r['continuation_auc_sd'])}) |")
+    if doc["problems"]:
+        lines += ["", "Left out or noted:", ""] + [f"- {p}" for p in doc["problems"]]
+    return "\n".join(lines) + "\n"
+
+
+def rewards_figure(doc: dict[str, Any], path: Path) -> Path:
+    """Mean return per episode per algorithm: the live part over the participants, then their
+    simulated continuation; the episodes the teacher attends shaded."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(9, 4.6), dpi=110)
+    shade_attended(ax, attended_episodes(doc["schedule"], doc["to_episode"]))
+    for a in ALGORITHMS:
+        rows = [r for r in doc["participants"] if r["algorithm"] == a]
+        if not rows:
+            continue
+        color = COLORS[a]
+        live = np.array([r["live_returns"] for r in rows])
+        cont = np.array([r["continuation_mean_return"] for r in rows])
+        for r in live:
+            ax.plot(np.arange(EPISODES), r, color=color, lw=0.6, alpha=0.35)
+        ax.plot(np.arange(EPISODES), live.mean(axis=0), color=color, lw=2,
+                label=f"{LABELS[a]}: live, mean of {len(rows)}")
+        ax.plot(np.arange(EPISODES, doc["to_episode"]), cont.mean(axis=0), color=color, lw=1.6, ls="--",
+                label=f"{LABELS[a]}: simulated continuation ({doc['runs']} runs each)")
+    ax.axvline(EPISODES - 0.5, color="0.3", lw=1)
+    ax.text(EPISODES, ax.get_ylim()[0], "  simulated from here", fontsize=8, va="bottom", color="0.3")
+    ax.set_xlabel("episode")
+    ax.set_ylabel("mean return")
+    ax.set_title(f"The study: {len(doc['participants'])} participants, live episodes then simulation "
+                 f"(teacher {doc['teacher']})", fontsize=10)
+    ax.set_xlim(-0.5, doc["to_episode"] - 0.5)
+    ax.legend(loc="lower right", fontsize=8, framealpha=0.9)
+    return save(fig, path)
+
+
+def heatmaps_figure(doc: dict[str, Any], path: Path) -> Path:
+    """One panel per action: the fraction of 'good' per cell in the survey (top row) and in the
+    feedback given in the sessions (bottom row); grey where nobody judged; the goal outlined."""
+    plt = _pyplot()
+    t = doc["table"]
+    sv, fb = np.array(doc["survey_counts"], dtype=float), np.array(doc["feedback_counts"], dtype=float)
+    rows = (("survey: fraction good", sv[0], sv.sum(axis=0)), ("feedback given: fraction good", fb[0], fb.sum(axis=0)))
+    fig, axes = plt.subplots(2, len(ACTIONS), figsize=(2.3 * len(ACTIONS) + 1, 6.4), dpi=110, squeeze=False)
+    cmap = plt.get_cmap("RdYlGn").copy()
+    cmap.set_bad("0.85")
+    im = None
+    for i, (name, good, n) in enumerate(rows):
+        frac = np.where(n > 0, good / np.maximum(n, 1), np.nan)
+        for a, action in enumerate(ACTIONS):
+            ax = axes[i, a]
+            im = ax.imshow(np.ma.masked_invalid(frac[:, :, a].T), origin="lower", cmap=cmap, vmin=0, vmax=1,
+                           extent=(-0.5, t["width"] - 0.5, -0.5, t["depth"] - 0.5))
+            ax.add_patch(plt.Rectangle((t["goal"][0] - 0.5, t["goal"][1] - 0.5), 1, 1, fill=False, ec="k", lw=2))
+            ax.set_title(f"{'stay' if action == 'end' else action}\n{name}" if a == 0 else ("stay" if action == "end" else action),
+                         fontsize=8)
+            ax.set_xticks(range(t["width"]))
+            ax.set_yticks(range(t["depth"]))
+            ax.tick_params(labelsize=6)
+    fig.colorbar(im, ax=axes, shrink=0.7, label="fraction 'good' (grey: none)")
+    fig.suptitle(f"Survey ({len(doc['surveys'])} participants, top) and feedback in the sessions "
+                 f"({len(doc['participants'])}, bottom); north is up, the goal outlined", fontsize=9)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def write(doc: dict[str, Any], out: Path) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(doc, indent=1))
+    (out / "summary.md").write_text(summary_markdown(doc))
+    paths = [out / "results.json", out / "summary.md", heatmaps_figure(doc, out / "heatmaps.png")]
+    if doc["participants"]:
+        paths.insert(2, rewards_figure(doc, out / "rewards.png"))
+    return paths

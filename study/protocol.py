@@ -1,0 +1,178 @@
+"""The study's protocol, its folder of recordings, and its simulated participants.
+
+A study folder holds, per participant P, the recording of P's session (`P.mcap`, and
+`P.restartK.mcap` for the parts after a crash, each naming the one before as its parent) and P's
+survey answers (`P.survey.json`). The session id is the participant id.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from amps.errors import ConfigError
+from amps.schemas.messages import SESSION_ID, EpisodeEnd, SessionConfig
+from amps.storage import Recording, RecordingError, parent_of, read
+
+SCHEDULE = "study"
+"""Feedback in episodes 0-9, away for 10-14, feedback again in 15-18, the robot alone in 19."""
+EPISODES = 20
+"""Live episodes a participant teaches."""
+CONTINUE_TO = 150
+"""The study finished learning in simulation to this episode."""
+RUNS = 100
+"""Simulated continuations per participant."""
+ALGORITHMS = ("amps", "ps")
+"""Between subjects: each participant teaches one."""
+DEFAULT_FOLDER = Path("recordings/study")
+SIMULATED_FOLDER = Path("recordings/study-simulated")
+
+PAPER = {
+    "participants": 10, "df": 8,
+    "live": {"amps": (-127.4, 348.566), "ps": (-180.9, 141.216), "t": 0.285, "p": 0.787},
+    "continuation": {"amps": (11491.252, 818.651), "ps": (10103.123, 1130.163), "t": 1.989, "p": 0.085},
+}
+"""The study's published results (10 participants analysed, Student's t with 8 df): mean (SD) of
+the AUC of the first 20 live episodes, and of episodes 20-149 finished in simulation."""
+
+TRAITS = {"feedback_prob": (0.5, 0.95), "accuracy": (0.85, 1.0), "confusion": (0.0, 0.3), "reaction_ms": (500.0, 1500.0)}
+"""Ranges of a simulated participant's traits, each drawn uniformly per participant: how often it
+clicks while watching, how often its label is right, how often it judges the mirror-image push
+(the study's direction confusion), its median reaction time."""
+
+
+def participant_id(text: str) -> str:
+    """A participant id: also the session id and the file names (letters, digits, _ and -)."""
+    if not SESSION_ID.match(text):
+        raise ConfigError(f"participant id {text!r} must be 1-64 characters of letters, digits, '_' or '-'")
+    return text
+
+
+def participant_seed(seed: int, pid: str) -> int:
+    """The session seed of participant `pid` in a study of seed `seed`: every participant draws
+    numbers of its own (their continuations do not share random streams)."""
+    digest = hashlib.sha256(f"amps-study/{seed}/{pid}".encode()).digest()
+    return int.from_bytes(digest[:4], "little") & 0x7FFFFFFF
+
+
+def study_config(pid: str, algorithm: str, seed: int, **settings) -> SessionConfig:
+    """The session config of one participant on the study protocol."""
+    return SessionConfig(session=pid, seed=participant_seed(seed, pid), algorithm=algorithm, schedule=SCHEDULE,
+                         episodes=EPISODES, **settings)
+
+
+def simulated_traits(seed: int, index: int) -> dict[str, float]:
+    """The traits of simulated participant `index` (0-based) of a study of seed `seed`."""
+    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, 0x57D7, index])))
+    out = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in TRAITS.items()}
+    out["reaction_ms"] = float(round(out["reaction_ms"]))
+    return out
+
+
+@dataclass
+class Participant:
+    """One participant's recorded session: its parts in order (one, or more after crashes)."""
+
+    pid: str
+    parts: list[Recording] = field(default_factory=list)
+
+    @property
+    def config(self) -> SessionConfig:
+        return self.parts[0].session().config
+
+    @property
+    def algorithm(self) -> str:
+        return self.config.algorithm
+
+    @property
+    def last(self) -> Recording:
+        return self.parts[-1]
+
+    def ranges(self) -> list[tuple[Recording, int, int]]:
+        """(part, first episode, end) of each part: its episodes up to where the next took over."""
+        firsts = [p.session().config.first_episode for p in self.parts]
+        return [(p, a, b) for p, a, b in zip(self.parts, firsts, [*firsts[1:], EPISODES])]
+
+    def returns(self) -> dict[int, float]:
+        """The recorded return of each live episode, over the parts."""
+        out = {}
+        for part, a, b in self.ranges():
+            out.update({m.header.episode: m.ret for m in part.of(EpisodeEnd)
+                        if m.header.session == self.pid and a <= m.header.episode < b})
+        return out
+
+    @property
+    def episodes_done(self) -> int:
+        """Live episodes recorded, counted from the first (a gap stops the count)."""
+        got, n = self.returns(), 0
+        while n in got:
+            n += 1
+        return n
+
+    @property
+    def complete(self) -> bool:
+        return self.episodes_done >= EPISODES and self.last.finished
+
+    def files(self) -> str:
+        return ", ".join(p.path.name for p in self.parts)
+
+
+def scan(folder: Path) -> tuple[dict[str, Participant], list[str]]:
+    """The participants of a study folder, and one line for each recording left out and why."""
+    problems: list[str] = []
+    roots: dict[str, list[Recording]] = {}
+    children: dict[Path, list[Recording]] = {}
+    for path in sorted(folder.glob("*.mcap")):
+        try:
+            rec = read(path)
+            sessions = rec.sessions
+            if len(sessions) != 1:
+                raise RecordingError(f"holds {len(sessions)} sessions, a participant's holds one")
+            cfg = rec.session().config
+        except RecordingError as e:
+            problems.append(f"{path.name}: not a participant's recording ({str(e).removeprefix(str(path) + ': ')}): left out")
+            continue
+        if cfg.schedule != SCHEDULE or cfg.episodes != EPISODES:
+            problems.append(f"{path.name}: not on the study protocol (schedule {cfg.schedule}, {cfg.episodes} episodes; "
+                            f"the study's is {SCHEDULE}, {EPISODES}): left out")
+            continue
+        if cfg.first_episode == 0:
+            roots.setdefault(cfg.session, []).append(rec)
+            continue
+        try:
+            parent = parent_of(rec, rec.session()).resolve()
+        except RecordingError as e:
+            problems.append(f"{path.name}: {str(e).removeprefix(str(path) + ': ')}: left out")
+            continue
+        children.setdefault(parent, []).append(rec)
+    out: dict[str, Participant] = {}
+    for pid, recs in sorted(roots.items()):
+        if len(recs) > 1:
+            problems.append(f"{pid} is recorded twice ({', '.join(r.path.name for r in recs)}): left out; "
+                            "keep one of the files (a participant teaches once)")
+            continue
+        p = Participant(pid, [recs[0]])
+        while True:
+            nxt = [c for c in children.pop(p.last.path.resolve(), []) if c.session().config.session == pid]
+            if len(nxt) > 1:
+                problems.append(f"{pid} continues twice after {p.last.path.name} ({', '.join(r.path.name for r in nxt)}): "
+                                "left out")
+                p = None
+                break
+            if not nxt:
+                break
+            p.parts.append(nxt[0])
+        if p is not None:
+            out[pid] = p
+    for recs in children.values():
+        problems += [f"{r.path.name}: continues a recording that is not in the folder as a participant's: left out" for r in recs]
+    return out, problems
+
+
+def balanced_algorithm(participants: dict[str, Participant]) -> str:
+    """`--algorithm auto`: the algorithm fewer participants of the folder taught (AMPS on a tie)."""
+    counts = {a: sum(p.algorithm == a for p in participants.values()) for a in ALGORITHMS}
+    return min(ALGORITHMS, key=lambda a: counts[a])

@@ -1,0 +1,135 @@
+"""`amps study run` (a participant at the web teacher's page), `amps study survey` (the survey
+page alone) and `amps study simulate` (simulated participants over the same recording path)."""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from amps.errors import ConfigError
+from amps.nodes import table_of, validate_config
+from amps.services.launcher import Part, restart_from, up
+from amps.services.runtime import log_for
+from amps.services.web import SURVEY_ENV
+from amps.study import survey
+from amps.study.protocol import (
+    ALGORITHMS, EPISODES, Participant, balanced_algorithm, participant_id, scan, simulated_traits, study_config,
+)
+
+
+def _folder_state(folder: Path) -> dict[str, Participant]:
+    participants, problems = scan(folder) if folder.is_dir() else ({}, [])
+    for line in problems:
+        print(f"amps study: warning: {line}", file=sys.stderr)
+    return participants
+
+
+def session_of(folder: Path, pid: str, algorithm: str, seed: int, **settings) -> tuple[object, Path, str]:
+    """(config, recording, what is done) of participant `pid`'s session: a new one on the study
+    protocol, or, if the folder holds an unfinished one, its continuation from the last checkpoint
+    (after a crash of the whole study session: the participant's recording goes on)."""
+    participants = _folder_state(folder)
+    if pid in participants:
+        p = participants[pid]
+        if p.complete:
+            raise ConfigError(f"{pid} is already recorded in {folder} ({p.files()}): a participant teaches once")
+        if algorithm not in ("auto", p.algorithm):
+            raise ConfigError(f"{pid} began the study with {p.algorithm} ({p.files()}): --algorithm {algorithm} would change it")
+        cfg = p.last.session().config
+        part = restart_from(Part(cfg, Path(p.last.path)), len(p.parts), EPISODES)
+        return part.cfg, part.record, f"continuing {pid}'s unfinished session ({p.episodes_done} of {EPISODES} episodes recorded)"
+    if algorithm == "auto":
+        algorithm = balanced_algorithm(participants)
+    elif algorithm not in ALGORITHMS:
+        raise ConfigError(f"--algorithm {algorithm}: the study compares {' and '.join(ALGORITHMS)} (or auto)")
+    cfg = validate_config(study_config(pid, algorithm, seed, **settings))
+    counts = {a: sum(q.algorithm == a for q in participants.values()) for a in ALGORITHMS}
+    return cfg, folder / f"{pid}.mcap", (f"{pid} teaches {algorithm} (the folder had "
+                                         + ", ".join(f"{n} {a}" for a, n in counts.items()) + ")")
+
+
+def run_participant(folder: Path, pid: str, algorithm: str, seed: int, router: str, web: list[str],
+                    survey_host: str, survey_port: int, restarts: int, **settings) -> int:
+    """One participant's live session with the web teacher, the survey served beside it."""
+    pid = participant_id(pid)
+    cfg, record, what = session_of(folder, pid, algorithm, seed, teacher="web", **settings)
+    folder.mkdir(parents=True, exist_ok=True)
+    print(f"amps study: {what}; recording to {record}", file=sys.stderr, flush=True)
+    server = survey.SurveyServer(survey.path_of(folder, pid), pid, table_of(cfg), survey_host, survey_port, None,
+                                 log_for("survey"))
+    try:
+        server.serve()
+    except OSError as e:
+        raise ConfigError(f"cannot serve the survey on {survey_host}:{survey_port}: {e}") from None
+    print(f"amps study: the survey of {pid} is at {server.url} (the teacher's page shows it while {pid} is away)",
+          file=sys.stderr, flush=True)
+    os.environ[SURVEY_ENV] = server.url  # for the teacher service (not a flag: the URL holds the token)
+    try:
+        code = up(cfg, router, record, None, False, restarts=restarts, web=web)
+    finally:
+        server.stop()
+        os.environ.pop(SURVEY_ENV, None)
+    n = len(server.survey.answers)
+    print(f"amps study: {pid}: session {'recorded' if code == 0 else 'stopped (exit %d)' % code} in {record}; "
+          f"survey {n} of {survey.total(server.survey)} answered in {server.path}", file=sys.stderr)
+    return code
+
+
+def serve_survey(folder: Path, pid: str, host: str, port: int) -> int:
+    """`amps study survey`: the survey page alone, until Ctrl-C (answers are saved as they come)."""
+    pid = participant_id(pid)
+    participants = _folder_state(folder)
+    table = table_of(participants[pid].config) if pid in participants else table_of(study_config(pid, "amps", 0))
+    server = survey.SurveyServer(survey.path_of(folder, pid), pid, table, host, port, None, log_for("survey"))
+    try:
+        server.serve()
+    except OSError as e:
+        raise ConfigError(f"cannot serve the survey on {host}:{port}: {e}") from None
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    print(f"amps study: the survey of {pid} is at {server.url}; answers go to {server.path} (Ctrl-C to stop)",
+          file=sys.stderr, flush=True)
+    told = False
+    while not stop.wait(0.2):
+        if server.survey.complete and not told:
+            print(f"amps study: {pid} answered all {survey.total(server.survey)}", file=sys.stderr, flush=True)
+            told = True
+    server.stop()
+    print(f"amps study: {pid}: {len(server.survey.answers)} of {survey.total(server.survey)} answered in {server.path}",
+          file=sys.stderr)
+    return 0
+
+
+def simulate(folder: Path, participants: int, seed: int, router: str, restarts: int) -> int:
+    """`amps study simulate`: participants S01.. as oracles with traits of their own (protocol.TRAITS),
+    each a whole session over the bus into the study folder, and survey answers from their labels."""
+    pids = [f"S{k + 1:02d}" for k in range(participants)]
+    have = _folder_state(folder)
+    clash = [p for p in pids if p in have or survey.path_of(folder, p).exists()]
+    if clash:
+        raise ConfigError(f"{folder} already holds {', '.join(clash)}: simulate into an empty folder (--folder)")
+    folder.mkdir(parents=True, exist_ok=True)
+    log = logging.getLogger("amps.study")
+    done: dict[str, Participant] = {}
+    for k, pid in enumerate(pids):
+        traits = simulated_traits(seed, k)
+        algorithm = ALGORITHMS[k % len(ALGORITHMS)]  # balanced as `--algorithm auto` would be
+        cfg = validate_config(study_config(pid, algorithm, seed, **traits))
+        print(f"amps study: simulated participant {k + 1} of {participants}: {pid} teaches {algorithm} ("
+              + ", ".join(f"{n} {v:g}" for n, v in traits.items()) + ")", file=sys.stderr, flush=True)
+        code = up(cfg, router, folder / f"{pid}.mcap", None, False, restarts=restarts)
+        if code != 0:
+            log.error("%s: the session failed (exit %d): stopped the simulation", pid, code)
+            return code
+        survey.save(survey.simulated(pid, table_of(cfg), traits["accuracy"], traits["confusion"], cfg.seed),
+                    survey.path_of(folder, pid))
+        done[pid] = cfg
+    print(f"amps study: {len(done)} simulated participants in {folder}; analyse with `amps study analyze {folder}`",
+          file=sys.stderr)
+    return 0
+

@@ -1,0 +1,223 @@
+"""The study's survey: for every cell of the table, in an order seeded by the participant id, each
+of the five actions judged good, bad or neutral, with the cell before and after the action stated
+(docs/design.md, "The study").
+
+Answers go to `P.survey.json` beside the participant's recording, rewritten whole (atomically) on
+every answer, so a page that is closed keeps what was answered; the file names its JSON Schema
+(`survey.schema.json`, written beside it from the Struct below).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import threading
+import time
+from importlib import resources
+from pathlib import Path
+from typing import Literal
+
+import msgspec
+import numpy as np
+from aiohttp import web
+
+from amps.cup import ACTIONS, Outcomes, Table
+from amps.errors import ConfigError
+from amps.services.web import AppThread
+from amps.teacher import MIRROR, true_label
+
+ANSWERS = ("good", "bad", "neutral")
+SAY = {"north": "push it north", "south": "push it south", "east": "push it east", "west": "push it west",
+       "end": "stay (the episode ends)"}
+"""How the page names each action (the learner's `end` is the survey's `stay`)."""
+SCHEMA_FILE = "survey.schema.json"
+FORMAT = "amps-survey"
+VERSION = 1
+
+
+class Answer(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """One judgment: action `action` with the cup on cell (x, y)."""
+
+    x: int
+    y: int
+    action: Literal["north", "south", "east", "west", "end"]
+    answer: Literal["good", "bad", "neutral"]
+    at_ms: int = 0
+    """When it was given (ms since the epoch; 0 for a simulated participant)."""
+
+
+class Survey(msgspec.Struct, forbid_unknown_fields=True):
+    """A participant's survey answers (the file P.survey.json)."""
+
+    participant: str
+    source: Literal["web", "simulated"]
+    width: int
+    depth: int
+    goal: tuple[int, int]
+    start: tuple[int, int]
+    order: list[tuple[int, int]]
+    """The cells in the order the page showed them."""
+    answers: list[Answer] = []
+    """The latest answer per (cell, action), in the order given."""
+    schema: str = msgspec.field(name="$schema", default=SCHEMA_FILE)
+    format: Literal["amps-survey"] = FORMAT
+    version: int = VERSION
+
+    @property
+    def complete(self) -> bool:
+        return len(self.answers) == total(self)
+
+
+def total(s: Survey) -> int:
+    """Answers a whole survey has: every cell, every action."""
+    return s.width * s.depth * len(ACTIONS)
+
+
+def schema() -> dict:
+    """The JSON Schema of a survey file."""
+    return msgspec.json.schema(Survey)
+
+
+def path_of(folder: Path, pid: str) -> Path:
+    return folder / f"{pid}.survey.json"
+
+
+def order(pid: str, table: Table) -> list[tuple[int, int]]:
+    """Every cell once, in a random order seeded by the participant id."""
+    cells = [(x, y) for y in range(table.depth) for x in range(table.width)]
+    seed = int.from_bytes(hashlib.sha256(f"amps-survey/{pid}".encode()).digest()[:8], "little")
+    perm = np.random.Generator(np.random.PCG64(seed)).permutation(len(cells))
+    return [cells[i] for i in perm]
+
+
+def new(pid: str, table: Table, source: str) -> Survey:
+    return Survey(participant=pid, source=source, width=table.width, depth=table.depth, goal=table.goal, start=table.start,
+                  order=order(pid, table))
+
+
+def load(path: Path) -> Survey:
+    """A survey file; ConfigError with one line if it is not one."""
+    try:
+        return msgspec.json.decode(path.read_bytes(), type=Survey)
+    except (OSError, msgspec.ValidationError, msgspec.DecodeError) as e:
+        raise ConfigError(f"{path}: not a survey file of this project ({e})") from None
+
+
+def save(survey: Survey, path: Path) -> None:
+    """Write the survey whole, atomically (a reader never sees half a file), and its schema beside it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_bytes(msgspec.json.format(msgspec.json.encode(survey), indent=1))
+    os.replace(tmp, path)
+    schema_path = path.parent / SCHEMA_FILE
+    text = json.dumps(schema(), indent=1)
+    if not schema_path.is_file() or schema_path.read_text() != text:
+        schema_path.write_text(text)
+
+
+def with_answer(survey: Survey, a: Answer) -> Survey:
+    """The survey with answer `a` in place of any earlier one for its cell and action."""
+    kept = [b for b in survey.answers if (b.x, b.y, b.action) != (a.x, a.y, a.action)]
+    return msgspec.structs.replace(survey, answers=[*kept, a])
+
+
+def cells(table: Table) -> list[dict]:
+    """What the page states for each cell: where each action takes the cup (from amps.cup: the
+    environment's own rules)."""
+    o = Outcomes(table)
+    out = []
+    for y in range(table.depth):
+        for x in range(table.width):
+            s = int(table.state(np.array([x]), np.array([y]))[0])
+            acts = []
+            for a, name in enumerate(ACTIONS):
+                i = s * len(ACTIONS) + a
+                to = [int(o.all.x[i]), int(o.all.y[i])]
+                acts.append({"action": name, "say": SAY[name], "to": to, "fell": bool(o.all.fell[i]),
+                             "goal": to == list(table.goal) and name != "end"})
+            out.append({"x": x, "y": y, "actions": acts})
+    return out
+
+
+def simulated(pid: str, table: Table, accuracy: float, confusion: float, seed: int) -> Survey:
+    """A simulated participant's answers: its own labels, the oracle's rule with its confusion (the
+    mirror-image push judged) and its accuracy (a label flipped), every cell and action answered."""
+    o = Outcomes(table)
+    labels = true_label(table, o.x, o.y, o.action, o.all.x, o.all.y, o.all.fell)
+    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, 0x5E7, *pid.encode()])))
+    survey = new(pid, table, "simulated")
+    answers = []
+    for x, y in survey.order:
+        s = int(table.state(np.array([x]), np.array([y]))[0])
+        for a, name in enumerate(ACTIONS):
+            judged = int(MIRROR[a]) if rng.random() < confusion else a
+            label = int(labels[s * len(ACTIONS) + judged])
+            label = -label if rng.random() >= accuracy else label
+            answers.append(Answer(x=x, y=y, action=name, answer="good" if label > 0 else "bad"))
+    return msgspec.structs.replace(survey, answers=answers)
+
+
+def page_html() -> str:
+    return resources.files("amps").joinpath("web/survey.html").read_text()
+
+
+class SurveyServer(AppThread):
+    """The survey page of one participant; every answer is saved as it is given."""
+
+    def __init__(self, path: Path, pid: str, table: Table, host: str, port: int, token: str | None, log: logging.Logger):
+        super().__init__(host, port, token, log)
+        self.path, self.table = path, table
+        self.survey = load(path) if path.is_file() else new(pid, table, "web")
+        if self.survey.participant != pid:
+            raise ConfigError(f"{path}: the survey of {self.survey.participant}, not of {pid}")
+        self.cells = {(c["x"], c["y"]): c for c in cells(table)}
+        self.lock = threading.Lock()
+        self.malformed = 0
+        self.saved = threading.Event()
+        """Set after each answer saved (tests and the command wait on it)."""
+
+    def routes(self, app: web.Application) -> None:
+        app.router.add_get("/", self._page)
+        app.router.add_get("/state", self._state)
+        app.router.add_post("/answer", self._answer)
+
+    async def _page(self, request: web.Request) -> web.Response:
+        if not self.allowed(request):
+            return web.Response(status=403, text="403: this page needs the token amps printed\n")
+        return web.Response(text=page_html(), content_type="text/html")
+
+    def _doc(self) -> dict:
+        s = self.survey
+        return {"participant": s.participant, "width": s.width, "depth": s.depth, "goal": list(s.goal),
+                "start": list(s.start), "cells": [self.cells[c] for c in s.order],
+                "answers": [msgspec.to_builtins(a) for a in s.answers], "total": total(s)}
+
+    async def _state(self, request: web.Request) -> web.Response:
+        if not self.allowed(request):
+            return web.Response(status=403, text="403\n")
+        with self.lock:
+            return web.json_response(self._doc())
+
+    async def _answer(self, request: web.Request) -> web.Response:
+        if not self.allowed(request):
+            return web.Response(status=403, text="403\n")
+        try:
+            m = json.loads(await request.text())
+            if not isinstance(m, dict) or set(m) != {"x", "y", "action", "answer"}:
+                raise ValueError("an answer is {x, y, action, answer}")
+            if not all(type(m[k]) is int for k in ("x", "y")) or (m["x"], m["y"]) not in self.cells:
+                raise ValueError(f"no cell {m.get('x')!r}, {m.get('y')!r} on the table")
+            if m["action"] not in ACTIONS or m["answer"] not in ANSWERS:
+                raise ValueError(f"action one of {', '.join(ACTIONS)}, answer one of {', '.join(ANSWERS)}")
+        except (ValueError, UnicodeDecodeError) as e:
+            self.malformed += 1
+            self.log.warning("dropped a malformed survey answer (%d so far): %s", self.malformed, str(e)[:120])
+            return web.Response(status=400, text=f"400: {str(e)[:120]}\n")
+        with self.lock:
+            self.survey = with_answer(self.survey, Answer(at_ms=int(time.time() * 1000), **m))
+            save(self.survey, self.path)
+            n = len(self.survey.answers)
+        self.saved.set()
+        return web.json_response({"answered": n})
