@@ -21,7 +21,7 @@ from pathlib import Path
 from amps.attention import check_schedule_fits
 from amps.errors import AmpsError, ConfigError
 from amps.flags import (
-    DEFAULT_ROUTER, Parser, add_bus_flags, algorithms_arg, endpoint, existing_dir, existing_file, non_negative_int, output_dir,
+    DEFAULT_ROUTER, Parser, add_bus_flags, algorithms_arg, delay, endpoint, existing_dir, existing_file, non_negative_int, output_dir,
     output_file, port_number, positive_float, positive_int, probability, schedule_arg, seconds, seed_arg,
 )
 from amps.shaping import ALGORITHMS
@@ -608,6 +608,9 @@ def cmd_keys(args) -> int:
     return 0
 
 
+STUDY_HELP = "the user study: participant sessions, the survey, simulated participants, the analysis"
+
+
 def add_study(sub) -> dict[str, argparse.ArgumentParser]:
     from amps.study.protocol import DEFAULT_FOLDER, RUNS, CONTINUE_TO, SIMULATED_FOLDER, participant_id  # lazy: start-up
 
@@ -617,7 +620,7 @@ def add_study(sub) -> dict[str, argparse.ArgumentParser]:
         except ConfigError as e:
             raise argparse.ArgumentTypeError(str(e)) from None
 
-    st = sub.add_parser("study", help="the user study: participant sessions, the survey, simulated participants, the analysis")
+    st = sub.add_parser("study", help=STUDY_HELP)
     ss = st.add_subparsers(dest="study_command", required=True, parser_class=Parser)
     r = ss.add_parser("run", help="a participant teaches at the web page on the study protocol (20 episodes)")
     r.add_argument("--participant", type=pid, required=True, help="participant id, e.g. P07 (also the session id)")
@@ -628,7 +631,7 @@ def add_study(sub) -> dict[str, argparse.ArgumentParser]:
     r.add_argument("--attention", choices=("scheduled", "page"), default="scheduled",
                    help="what the learner perceives: the protocol's schedule (default), or the page (visibility, idle, toggle)")
     r.add_argument("--feedback-window", type=positive_float, help="seconds the buttons are open after each push (default 3)")
-    r.add_argument("--step-delay", type=seconds, help="seconds a push stays on screen before the window opens (default 0.5)")
+    r.add_argument("--step-delay", type=delay, help="seconds a push stays on screen before the window opens (default 0.5)")
     r.add_argument("--web-host", default="127.0.0.1", help="address of the teacher's and the survey's pages (default 127.0.0.1)")
     r.add_argument("--web-port", type=port_number, help="port of the teacher's page (default 0: any free one)")
     r.add_argument("--survey-port", type=port_number, default=0, help="port of the survey page (default 0: any free one)")
@@ -697,7 +700,10 @@ def build_parser(command: str | None) -> tuple[Parser, dict[str, argparse.Argume
     parsers["keys"] = add_keys(sub)
     parsers["watch"] = add_watch(sub)
     parsers.update(add_replay(sub))
-    parsers.update(add_study(sub))
+    if command in (None, "study", "-h", "--help"):
+        parsers.update(add_study(sub))
+    else:
+        sub.add_parser("study", help=STUDY_HELP)
     sub.add_parser("service", help="run one service: amps service environment|attention|teacher|learner|recorder ...")
     return parser, parsers
 

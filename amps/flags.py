@@ -57,6 +57,10 @@ def seconds(text: str) -> float:
     return _number(text, float, lambda v: 0.0 < v < float("inf"), "a positive number of seconds")
 
 
+def delay(text: str) -> float:
+    return _number(text, float, lambda v: 0.0 <= v < float("inf"), "a number of seconds, 0 or more")
+
+
 def schedule_arg(text: str) -> str:
     try:
         return validate_schedule(text)

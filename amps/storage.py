@@ -62,6 +62,8 @@ class RecordingWriter:
         self.channels: dict[str, int] = {}
         self.count = 0
         self.finished = False
+        self._file.flush()
+
 
     def write(self, key: str, msg, data: bytes, log_time: int) -> None:
         name = type(msg).__name__
@@ -76,7 +78,9 @@ class RecordingWriter:
         self.writer.add_metadata(name, data)
 
     def flush(self) -> None:
+        """End the chunk and hand it to the OS: a process killed after this loses none of it."""
         self.writer.flush()
+        self._file.flush()
 
     def finish(self) -> None:
         if not self.finished:

@@ -2,7 +2,9 @@
 
 JSON message encoding with the JSON Schema generated from each Struct; log time at receipt (when
 the recorder takes the message from its queue), publish time from the sender's header; the session
-start also as a metadata record. A chunk is flushed at every episode end; SIGINT/SIGTERM finish the
+start also as a metadata record. A chunk is flushed to the OS at the session start and at every episode
+end and checkpoint (what a restart after a crash continues from; a kill -9 loses at most the
+episode being played); SIGINT/SIGTERM finish the
 file cleanly. At session end it waits until every service's report matches what it recorded from
 that service.
 """
@@ -21,7 +23,7 @@ import zenoh
 
 from amps.bus import LIVELINESS, READY, open_session, stop_on_signals, warn_if_alone
 from amps.nodes import own_end
-from amps.schemas.messages import EpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart
+from amps.schemas.messages import Checkpoint, EpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart
 from amps.services.runtime import EXIT_CANNOT_WRITE, Inbox, Outbox, Watch, log_for
 from amps.storage import RecordingWriter, parent_reference
 
@@ -95,7 +97,7 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
                 return
             try:
                 rec.write(key, msg, data, now)
-                if isinstance(msg, EpisodeEnd):
+                if isinstance(msg, (SessionStart, EpisodeEnd, Checkpoint)):  # what a restart continues from
                     rec.flush()
             except OSError as e:  # disk full, file gone: stop the session loudly, not silently
                 failed.append(e)

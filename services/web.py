@@ -194,11 +194,12 @@ class PageServer(AppThread):
                 self.asked = attended_episodes(c.schedule, c.episodes)
             case Observation(header=h):
                 s["episode"], s["step"], s["cup"] = h.episode, h.step, [msg.x, msg.y]
-                s["asked"] = bool(self.asked[h.episode]) if h.episode < len(self.asked) else True
+                s["asked"] = self._asked(h.episode)
                 if h.step == 0:
                     s["pushes"], s["ret"], s["push"] = 0, 0.0, None
-            case Action(header=h):
+            case Action(header=h):  # the teacher hears no observations: the robot's action starts its step
                 s["episode"], s["step"] = h.episode, h.step
+                s["asked"] = self._asked(h.episode)
                 s["announce"] = DIRECTIONS[ACTIONS[msg.action]]
                 s["push"] = None
             case Transition():
@@ -220,6 +221,10 @@ class PageServer(AppThread):
                 s["timeline"] = [*s["timeline"][-(TIMELINE - 1):], [h.episode, h.step, msg.attending, seen]]
             case SessionEnd():
                 s["done"] = True
+
+    def _asked(self, episode: int) -> bool:
+        """Whether the protocol asks the person to watch episode `episode`."""
+        return bool(self.asked[episode]) if episode < len(self.asked) else True
 
     # --- the server's thread ---------------------------------------------------------------------
 

@@ -150,26 +150,48 @@ def scan(folder: Path) -> tuple[dict[str, Participant], list[str]]:
         children.setdefault(parent, []).append(rec)
     out: dict[str, Participant] = {}
     for pid, recs in sorted(roots.items()):
-        if len(recs) > 1:
+        first = attempts(recs)
+        if first is None:
             problems.append(f"{pid} is recorded twice ({', '.join(r.path.name for r in recs)}): left out; "
                             "keep one of the files (a participant teaches once)")
             continue
-        p = Participant(pid, [recs[0]])
+        p = Participant(pid, [first])
         while True:
             nxt = [c for c in children.pop(p.last.path.resolve(), []) if c.session().config.session == pid]
-            if len(nxt) > 1:
+            if not nxt:
+                break
+            chosen = attempts(nxt)
+            if chosen is None:
                 problems.append(f"{pid} continues twice after {p.last.path.name} ({', '.join(r.path.name for r in nxt)}): "
                                 "left out")
                 p = None
                 break
-            if not nxt:
-                break
-            p.parts.append(nxt[0])
+            p.parts.append(chosen)
         if p is not None:
             out[pid] = p
     for recs in children.values():
         problems += [f"{r.path.name}: continues a recording that is not in the folder as a participant's: left out" for r in recs]
     return out, problems
+
+
+def attempts(recs: list[Recording]) -> Recording | None:
+    """Of recordings that start a participant's session at the same point, the one that counts:
+    the only one, or the latest restart of one session (`P.restartK.mcap` after a crash before its
+    first checkpoint, named by `amps up`); None if they are different sessions."""
+    if len(recs) == 1:
+        return recs[0]
+    names = [(_restart_index(r.path), r) for r in recs]
+    if len({r.path.name.split(".restart")[0] for _, r in names}) > 1 or len({k for k, _ in names}) < len(names):
+        return None
+    return max(names, key=lambda kr: kr[0])[1]
+
+
+def _restart_index(path: Path) -> int:
+    stem = path.stem
+    if ".restart" not in stem:
+        return 0
+    tail = stem.rsplit(".restart", 1)[1]
+    return int(tail) if tail.isdigit() else -1
 
 
 def balanced_algorithm(participants: dict[str, Participant]) -> str:

@@ -15,6 +15,7 @@ from amps.nodes import table_of, validate_config
 from amps.services.launcher import Part, restart_from, up
 from amps.services.runtime import log_for
 from amps.services.web import SURVEY_ENV
+from amps.storage import RecordingError, read
 from amps.study import survey
 from amps.study.protocol import (
     ALGORITHMS, EPISODES, Participant, balanced_algorithm, participant_id, scan, simulated_traits, study_config,
@@ -42,6 +43,18 @@ def session_of(folder: Path, pid: str, algorithm: str, seed: int, **settings) ->
         cfg = p.last.session().config
         part = restart_from(Part(cfg, Path(p.last.path)), len(p.parts), EPISODES)
         return part.cfg, part.record, f"continuing {pid}'s unfinished session ({p.episodes_done} of {EPISODES} episodes recorded)"
+    own = folder / f"{pid}.mcap"
+    if own.exists():  # not a participant's recording (scan said why): never overwrite it
+        try:
+            sessions = read(own).sessions
+        except RecordingError:
+            sessions = {}
+        if sessions:
+            raise ConfigError(f"{own} is not {pid}'s study session (see above): move it away first")
+        aside = own.with_name(own.name + ".broken")
+        own.rename(aside)
+        print(f"amps study: {own} holds no session (the study session died before it was written): kept as {aside}; "
+              f"{pid} starts again", file=sys.stderr)
     if algorithm == "auto":
         algorithm = balanced_algorithm(participants)
     elif algorithm not in ALGORITHMS:
@@ -70,6 +83,8 @@ def run_participant(folder: Path, pid: str, algorithm: str, seed: int, router: s
     os.environ[SURVEY_ENV] = server.url  # for the teacher service (not a flag: the URL holds the token)
     try:
         code = up(cfg, router, record, None, False, restarts=restarts, web=web)
+        if code == 0 and not server.survey.complete:
+            finish_survey(server, pid)
     finally:
         server.stop()
         os.environ.pop(SURVEY_ENV, None)
@@ -77,6 +92,21 @@ def run_participant(folder: Path, pid: str, algorithm: str, seed: int, router: s
     print(f"amps study: {pid}: session {'recorded' if code == 0 else 'stopped (exit %d)' % code} in {record}; "
           f"survey {n} of {survey.total(server.survey)} answered in {server.path}", file=sys.stderr)
     return code
+
+
+def finish_survey(server: survey.SurveyServer, pid: str) -> None:
+    """After the session: the survey stays open (the teacher's page shows it) until it is answered
+    whole, or Ctrl-C (what is answered is saved; `amps study survey` reopens it)."""
+    print(f"amps study: {pid}'s session is recorded; the survey stays open at {server.url} "
+          f"({len(server.survey.answers)} of {survey.total(server.survey)} answered) until it is finished or Ctrl-C",
+          file=sys.stderr, flush=True)
+    try:
+        while not server.survey.complete:
+            server.saved.wait(0.5)
+            server.saved.clear()
+    except KeyboardInterrupt:
+        print(f"amps study: stopped with the survey at {len(server.survey.answers)} of {survey.total(server.survey)}; "
+              f"`amps study survey --participant {pid}` reopens it", file=sys.stderr)
 
 
 def serve_survey(folder: Path, pid: str, host: str, port: int) -> int:

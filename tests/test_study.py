@@ -1,0 +1,351 @@
+"""The user study end to end (#14): simulated participants over the bus into a study folder, the
+analysis (recomputed here from the recordings), bad study folders, and the survey and a
+participant's session in a real browser."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from amps.cup import ACTIONS
+from amps.schemas.messages import EpisodeEnd, Feedback, Transition
+from amps.study import survey
+from amps.study.protocol import participant_seed
+from helpers import Lines, amps, amps_popen, free_port, read_messages, teach
+
+RUNS, TO = 4, 40  # small: the pipeline, not the study's numbers (bench/study.py runs those)
+
+
+@pytest.fixture(scope="module")
+def simulated(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("study") / "sim"
+    out = amps("study", "simulate", "--participants", 4, "--seed", 3, "--folder", folder,
+               "--router", f"tcp/127.0.0.1:{free_port()}", timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return folder
+
+
+def analyze(folder: Path, out: Path, *extra) -> dict:
+    r = amps("study", "analyze", folder, "--runs", RUNS, "--to-episode", TO, "--out", out, *extra, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return json.loads((out / "results.json").read_text()) | {"_stderr": r.stderr, "_stdout": r.stdout}
+
+
+def test_simulated_participants_are_recorded_through_the_bus(simulated):
+    files = sorted(p.name for p in simulated.iterdir())
+    assert files == ["S01.mcap", "S01.survey.json", "S02.mcap", "S02.survey.json", "S03.mcap", "S03.survey.json",
+                     "S04.mcap", "S04.survey.json", "survey.schema.json"]
+    algorithms = []
+    for k in range(1, 5):
+        msgs = read_messages(simulated / f"S0{k}.mcap")
+        start = next(m for _, m, _ in msgs if type(m).__name__ == "SessionStart")
+        cfg = start.config
+        assert (cfg.session, cfg.schedule, cfg.episodes, cfg.teacher) == (f"S0{k}", "study", 20, "oracle")
+        assert cfg.seed == participant_seed(3, f"S0{k}")
+        assert 0.5 <= cfg.feedback_prob <= 0.95 and 0.85 <= cfg.accuracy <= 1 and 0 <= cfg.confusion <= 0.3
+        algorithms.append(cfg.algorithm)
+        given = [m for _, m, _ in msgs if isinstance(m, Feedback) and m.value != 0]
+        assert given and all(500 * 0.1 < m.reaction_ms < 1500 * 10 for m in given)  # the trait is stamped
+        assert all(m.reaction_ms == -1 for _, m, _ in msgs if isinstance(m, Feedback) and m.value == 0)
+        s = survey.load(simulated / f"S0{k}.survey.json")
+        assert s.complete and s.source == "simulated" and s.order == survey.order(f"S0{k}", _table())
+    assert algorithms == ["amps", "ps", "amps", "ps"]  # balanced
+
+
+def _table():
+    from amps.cup import Table
+
+    return Table()
+
+
+def test_the_analysis_is_a_function_of_the_recordings_and_recomputes(simulated, tmp_path):
+    a = analyze(simulated, tmp_path / "a")
+    b = analyze(simulated, tmp_path / "b")
+    strip = lambda d: {k: v for k, v in d.items() if not k.startswith("_")}  # noqa: E731
+    assert json.dumps(strip(a), sort_keys=True) == json.dumps(strip(b), sort_keys=True)
+    assert {p.name for p in (tmp_path / "a").iterdir()} == {"results.json", "summary.md", "rewards.png", "heatmaps.png"}
+    rows = {r["participant"]: r for r in a["participants"]}
+    assert sorted(rows) == ["S01", "S02", "S03", "S04"] and not a["problems"]
+
+    # One participant recomputed directly from its recording: the live AUC from its episode ends...
+    msgs = read_messages(simulated / "S02.mcap")
+    returns = sorted((m.header.episode, m.ret) for _, m, _ in msgs if isinstance(m, EpisodeEnd))
+    assert [e for e, _ in returns] == list(range(20))
+    assert rows["S02"]["live_auc"] == sum(r for _, r in returns)
+    # ...and the continuation run r is `amps resume` of the recording with run r.
+    js = tmp_path / "resume.json"
+    r = amps("resume", simulated / "S02.mcap", "--from-episode", 20, "--episodes", TO, "--runs", RUNS, "--json", js,
+             "--no-progress")
+    assert r.returncode == 0, r.stderr
+    resumed = json.loads(js.read_text())
+    assert rows["S02"]["continuation_auc"] == [sum(x) for x in resumed["returns"]]
+    assert rows["S02"]["continuation_auc_mean"] == pytest.approx(resumed["auc_continuation_mean"], rel=1e-12)
+
+    # Between the algorithms: Student's t with pooled variance and Welch's, as scipy computes them.
+    for key in ("live_auc", "continuation_auc_mean"):
+        x, y = ([rows[p][key] for p in rows if rows[p]["algorithm"] == alg] for alg in ("amps", "ps"))
+        c = a["comparisons"][key]
+        assert c["amps"]["mean"] == pytest.approx(np.mean(x)) and c["ps"]["sd"] == pytest.approx(np.std(y, ddof=1))
+        for name, equal in (("student", True), ("welch", False)):
+            ref = stats.ttest_ind(x, y, equal_var=equal)
+            if np.isnan(ref.statistic):
+                assert np.isnan(c[name]["t"])
+                continue
+            assert c[name]["t"] == pytest.approx(ref.statistic, rel=1e-9)
+            assert c[name]["p"] == pytest.approx(ref.pvalue, rel=1e-6)
+        assert c["student"]["df"] == 2
+
+    # The heat maps' counts: the feedback given, from the recordings' transitions and feedback...
+    given = np.zeros((2, 6, 8, 5), dtype=int)
+    for k in range(1, 5):
+        msgs = read_messages(simulated / f"S0{k}.mcap")
+        where = {(m.header.episode, m.header.step): (m.x, m.y, m.action) for _, m, _ in msgs if isinstance(m, Transition)}
+        for _, m, _ in msgs:
+            if isinstance(m, Feedback) and m.value:
+                given[(0 if m.value > 0 else 1, *where[(m.header.episode, m.header.step)])] += 1
+    assert np.array_equal(np.array(a["feedback_counts"]), given)
+    # ...and the survey's from the answer files.
+    answered = np.zeros((3, 6, 8, 5), dtype=int)
+    for k in range(1, 5):
+        for ans in survey.load(simulated / f"S0{k}.survey.json").answers:
+            answered[survey.ANSWERS.index(ans.answer), ans.x, ans.y, ACTIONS.index(ans.action)] += 1
+    assert np.array_equal(np.array(a["survey_counts"]), answered) and answered.sum() == 4 * 240
+    summary = (tmp_path / "a" / "summary.md").read_text()
+    assert "11,491.252 (818.651)" in summary and "| S03 | amps | oracle |" in summary
+
+
+def test_a_continuation_with_a_teacher_differs_only_after_the_live_part(simulated, tmp_path):
+    none = analyze(simulated, tmp_path / "none")
+    oracle = analyze(simulated, tmp_path / "oracle", "--teacher", "oracle")
+    for r0, r1 in zip(none["participants"], oracle["participants"]):
+        assert r0["live_auc"] == r1["live_auc"]
+    assert oracle["schedule"] == f"0-9,15-18,20-{TO - 1}"
+    assert [r["continuation_auc"] for r in none["participants"]] != [r["continuation_auc"] for r in oracle["participants"]]
+
+
+def test_bad_study_folders_get_one_line_each_and_the_rest_is_analysed(simulated, tmp_path):
+    folder = tmp_path / "bad"
+    folder.mkdir()
+    (folder / "junk.mcap").write_bytes(b"not an mcap file at all" * 40)
+    data = (simulated / "S01.mcap").read_bytes()
+    (folder / "S01.mcap").write_bytes(data[: len(data) // 3])  # a participant's recording cut short
+    shutil.copy(simulated / "S02.mcap", folder / "S02.mcap")
+    shutil.copy(simulated / "S02.mcap", folder / "S02-copy.mcap")  # a participant recorded twice
+    shutil.copy(simulated / "S03.mcap", folder / "S03.mcap")  # the only whole one: amps
+    shutil.copy(simulated / "S03.survey.json", folder / "S03.survey.json")
+    (folder / "S04.survey.json").write_text("{\"participant\": 4}")
+    doc = analyze(folder, tmp_path / "out")
+    lines = doc["_stderr"].splitlines()
+    assert [r["participant"] for r in doc["participants"]] == ["S03"]
+
+    def one(*words):
+        hits = [ln for ln in lines if all(w in ln for w in words)]
+        assert len(hits) == 1, (words, lines)
+
+    one("junk.mcap", "not a participant's recording", "left out")
+    one("S01", "recorded to episode", "of 20", "left out", "amps study run --participant S01")
+    one("S02 is recorded twice", "S02-copy.mcap", "S02.mcap")
+    one("ps: no participants", "no t tests")
+    one("S04.survey.json", "not a survey file")
+    assert (tmp_path / "out" / "rewards.png").is_file() and (tmp_path / "out" / "heatmaps.png").is_file()
+
+
+def test_study_flags_are_checked(tmp_path):
+    r = amps("study", "analyze", tmp_path, "--to-episode", 20)
+    assert r.returncode == 2 and "must be past the 20 live episodes" in r.stderr
+    r = amps("study", "run", "--participant", "P 7")
+    assert r.returncode == 2 and "participant id" in r.stderr
+    r = amps("study", "analyze", tmp_path / "nope")
+    assert r.returncode == 2 and "nope" in r.stderr
+    r = amps("up", "--teacher", "web", "--confusion", "0.2", "--no-record")
+    assert r.returncode == 2 and "--confusion 0.2: settings of the simulated teacher" in r.stderr
+
+
+# --- in a real browser -------------------------------------------------------------------------
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    assert Path(CHROMIUM).exists(), "chromium is missing: `make test` installs Debian's chromium package"
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield b
+        b.close()
+
+
+def keep(shot: Path) -> None:
+    if os.environ.get("AMPS_SCREENSHOTS") and shot.exists():
+        shutil.copy(shot, ROOT / "docs" / shot.name)
+
+
+def status(url: str, data: bytes | None = None) -> int:
+    try:
+        with urllib.request.urlopen(urllib.request.Request(url, data=data), timeout=10) as r:
+            return r.status
+    except urllib.error.HTTPError as e:
+        return e.code
+
+
+def test_the_survey_in_a_browser(tmp_path, browser):
+    folder = tmp_path / "study"
+    p = amps_popen("study", "survey", "--participant", "P07", "--folder", folder)
+    err = Lines(p.stderr)
+    try:
+        url = err.wait_for("the survey of P07 is at").split(" is at ")[1].split(";")[0].strip()
+        base = url.split("?")[0]
+        assert status(base) == 403 and status(base + "state?token=wrong") == 403
+        page = browser.new_page(viewport={"width": 1000, "height": 900})
+        page.goto(url)
+        page.wait_for_selector(".card")
+        order = page.eval_on_selector_all(".card", "cs => cs.map(c => c.dataset.cell)")
+        assert order == [f"{x},{y}" for x, y in survey.order("P07", _table())]
+        assert page.inner_text(".card h2") == f"1 of 48: the cup is on ({order[0].replace(',', ', ')})"
+        text = page.inner_text(".card")
+        x, y = map(int, order[0].split(","))
+        assert f"Push it north: the cup goes from ({x}, {y})" in text and "Stay: the cup stays on" in text
+        # The first three cells: every action answered, cycling good, bad, neutral.
+        given = {}
+        for cell in order[:3]:
+            for i, action in enumerate(ACTIONS):
+                answer = survey.ANSWERS[(len(given)) % 3]
+                page.click(f'.card[data-cell="{cell}"] button[data-action="{action}"][data-answer="{answer}"]')
+                given[(cell, action)] = answer
+                page.wait_for_function("n => document.getElementById('progress').textContent === `answered ${n} of 240`",
+                                       arg=len(given))
+        # A changed mind replaces the answer; a closed and reopened page keeps what was answered.
+        cell0 = order[0]
+        page.click(f'.card[data-cell="{cell0}"] button[data-action="north"][data-answer="neutral"]')
+        given[(cell0, "north")] = "neutral"
+        page.wait_for_function("() => document.getElementById('saved').textContent === 'saved (15)'")
+        page.screenshot(path=str(tmp_path / "survey.png"))
+        keep(tmp_path / "survey.png")
+        page.close()
+        page = browser.new_page()
+        page.goto(url)
+        page.wait_for_function("() => document.getElementById('progress').textContent === 'answered 15 of 240'")
+        shown = page.eval_on_selector_all("button.on", "bs => bs.map(b => [b.dataset.x + ',' + b.dataset.y, b.dataset.action, b.dataset.answer])")
+        assert sorted(map(tuple, shown)) == sorted((c, a, v) for (c, a), v in given.items())
+        page.close()
+        # Garbage from a page is refused, counted and logged; the survey goes on.
+        token = url.split("token=")[1]
+        assert status(f"{base}answer?token={token}", b"{not json") == 400
+        assert status(f"{base}answer?token={token}", json.dumps({"x": 9, "y": 0, "action": "north", "answer": "good"}).encode()) == 400
+        assert status(f"{base}answer?token=wrong", b"{}") == 403
+        err.wait_for("dropped a malformed survey answer (2 so far)")
+    finally:
+        p.send_signal(signal.SIGINT)
+        assert p.wait(30) == 0
+    s = survey.load(folder / "P07.survey.json")
+    assert {(f"{a.x},{a.y}", a.action): a.answer for a in s.answers} == given and s.source == "web"
+    import jsonschema
+
+    jsonschema.validate(json.loads((folder / "P07.survey.json").read_text()), json.loads((folder / "survey.schema.json").read_text()))
+    # The analysis counts them in its survey heat map (there is no recording: it says so).
+    doc = analyze(folder, tmp_path / "out")
+    counts = np.array(doc["survey_counts"])
+    for (cell, action), v in given.items():
+        x, y = map(int, cell.split(","))
+        assert counts[survey.ANSWERS.index(v), x, y, ACTIONS.index(action)] == 1
+    assert counts.sum() == 15
+    assert "P07 has no recording in the analysis" in doc["_stderr"]
+
+
+def checkpoints(path: Path) -> int:
+    from amps.schemas.messages import Checkpoint
+    from amps.storage import RecordingError, read
+
+    try:
+        return len(read(path).of(Checkpoint))
+    except (RecordingError, FileNotFoundError):
+        return 0
+
+
+def test_a_participant_teaches_is_away_for_the_survey_and_a_crash_is_continued(tmp_path, browser):
+    folder = tmp_path / "study"
+    flags = ("--folder", folder, "--attention", "page", "--feedback-window", 4, "--step-delay", 0)
+
+    def start(pid):
+        p = amps_popen("study", "run", "--participant", pid, "--router", f"tcp/127.0.0.1:{free_port()}", *flags,
+                       start_new_session=True)
+        err = Lines(p.stderr)
+        url = err.wait_for("amps teacher: teach at", timeout=90).split("teach at ")[1].strip()
+        page = browser.new_page(viewport={"width": 1100, "height": 800})
+        page.goto(url)
+        page.wait_for_function("() => state !== null")
+        return p, err, page
+
+    # P01 (auto: amps in an empty folder) answers two windows, then says it is away: the rest runs at once.
+    p, err, page = start("P01")
+    try:
+        assert "P01 teaches amps" in err.wait_for("amps study: P01 teaches")
+        teach(page, windows=2)
+        page.click("#toggle")
+        page.wait_for_function("() => state.done", timeout=120_000)
+        # The protocol asked the person to look away first in episode 10: the survey covered the robot
+        # then, and again after the session, until it is answered or the experimenter stops it.
+        shown = [e for kind, e, *_ in page.evaluate("seen") if kind == "survey"]
+        assert shown[0] == 10, shown
+        assert not page.locator("#survey").is_hidden() and "finish the survey" in page.inner_text("#survey .head")
+        err.wait_for("the survey stays open")
+        frame = page.frame_locator("#survey-frame")
+        frame.locator(".card").first.wait_for()
+        frame.locator('.card >> nth=0 >> button[data-action="east"][data-answer="good"]').click()
+        frame.locator("#progress").filter(has_text="answered 1 of 240").wait_for()
+        page.screenshot(path=str(tmp_path / "study.png"))
+        keep(tmp_path / "study.png")
+        p.send_signal(signal.SIGINT)
+        assert p.wait(60) == 0, err.text()[-3000:]
+        assert "stopped with the survey at 1 of 240" in err.text()
+    finally:
+        page.close()
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    s = survey.load(folder / "P01.survey.json")
+    assert [(a.action, a.answer) for a in s.answers] == [("east", "good")]
+
+    # P02 (auto: ps now) is killed mid-session with everything it started; run again, it continues.
+    p, err, page = start("P02")
+    try:
+        assert "P02 teaches ps" in err.wait_for("amps study: P02 teaches")
+        while not checkpoints(folder / "P02.mcap"):  # teach until the recording holds the end of episode 0
+            teach(page, windows=1)
+    finally:
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait(30)
+        page.close()
+    p, err, page = start("P02")
+    try:
+        line = err.wait_for("amps study: continuing P02's unfinished session")
+        assert int(line.split("(")[1].split(" of 20 episodes recorded")[0]) >= 1, line
+        page.click("#toggle")
+        page.wait_for_function("() => state.done", timeout=120_000)
+        err.wait_for("the survey stays open")
+        p.send_signal(signal.SIGINT)
+        assert p.wait(60) == 0, err.text()[-3000:]
+    finally:
+        page.close()
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    doc = analyze(folder, tmp_path / "out")
+    rows = {r["participant"]: r for r in doc["participants"]}
+    assert sorted(rows) == ["P01", "P02"] and rows["P01"]["algorithm"] == "amps" and rows["P02"]["algorithm"] == "ps"
+    assert len(rows["P02"]["live_returns"]) == 20 and rows["P02"]["teacher"] == "web"
+    # Nothing lost: the part that was killed is the parent of the part that went on from its last checkpoint.
+    assert rows["P02"]["recordings"] == ["P02.mcap", "P02.restart1.mcap"]
+    again = amps("study", "run", "--participant", "P01", *flags)
+    assert again.returncode == 2 and "P01 is already recorded" in again.stderr
