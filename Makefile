@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 AMPS   := $(VENV)/bin/amps
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo demo-web experiment test bench bench-startup bench-bus bench-replay paper system-deps compose-keys screenshots clean
+.PHONY: demo demo-web experiment study bench-study test bench bench-startup bench-bus bench-replay paper system-deps compose-keys screenshots clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -28,6 +28,15 @@ experiment: $(STAMP)
 
 paper: $(STAMP)
 	$(AMPS) experiment --paper --runs 100 --episodes 100 --seed 0 --out results/paper
+
+# The study without people: 10 simulated participants over the bus, then the study's analysis.
+study: $(STAMP)
+	rm -rf recordings/study-simulated
+	$(AMPS) study simulate --participants 10 --seed 0 --folder recordings/study-simulated
+	$(AMPS) study analyze recordings/study-simulated --runs 100 --to-episode 150 --out results/study-simulated
+
+bench-study: $(STAMP)
+	$(PY) bench/study.py
 
 # Credentials and access control of the docker-compose deployment (secrets in docker-compose.yml).
 compose-keys: $(STAMP)

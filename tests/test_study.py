@@ -221,8 +221,8 @@ def test_the_survey_in_a_browser(tmp_path, browser):
         # The first three cells: every action answered, cycling good, bad, neutral.
         given = {}
         for cell in order[:3]:
-            for i, action in enumerate(ACTIONS):
-                answer = survey.ANSWERS[(len(given)) % 3]
+            for action in ACTIONS:
+                answer = survey.ANSWERS[len(given) % 3]
                 page.click(f'.card[data-cell="{cell}"] button[data-action="{action}"][data-answer="{answer}"]')
                 given[(cell, action)] = answer
                 page.wait_for_function("n => document.getElementById('progress').textContent === `answered ${n} of 240`",
