@@ -196,6 +196,13 @@ class Node:
     def episode_done(self, episode: int) -> None:
         self._last_done = max(self.last_done, episode)
 
+    def on(self, msg: Message) -> list[Message]:
+        raise NotImplementedError
+
+    def waiting_for(self) -> str:
+        """What this node waits for next, for people (the watchdog says it)."""
+        return "its next input"
+
 
 def own_end(msg: SessionEnd, cfg: SessionConfig, last_done: int) -> bool:
     """Whether `msg` is the session's own end: its id, run and episode count, once its last episode
@@ -209,13 +216,6 @@ def window(cursor: tuple[int, int]) -> tuple[tuple[int, int], ...]:
     step's, and the next episode's first (their senders answer the same transition in parallel)."""
     e, t = cursor
     return (cursor, (e, t + 1), (e + 1, 0))
-
-    def on(self, msg: Message) -> list[Message]:
-        raise NotImplementedError
-
-    def waiting_for(self) -> str:
-        """What this node waits for next, for people (the watchdog says it)."""
-        return "its next input"
 
 
 class EnvironmentNode(Node):

@@ -1,6 +1,8 @@
-"""The study without people, timed: `amps study simulate --participants N` (simulated participants,
-each a whole session over the bus into a study folder), then `amps study analyze --runs R
---to-episode T` (each learner continued R times in simulation), and the result beside the study's.
+"""The study without people, timed: simulate the participants, then analyze them.
+
+`amps study simulate --participants N` (simulated participants, each a whole session over the bus
+into a study folder), then `amps study analyze --runs R --to-episode T` (each learner continued R
+times in simulation), and the result beside the study's.
 
     .venv/bin/python bench/study.py [--participants 10] [--runs 100] [--to-episode 150] [--seed 0]
 

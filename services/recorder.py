@@ -72,7 +72,11 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
     sid = cfg.session
     done = threading.Event()
     stop_on_signals(done)
-    rec = RecordingWriter(path)
+    try:
+        rec = RecordingWriter(path)
+    except OSError as e:  # cannot open or start the file: a verdict a restart would repeat
+        log.error("cannot write %s: %s; stopping", path, e)
+        return EXIT_CANNOT_WRITE
     # Sequence numbers seen per publishing service: a stray message on a service's key (it is still
     # recorded) cannot make a lost one look delivered unless it also copies a missing seq.
     seqs: dict[str, set[int]] = defaultdict(set)
