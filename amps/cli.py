@@ -375,7 +375,7 @@ def check_play(p: argparse.ArgumentParser, args) -> None:
 def session_arg(text: str) -> str:
     from amps.schemas.messages import SESSION_ID  # lazy: start-up
 
-    if not SESSION_ID.match(text):
+    if not SESSION_ID.fullmatch(text):
         raise argparse.ArgumentTypeError(f"session id {text!r} must be 1-64 characters of letters, digits, '_' or '-'")
     return text
 

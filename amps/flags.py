@@ -157,7 +157,7 @@ def port_number(text: str) -> int:
 def existing_dir(text: str) -> Path:
     p = Path(text)
     if not p.is_dir():
-        raise argparse.ArgumentTypeError(f"{text}: no such folder")
+        raise argparse.ArgumentTypeError(f"{text}: {'not a folder' if p.exists() else 'no such folder'}")
     return p
 
 

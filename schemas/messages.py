@@ -332,6 +332,6 @@ def json_schema(msg_type: type[Message]) -> dict:
 
 def validate_session_id(session: str) -> str:
     """A session id usable as one key-expression segment, or ValueError."""
-    if not SESSION_ID.match(session):
+    if not SESSION_ID.fullmatch(session):
         raise ConfigError(f"session id {session!r} must be 1-64 characters of letters, digits, '_' or '-'")
     return session

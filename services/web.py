@@ -125,7 +125,7 @@ class AppThread:
 
     def allowed(self, request: web.Request) -> bool:
         """Whether the request carries the token; a refusal is counted, logged and told (refused)."""
-        if secrets.compare_digest(request.query.get("token", ""), self.token):
+        if secrets.compare_digest(request.query.get("token", "").encode(), self.token.encode()):  # bytes: any text
             return True
         self.forbidden += 1
         self.log.warning("refused a request without the page's token from %s (%d so far)", request.remote, self.forbidden)
@@ -370,7 +370,7 @@ class WebTeacher(PageServer):
                 raise ValueError("not a click of +1 or -1 for an (episode, step)")
             if not self.node.possible(self._header(episode, step)):
                 raise ValueError(f"no step ({episode}, {step}) in this session")
-        except (ValueError, KeyError, TypeError) as e:
+        except (ValueError, KeyError, TypeError, RecursionError) as e:
             self._malformed(str(e))
             return
         key = (episode, step)

@@ -26,7 +26,7 @@ from amps.replay.resume import resume
 from amps.replay.steps import steps_of
 from amps.stats import student, welch
 from amps.study import survey
-from amps.study.protocol import ALGORITHMS, EPISODES, PAPER, SCHEDULE, Participant, scan
+from amps.study.protocol import ALGORITHMS, CONTINUE_TO, EPISODES, PAPER, SCHEDULE, Participant, hint, participant_seed, scan
 
 TEACHERS = ("none", "oracle")
 """The continuation's teacher: none (the study's: the robot alone from episode 19 on), or the
@@ -43,11 +43,13 @@ def participant_numbers(p: Participant, runs: int, to_episode: int, teacher: str
     got = p.returns()
     live = [got[e] for e in range(EPISODES)]
     parent = p.parts[-2] if len(p.parts) > 1 else None
+    seed = None if seed is None else participant_seed(seed, p.pid)  # participants still share no stream
     doc, _ = resume(p.last, EPISODES, to_episode, runs, continuation_schedule(teacher, to_episode), seed, parent=parent)
     auc = [float(sum(r)) for r in doc["returns"]]
     cfg = p.config
     return {
         "participant": p.pid, "algorithm": cfg.algorithm, "teacher": cfg.teacher, "seed": cfg.seed,
+        "continuation_seed": doc["seed"],
         "recordings": [str(r.path.name) for r in p.parts],
         "traits": ({k: getattr(cfg, k) for k in ("feedback_prob", "accuracy", "confusion", "reaction_ms")}
                    if cfg.teacher == "oracle" else None),
@@ -127,13 +129,14 @@ def analyze(folder: Path, runs: int, to_episode: int, teacher: str = "none", see
     if teacher not in TEACHERS:
         raise ConfigError(f"--teacher {teacher}: one of {', '.join(TEACHERS)}")
     participants, problems = scan(folder)
+    if not any(folder.glob("*.mcap")):
+        problems.append(f"{folder}: no recordings (*.mcap) in the folder")
     whole = {}
     for pid, p in participants.items():
         if p.complete:
             whole[pid] = p
         else:
-            problems.append(f"{pid}: recorded to episode {p.episodes_done} of {EPISODES} ({p.files()}): left out; "
-                            f"`amps study run --participant {pid}` continues it")
+            problems.append(f"{pid}: {p.unfinished()} ({p.files()}): left out; {hint('run', pid, folder)} continues it")
     others = sorted({p.algorithm for p in whole.values()} - set(ALGORITHMS))
     for a in others:
         problems.append(f"{', '.join(q for q, p in whole.items() if p.algorithm == a)}: algorithm {a} is not one the study "
@@ -165,6 +168,10 @@ def analyze(folder: Path, runs: int, to_episode: int, teacher: str = "none", see
     }
 
 
+def _n(n: int, what: str) -> str:
+    return f"{n} {what}{'' if n == 1 else 's'}"
+
+
 def _fmt(x: float | None, digits: int = 1) -> str:
     return "-" if x is None else f"{x:,.{digits}f}"
 
@@ -174,9 +181,12 @@ def summary_markdown(doc: dict[str, Any]) -> str:
     rows = doc["participants"]
     counts = ", ".join(f"{sum(r['algorithm'] == a for r in rows)} {a}" for a in ALGORITHMS)
     lines = [f"# Study analysis of {doc['folder']}", "",
-             f"{len(rows)} participants ({counts}); "
-             f"live episodes 0-{EPISODES - 1}; continuation in simulation to episode {doc['to_episode']}, {doc['runs']} runs "
-             f"per participant, teacher {doc['teacher']} (schedule {doc['schedule']}).", "",
+             f"{_n(len(rows), 'participant')} ({counts}); "
+             f"live episodes 0-{EPISODES - 1}; continuation in simulation to episode {doc['to_episode']}, {_n(doc['runs'], 'run')} "
+             f"per participant, teacher {doc['teacher']} (schedule {doc['schedule']})."
+             + ("" if doc["to_episode"] == CONTINUE_TO and doc["teacher"] == "none" else
+                f" The study's continuation is to episode {CONTINUE_TO} with no teacher: its numbers below are not comparable "
+                "with this continuation."), "",
              "| measure | AMPS M (SD) | PS M (SD) | Student t (df), p | Welch t (df), p | the study: AMPS | PS | t(8), p |",
              "|---|---|---|---|---|---|---|---|"]
     for key, name, paper in (("live_auc", f"AUC, live episodes 0-{EPISODES - 1}", PAPER["live"]),
@@ -216,12 +226,12 @@ def rewards_figure(doc: dict[str, Any], path: Path) -> Path:
         ax.plot(np.arange(EPISODES), live.mean(axis=0), color=color, lw=2,
                 label=f"{LABELS[a]}: live, mean of {len(rows)}")
         ax.plot(np.arange(EPISODES, doc["to_episode"]), cont.mean(axis=0), color=color, lw=1.6, ls="--",
-                label=f"{LABELS[a]}: simulated continuation ({doc['runs']} runs each)")
+                label=f"{LABELS[a]}: simulated continuation ({_n(doc['runs'], 'run')} each)")
     ax.axvline(EPISODES - 0.5, color="0.3", lw=1)
     ax.text(EPISODES, ax.get_ylim()[0], "  simulated from here", fontsize=8, va="bottom", color="0.3")
     ax.set_xlabel("episode")
     ax.set_ylabel("mean return")
-    ax.set_title(f"The study: {len(doc['participants'])} participants, live episodes then simulation "
+    ax.set_title(f"The study: {_n(len(doc['participants']), 'participant')}, live episodes then simulation "
                  f"(teacher {doc['teacher']})", fontsize=10)
     ax.set_xlim(-0.5, doc["to_episode"] - 0.5)
     ax.legend(loc="lower right", fontsize=8, framealpha=0.9)
@@ -267,4 +277,6 @@ def write(doc: dict[str, Any], out: Path) -> list[Path]:
     paths = [out / "results.json", out / "summary.md", heatmaps_figure(doc, out / "heatmaps.png")]
     if doc["participants"]:
         paths.insert(2, rewards_figure(doc, out / "rewards.png"))
+    else:  # no rewards to draw: a figure of an earlier analysis must not stay beside these results
+        (out / "rewards.png").unlink(missing_ok=True)
     return paths

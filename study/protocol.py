@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from amps.errors import ConfigError
-from amps.schemas.messages import SESSION_ID, EpisodeEnd, SessionConfig
+from amps.schemas.messages import SESSION_ID, Checkpoint, EpisodeEnd, SessionConfig
 from amps.storage import Recording, RecordingError, parent_of, read
 
 SCHEDULE = "study"
@@ -46,7 +46,7 @@ clicks while watching, how often its label is right, how often it judges the mir
 
 def participant_id(text: str) -> str:
     """A participant id: also the session id and the file names (letters, digits, _ and -)."""
-    if not SESSION_ID.match(text):
+    if not SESSION_ID.fullmatch(text):
         raise ConfigError(f"participant id {text!r} must be 1-64 characters of letters, digits, '_' or '-'")
     return text
 
@@ -114,7 +114,15 @@ class Participant:
 
     @property
     def complete(self) -> bool:
-        return self.episodes_done >= EPISODES and self.last.finished
+        """Every live episode recorded, and the learner's checkpoint after the last (its continuation starts there)."""
+        return self.episodes_done >= EPISODES and any(
+            m.header.episode == EPISODES - 1 and m.header.session == self.pid for m in self.last.of(Checkpoint))
+
+    def unfinished(self) -> str:
+        """Why the session is not complete, in a few words."""
+        if self.episodes_done < EPISODES:
+            return f"recorded to episode {self.episodes_done} of {EPISODES}"
+        return f"all {EPISODES} episodes recorded but not the learner's checkpoint after the last (the file is cut)"
 
     def files(self) -> str:
         return ", ".join(p.path.name for p in self.parts)
@@ -192,6 +200,12 @@ def _restart_index(path: Path) -> int:
         return 0
     tail = stem.rsplit(".restart", 1)[1]
     return int(tail) if tail.isdigit() else -1
+
+
+def hint(command: str, pid: str, folder: Path) -> str:
+    """The command line that acts on participant `pid` of `folder` (naming the folder unless it is the default)."""
+    where = "" if Path(folder) == DEFAULT_FOLDER else f" --folder {folder}"
+    return f"`amps study {command} --participant {pid}{where}`"
 
 
 def balanced_algorithm(participants: dict[str, Participant]) -> str:

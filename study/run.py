@@ -18,7 +18,7 @@ from amps.services.web import SURVEY_ENV
 from amps.storage import RecordingError, read
 from amps.study import survey
 from amps.study.protocol import (
-    ALGORITHMS, EPISODES, Participant, balanced_algorithm, participant_id, scan, simulated_traits, study_config,
+    ALGORITHMS, EPISODES, Participant, balanced_algorithm, hint, participant_id, scan, simulated_traits, study_config,
 )
 
 
@@ -33,7 +33,11 @@ def session_of(folder: Path, pid: str, algorithm: str, seed: int, **settings) ->
     """(config, recording, what is done) of participant `pid`'s session: a new one on the study
     protocol, or, if the folder holds an unfinished one, its continuation from the last checkpoint
     (after a crash of the whole study session: the participant's recording goes on)."""
-    participants = _folder_state(folder)
+    participants, problems = scan(folder) if folder.is_dir() else ({}, [])
+    for line in problems:
+        if line.startswith(f"{pid} "):  # this participant's recordings are in doubt (recorded twice...)
+            raise ConfigError(line)
+        print(f"amps study: warning: {line}", file=sys.stderr)
     if pid in participants:
         p = participants[pid]
         if p.complete:
@@ -88,10 +92,14 @@ def run_participant(folder: Path, pid: str, algorithm: str, seed: int, router: s
     finally:
         server.stop()
         os.environ.pop(SURVEY_ENV, None)
-    n = len(server.survey.answers)
     print(f"amps study: {pid}: session {'recorded' if code == 0 else 'stopped (exit %d)' % code} in {record}; "
-          f"survey {n} of {survey.total(server.survey)} answered in {server.path}", file=sys.stderr)
+          f"survey: {answered(server)}", file=sys.stderr)
     return code
+
+
+def answered(server: survey.SurveyServer) -> str:
+    n = len(server.survey.answers)
+    return f"{n} of {survey.total(server.survey)} answered" + (f" in {server.path}" if server.path.is_file() else "")
 
 
 def finish_survey(server: survey.SurveyServer, pid: str) -> None:
@@ -106,7 +114,7 @@ def finish_survey(server: survey.SurveyServer, pid: str) -> None:
             server.saved.clear()
     except KeyboardInterrupt:
         print(f"amps study: stopped with the survey at {len(server.survey.answers)} of {survey.total(server.survey)}; "
-              f"`amps study survey --participant {pid}` reopens it", file=sys.stderr)
+              f"{hint('survey', pid, server.path.parent)} reopens it", file=sys.stderr)
 
 
 def serve_survey(folder: Path, pid: str, host: str, port: int) -> int:
@@ -130,8 +138,8 @@ def serve_survey(folder: Path, pid: str, host: str, port: int) -> int:
             print(f"amps study: {pid} answered all {survey.total(server.survey)}", file=sys.stderr, flush=True)
             told = True
     server.stop()
-    print(f"amps study: {pid}: {len(server.survey.answers)} of {survey.total(server.survey)} answered in {server.path}",
-          file=sys.stderr)
+    print(f"amps study: {pid}: survey {answered(server)}; refused {server.forbidden} requests without the token and "
+          f"{server.malformed} malformed answers", file=sys.stderr)
     return 0
 
 

@@ -9,6 +9,7 @@ every answer, so a page that is closed keeps what was answered; the file names i
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import logging
@@ -25,7 +26,7 @@ from aiohttp import web
 
 from amps.cup import ACTIONS, Outcomes, Table
 from amps.errors import ConfigError
-from amps.services.web import AppThread
+from amps.services.web import MAX_MESSAGE, AppThread
 from amps.teacher import MIRROR, true_label
 
 ANSWERS = ("good", "bad", "neutral")
@@ -98,11 +99,24 @@ def new(pid: str, table: Table, source: str) -> Survey:
 
 
 def load(path: Path) -> Survey:
-    """A survey file; ConfigError with one line if it is not one."""
+    """A survey file; ConfigError with one line if it is not one (or its answers are not of its table)."""
     try:
-        return msgspec.json.decode(path.read_bytes(), type=Survey)
+        s = msgspec.json.decode(path.read_bytes(), type=Survey)
     except (OSError, msgspec.ValidationError, msgspec.DecodeError) as e:
         raise ConfigError(f"{path}: not a survey file of this project ({e})") from None
+    try:
+        table = Table(width=s.width, depth=s.depth, start=s.start, goal=s.goal)
+    except ConfigError as e:
+        raise ConfigError(f"{path}: not a survey file of this project ({e})") from None
+    cells = {(x, y) for y in range(table.depth) for x in range(table.width)}
+    off = [a for a in s.answers if (a.x, a.y) not in cells]
+    if off:
+        raise ConfigError(f"{path}: an answer for cell ({off[0].x}, {off[0].y}), off its {s.width}x{s.depth} table")
+    keys = [(a.x, a.y, a.action) for a in s.answers]
+    if len(set(keys)) != len(keys):
+        twice = next(k for k in keys if keys.count(k) > 1)
+        raise ConfigError(f"{path}: cell ({twice[0]}, {twice[1]}), {twice[2]} is answered twice (a survey holds one answer each)")
+    return s
 
 
 def save(survey: Survey, path: Path) -> None:
@@ -163,6 +177,21 @@ def page_html() -> str:
     return resources.files("amps").joinpath("web/survey.html").read_text()
 
 
+def hold(path: Path):
+    """Hold the lock of a survey file for as long as the returned file is open: one server per
+    participant's survey (a second would overwrite the first's answers), ConfigError if another holds it."""
+    lock = path.with_name(f".{path.name}.lock")
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    f = open(lock, "a+")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.close()
+        raise ConfigError(f"the survey {path} is open in another process (`amps study run` or `amps study survey`): "
+                          "one page per participant's survey") from None
+    return f
+
+
 class SurveyServer(AppThread):
     """The survey page of one participant; every answer is saved as it is given."""
 
@@ -174,9 +203,14 @@ class SurveyServer(AppThread):
             raise ConfigError(f"{path}: the survey of {self.survey.participant}, not of {pid}")
         self.cells = {(c["x"], c["y"]): c for c in cells(table)}
         self.lock = threading.Lock()
+        self._hold = hold(path)
         self.malformed = 0
         self.saved = threading.Event()
         """Set after each answer saved (tests and the command wait on it)."""
+
+    def stop(self) -> None:
+        super().stop()
+        self._hold.close()
 
     def routes(self, app: web.Application) -> None:
         app.router.add_get("/", self._page)
@@ -204,14 +238,20 @@ class SurveyServer(AppThread):
         if not self.allowed(request):
             return web.Response(status=403, text="403\n")
         try:
-            m = json.loads(await request.text())
+            try:
+                body = await request.text()
+            except web.HTTPRequestEntityTooLarge:
+                raise ValueError(f"more than {MAX_MESSAGE} bytes") from None
+            m = json.loads(body)
             if not isinstance(m, dict) or set(m) != {"x", "y", "action", "answer"}:
                 raise ValueError("an answer is {x, y, action, answer}")
+            if m["action"] == "stay":  # the survey's name for the learner's `end`
+                m["action"] = "end"
             if not all(type(m[k]) is int for k in ("x", "y")) or (m["x"], m["y"]) not in self.cells:
                 raise ValueError(f"no cell {m.get('x')!r}, {m.get('y')!r} on the table")
             if m["action"] not in ACTIONS or m["answer"] not in ANSWERS:
                 raise ValueError(f"action one of {', '.join(ACTIONS)}, answer one of {', '.join(ANSWERS)}")
-        except (ValueError, UnicodeDecodeError) as e:
+        except (ValueError, UnicodeDecodeError, RecursionError) as e:
             self.malformed += 1
             self.log.warning("dropped a malformed survey answer (%d so far): %s", self.malformed, str(e)[:120])
             return web.Response(status=400, text=f"400: {str(e)[:120]}\n")

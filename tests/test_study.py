@@ -275,6 +275,40 @@ def checkpoints(path: Path) -> int:
         return 0
 
 
+def test_the_survey_server_refuses_garbage_and_a_second_server(tmp_path):
+    folder = tmp_path / "study"
+    p = amps_popen("study", "survey", "--participant", "P03", "--folder", folder)
+    err = Lines(p.stderr)
+    try:
+        url = err.wait_for("the survey of P03 is at").split(" is at ")[1].split(";")[0].strip()
+        base, token = url.split("?")[0], url.split("token=")[1]
+        assert status(base + "?token=%C3%A9") == 403  # any text as a token is compared, never a 500
+        answer = f"{base}answer?token={token}"
+        bad = [b"[" * 1500 + b"]" * 1500, b"x" * 10_000, json.dumps({"x": "1", "y": 0, "action": "north", "answer": "good"}),
+               json.dumps({"x": True, "y": 0, "action": "north", "answer": "good"}),
+               json.dumps({"x": 0, "y": 0, "action": "up", "answer": "good"}),
+               json.dumps({"x": 0, "y": 0, "action": "north", "answer": "good", "extra": 1})]
+        for body in bad:
+            assert status(answer, body if isinstance(body, bytes) else body.encode()) in (400, 413)
+        assert status(answer, json.dumps({"x": 0, "y": 0, "action": "stay", "answer": "bad"}).encode()) == 200
+        err.wait_for(f"dropped a malformed survey answer ({len(bad)} so far)")
+        second = amps("study", "survey", "--participant", "P03", "--folder", folder)
+        assert second.returncode == 2 and "is open in another process" in second.stderr
+    finally:
+        p.send_signal(signal.SIGINT)
+        assert p.wait(30) == 0
+    assert "refused 1 requests without the token and 6 malformed answers" in err.text()
+    s = survey.load(folder / "P03.survey.json")
+    assert [(a.x, a.y, a.action, a.answer) for a in s.answers] == [(0, 0, "end", "bad")]
+    # A survey file edited by hand: an answer off the table, or one answered twice, is one line.
+    doc = json.loads((folder / "P03.survey.json").read_text())
+    for answers, why in (([{"x": 100, "y": 0, "action": "north", "answer": "good"}], "off its 6x8 table"),
+                         ([{"x": 1, "y": 1, "action": "north", "answer": "good"}] * 2, "answered twice")):
+        (folder / "P03.survey.json").write_text(json.dumps(doc | {"answers": answers}))
+        out = analyze(folder, tmp_path / "out")
+        assert why in out["_stderr"] and np.array(out["survey_counts"]).sum() == 0
+
+
 def test_a_participant_teaches_is_away_for_the_survey_and_a_crash_is_continued(tmp_path, browser):
     folder = tmp_path / "study"
     flags = ("--folder", folder, "--attention", "page", "--feedback-window", 4, "--step-delay", 0)
