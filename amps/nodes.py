@@ -19,6 +19,7 @@ from amps.errors import ConfigError
 from amps.lanes import Agent, Lane, Oracle, Tracker
 from amps.learner import LearnerConfig
 from amps.schemas.messages import (
+    MAX_LANES,
     Action, Attention, Checkpoint, EpisodeEnd, Feedback, Header, Message, Observation, PageSignal, SessionConfig,
     SessionEnd, SessionStart, Transition, TrueAttention, validate_session_id,
 )
@@ -101,6 +102,24 @@ def validate_config(cfg: SessionConfig) -> SessionConfig:
         raise ConfigError("--parent-recording goes with --first-episode N > 0 (a session resumed at episode N)")
     if cfg.teacher not in TEACHER_KINDS:
         raise ConfigError(f"unknown teacher {cfg.teacher!r}; choose from {', '.join(TEACHER_KINDS)}")
+    lanes = len(cfg.conditions or (None,)) * cfg.runs
+    if not 1 <= cfg.runs or lanes > MAX_LANES:
+        raise ConfigError(f"{lanes} lanes ({len(cfg.conditions or (None,))} conditions x {cfg.runs} runs): a session carries "
+                          f"1 to {MAX_LANES}")
+    for c in cfg.conditions:
+        algorithm, _, schedule = c.partition("/")
+        if algorithm not in ALGORITHMS or not schedule:
+            raise ConfigError(f"condition {c!r}: write algorithm/schedule, e.g. amps/two-sessions (algorithms: "
+                              f"{', '.join(ALGORITHMS)})")
+        validate_schedule(schedule)
+        check_schedule_fits(schedule, cfg.episodes)
+    if len(set(cfg.conditions)) != len(cfg.conditions):
+        raise ConfigError(f"--conditions names a condition twice: {','.join(cfg.conditions)}")
+    if lanes > 1:
+        if cfg.teacher == "web" or cfg.attention == "page":
+            raise ConfigError(f"a person teaches one run at a time: --teacher web and --attention page need one lane, not {lanes}")
+        if cfg.first_episode:
+            raise ConfigError(f"a session of {lanes} lanes starts at episode 0 (resuming one lane is `amps resume --lane`)")
     if cfg.teacher == "web":
         oracle = [f"--{f.replace('_', '-')} {getattr(cfg, f)}" for f in ORACLE_FIELDS if getattr(cfg, f) != getattr(SessionConfig(), f)]
         if oracle:

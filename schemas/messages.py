@@ -29,6 +29,8 @@ Temperature = Annotated[float, msgspec.Meta(gt=0.0)]
 SessionId = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 Name = Annotated[str, msgspec.Meta(max_length=64)]
 Text = Annotated[str, msgspec.Meta(max_length=4096)]
+MAX_LANES = 1024
+"""The most lanes one session carries (the paper's set is 600)."""
 TABLE_ENTRIES = 1 << 20
 """The most (state, action) entries a checkpoint may carry."""
 
@@ -108,6 +110,12 @@ class SessionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Services the environment waits for before it starts, and whose reports the recorder awaits."""
     stall_timeout: float = 10.0
     """Seconds without a step after which every service stops the session, saying what it waits for."""
+    runs: Annotated[int, msgspec.Meta(ge=1, le=MAX_LANES)] = 1
+    """Lanes per condition: runs `run` .. `run + runs - 1`, each an independent run (docs/design.md, "Lanes")."""
+    conditions: Annotated[tuple[Name, ...], msgspec.Meta(max_length=64)] = ()
+    """Conditions `algorithm/schedule` of a many-lane session (empty: the one of `algorithm` and `schedule`)."""
+    checkpoint_every: Annotated[int, msgspec.Meta(ge=1)] = 1
+    """The learner's checkpoint period in episodes (the last episode's is always taken)."""
     first_episode: int = 0
     """A resumed session starts here, with the learner restored from the parent's checkpoint."""
     parent_recording: Text = ""
@@ -281,13 +289,112 @@ class ServiceReport(Message, frozen=True):
     """Recorder only: messages written to the MCAP file."""
 
 
+# --- many lanes in one session (docs/design.md, "Lanes") ------------------------------------------
+# Each step message carries the values of the lanes whose episode still runs at (episode, step):
+# `lanes` lists them (ascending lane indices), every other array is aligned with it.
+LaneIds = Annotated[list[Annotated[int, msgspec.Meta(ge=0, lt=MAX_LANES)]], msgspec.Meta(min_length=1, max_length=MAX_LANES)]
+Ints = Annotated[list[int], msgspec.Meta(max_length=MAX_LANES)]
+Floats = Annotated[list[float], msgspec.Meta(max_length=MAX_LANES)]
+Bools = Annotated[list[bool], msgspec.Meta(max_length=MAX_LANES)]
+Actions = Annotated[list[ActionIndex], msgspec.Meta(max_length=MAX_LANES)]
+
+
+class LaneObservation(Message, frozen=True):
+    """The cup of every running lane at the start of a step."""
+
+    topic = ("environment", "lane_observation")
+    lanes: LaneIds
+    x: Ints
+    y: Ints
+
+
+class LaneAttention(Message, frozen=True):
+    """What the learner perceives per running lane."""
+
+    topic = ("attention", "lane_attention")
+    lanes: LaneIds
+    attending: Bools
+
+
+class LaneTrueAttention(Message, frozen=True):
+    """Whether the teacher truly watches, per running lane."""
+
+    topic = ("attention", "lane_true_attention")
+    lanes: LaneIds
+    attending: Bools
+
+
+class LaneAction(Message, frozen=True):
+    """The learner's push per running lane, with the candidate set (bit a: action a) it drew from."""
+
+    topic = ("learner", "lane_action")
+    lanes: LaneIds
+    action: Actions
+    candidates: Annotated[list[Annotated[int, msgspec.Meta(ge=0, le=31)]], msgspec.Meta(max_length=MAX_LANES)]
+
+
+class LaneTransition(Message, frozen=True):
+    """The outcome of every running lane's push."""
+
+    topic = ("environment", "lane_transition")
+    lanes: LaneIds
+    x: Ints
+    y: Ints
+    action: Actions
+    reward: Floats
+    next_x: Ints
+    next_y: Ints
+    terminated: Bools
+    truncated: Bools
+    fell: Bools
+
+
+class LaneFeedback(Message, frozen=True):
+    """The teacher's feedback (+1, -1, 0) per running lane."""
+
+    topic = ("teacher", "lane_feedback")
+    lanes: LaneIds
+    value: Annotated[list[Literal[-1, 0, 1]], msgspec.Meta(max_length=MAX_LANES)]
+
+
+class LaneEpisodeEnd(Message, frozen=True):
+    """Every lane's episode ended (the slowest last): return, steps, cup dropped, truncated per lane."""
+
+    topic = ("environment", "lane_episode_end")
+    lanes: LaneIds
+    ret: Floats
+    steps: Ints
+    dropped: Bools
+    truncated: Bools
+
+
+class LaneCheckpoint(Message, frozen=True):
+    """The learner of every lane after an episode (every `checkpoint_every` episodes and the last):
+    per lane, the Q-table, the counts and A_seen (lane-major, state-major), and tau."""
+
+    topic = ("learner", "lane_checkpoint")
+    lanes: LaneIds
+    n_states: Count
+    q: Annotated[list[float], msgspec.Meta(max_length=TABLE_ENTRIES)]
+    positive: Annotated[list[int], msgspec.Meta(max_length=TABLE_ENTRIES)]
+    negative: Annotated[list[int], msgspec.Meta(max_length=TABLE_ENTRIES)]
+    seen: Annotated[list[bool], msgspec.Meta(max_length=TABLE_ENTRIES)]
+    tau: Floats
+    next_episode: int
+    seed: int
+
+LANE_TYPES = (LaneObservation, LaneAttention, LaneTrueAttention, LaneAction, LaneTransition, LaneFeedback, LaneEpisodeEnd,
+              LaneCheckpoint)
+
+
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     SessionStart, Observation, Attention, TrueAttention, Action, Transition, Feedback, Click, PageEvent, PageSignal,
-    EpisodeEnd, Checkpoint, SessionEnd, ServiceReport,
+    EpisodeEnd, Checkpoint, SessionEnd, ServiceReport, *LANE_TYPES,
 )
 AnyMessage = Union[
     SessionStart, Observation, Attention, TrueAttention, Action, Transition, Feedback, Click, PageEvent, PageSignal,
-    EpisodeEnd, Checkpoint, SessionEnd, ServiceReport,
+    EpisodeEnd, Checkpoint, SessionEnd, ServiceReport, LaneObservation, LaneAttention, LaneTrueAttention, LaneAction,
+    LaneTransition, LaneFeedback, LaneEpisodeEnd, LaneCheckpoint,
 ]
 
 ENCODER = msgspec.json.Encoder()

@@ -19,6 +19,7 @@ import secrets
 from dataclasses import dataclass
 from pathlib import Path
 
+from amps.lane_nodes import LANE_NODES
 from amps.nodes import KINDS, NODES, SERVICES
 from amps.schemas.messages import MESSAGE_TYPES, ServiceReport, SessionEnd, key_expr
 from amps.bus import LIVELINESS, READY
@@ -53,7 +54,7 @@ def subscribes(sid: str, name: str) -> list[str]:
         return [f"amps/{sid}/**"]
     if name == MONITOR:  # an observer (amps up's summary, amps watch) may hear all of its session
         return [f"amps/{sid}/**"]
-    kinds = KINDS.get(name, (NODES[name],))  # any kind of the service may run under these keys
+    kinds = (*KINDS.get(name, (NODES[name],)), LANE_NODES[name])  # any kind of the service may run under these keys
     return sorted({key_expr(sid, t) for node in kinds for t in (*node.inputs, SessionEnd)})
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 from amps.bus import config_from_args
 from amps.errors import AmpsError, ConfigError
 from amps.flags import Parser, add_bus_flags, output_file, port_number, seconds
+from amps.lane_nodes import LANE_NODES, lane_count
 from amps.nodes import NODES, SERVICES, attention_of, teacher_of
 from amps.services.launcher import die_with_parent
 from amps.services.recorder import record
@@ -53,6 +54,11 @@ def run_service(name: str, argv: list[str]) -> int:
         conf = config_from_args(args)
         if name == "recorder":
             return record(cfg, conf, args.record)
+        if lane_count(cfg) > 1:  # a many-lane session: the lane cores (docs/design.md, "Lanes")
+            if name != "environment":
+                return serve(LANE_NODES[name](cfg), conf)
+            node = LANE_NODES[name](cfg, versions=versions())
+            return serve(node, conf, wait_for=[s for s in cfg.services if s != "environment"], ready_timeout=args.ready_timeout)
         if name == "environment":
             node = NODES[name](cfg, versions=versions())
             others = [s for s in cfg.services if s != "environment"]

@@ -17,10 +17,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import msgspec
+import numpy as np
 import zenoh
 
+from amps.lane_nodes import conditions_of, lane_count
 from amps.nodes import OWNED, continuation
-from amps.schemas.messages import Checkpoint, EpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart, decode, key_expr
+from amps.schemas.messages import (
+    Checkpoint, EpisodeEnd, LaneEpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart, decode, key_expr,
+)
 from amps.bus import bus_config, open_session, stop_on_signals
 from amps.flags import DEFAULT_ROUTER
 from amps.progress import progress_bar
@@ -92,6 +96,8 @@ class Summary:
     """(return, cups dropped) per episode: a repeated or forged episode end is not counted twice."""
     bar: object = None
     """A progress bar over episodes (tqdm; silent when stderr is not a terminal)."""
+    lane_returns: dict[int, list[float]] = field(default_factory=dict)
+    """A many-lane session: every lane's return per episode."""
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         try:
@@ -101,11 +107,15 @@ class Summary:
         match msg:
             case SessionStart():
                 self.start_ns = msg.header.stamp_ns
-            case EpisodeEnd() if msg.header.episode in self.episodes and msg.header.episode not in self.by_episode:
-                self.by_episode[msg.header.episode] = (msg.ret, int(msg.dropped))
+            case EpisodeEnd() | LaneEpisodeEnd() if msg.header.episode in self.episodes and msg.header.episode not in self.by_episode:
+                many = isinstance(msg, LaneEpisodeEnd)  # many lanes: the mean return, the cups dropped over the lanes
+                self.by_episode[msg.header.episode] = (float(np.mean(msg.ret)) if many else msg.ret,
+                                                       int(sum(msg.dropped)) if many else int(msg.dropped))
+                if many:
+                    self.lane_returns[msg.header.episode] = msg.ret
                 if self.bar is not None:
                     self.bar.update(1)
-                    self.bar.set_postfix(ret=f"{msg.ret:.0f}", dropped=sum(d for _, d in self.by_episode.values()),
+                    self.bar.set_postfix(ret=f"{self.by_episode[msg.header.episode][0]:.0f}", dropped=sum(d for _, d in self.by_episode.values()),
                                          refresh=False)
             case SessionEnd():
                 self.steps, self.end_ns = msg.steps, msg.header.stamp_ns
@@ -323,7 +333,7 @@ def run_part(session: zenoh.Session, cfg: SessionConfig, record: Path | None, ro
     procs: dict[str, subprocess.Popen] = {}
     cpus = sorted(os.sched_getaffinity(0))
     subs = [session.declare_subscriber(key_expr(cfg.session, t), summary.on_sample)
-            for t in (SessionStart, EpisodeEnd, SessionEnd)]
+            for t in (SessionStart, EpisodeEnd, LaneEpisodeEnd, SessionEnd)]
     subs.append(session.declare_subscriber(key_expr(cfg.session, ServiceReport, "recorder"), summary.on_sample))
     order = (["recorder"] if "recorder" in names else []) + [n for n in names if n != "recorder"]
     for name in order:
@@ -375,8 +385,18 @@ def finish(parts: list[Part], json_path: Path | None) -> int:
                       "recording": str(n.record)} for p, n in zip(parts, parts[1:])],
         "commands": {n: service_command(n, cfg, last.record) for n in names},
     }
-    print(f"session {cfg.session}: {cfg.algorithm} on {cfg.schedule}, seed {cfg.seed}")
-    print(f"  episodes {len(returns)}, AUC {auc:.1f}, cups dropped {dropped}")
+    lanes = lane_count(cfg)
+    if lanes > 1:  # per condition: the mean over its runs of the lanes' AUC
+        per = np.array([summary.lane_returns[e] for e in sorted(summary.lane_returns)]).T.sum(axis=1)
+        doc["lanes"] = lanes
+        doc["conditions"] = {c.name: float(per[i * cfg.runs:(i + 1) * cfg.runs].mean()) for i, c in enumerate(conditions_of(cfg))}
+        doc["lane_auc"] = per.tolist()
+        print(f"session {cfg.session}: {lanes} lanes ({len(doc['conditions'])} conditions x {cfg.runs} runs), seed {cfg.seed}")
+        print(f"  episodes {len(returns)}, cups dropped {dropped} over the lanes; mean AUC per condition: "
+              + ", ".join(f"{k} {v:.1f}" for k, v in doc["conditions"].items()))
+    else:
+        print(f"session {cfg.session}: {cfg.algorithm} on {cfg.schedule}, seed {cfg.seed}")
+        print(f"  episodes {len(returns)}, AUC {auc:.1f}, cups dropped {dropped}")
     print(f"  {summary.steps} steps in {elapsed:.2f} s: {sps:,.0f} steps/s"
           + (f" (the last part, from episode {cfg.first_episode})" if len(parts) > 1 else ""))
     for r in doc["restarts"]:

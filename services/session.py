@@ -45,6 +45,10 @@ def add_session_flags(parser: argparse.ArgumentParser, defaults: SessionConfig =
         if f.name == "services":
             g.add_argument("--services", type=lambda t: tuple(x for x in t.split(",") if x), default=default,
                            help="comma list of the services in the session (the environment waits for them)")
+        elif f.name == "conditions":
+            g.add_argument("--conditions", type=lambda t: tuple(x for x in t.split(",") if x), default=default,
+                           help="a many-lane session: comma list of algorithm/schedule, e.g. amps/half,ps/half "
+                                "(default: --algorithm on --schedule)")
         elif isinstance(default, tuple):
             g.add_argument(_flag(f.name), dest=f.name, type=int, nargs=2, default=list(default), metavar=("X", "Y"),
                            help=docs.get(f.name))
@@ -58,6 +62,7 @@ def session_config(args: argparse.Namespace, **overrides) -> SessionConfig:
     values = {f.name: getattr(args, f.name) for f in msgspec.structs.fields(SessionConfig)}
     values.update(overrides)
     values["services"] = tuple(values["services"])
+    values["conditions"] = tuple(values["conditions"])
     for k in ("start", "goal"):
         values[k] = tuple(values[k])
     return validate_config(SessionConfig(**values))
@@ -74,8 +79,8 @@ def session_argv(cfg: SessionConfig, exclude: tuple[str, ...] = ()) -> list[str]
         v = getattr(cfg, f.name)
         if f.name != "session" and v == getattr(default, f.name):
             continue
-        if f.name == "services":
-            out += ["--services", ",".join(v)]
+        if f.name in ("services", "conditions"):
+            out += [_flag(f.name), ",".join(v)]
         elif isinstance(v, tuple):
             out += [_flag(f.name), *map(str, v)]
         else:

@@ -7,7 +7,8 @@ import pytest
 from amps.schemas.messages import (
     MESSAGE_TYPES, Action, Attention, Checkpoint, Click, EpisodeEnd, Feedback, Header, Observation, PageEvent, PageSignal, ServiceReport,
     SessionConfig, SessionEnd, SessionStart, Transition, TrueAttention, decode, encode, json_schema, key_expr,
-    type_for_key,
+    type_for_key, LaneAction, LaneAttention, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition,
+    LaneTrueAttention,
 )
 
 H = Header(session="s1", run=2, episode=3, step=4, seq=5, stamp_ns=1_700_000_000_000_000_000)
@@ -30,6 +31,18 @@ SAMPLES = {
                            seen=[True, True, False, False, False], tau=0.25, next_episode=4, seed=9),
     SessionEnd: SessionEnd(header=H, episodes=100, steps=1234),
     ServiceReport: ServiceReport(header=H, service="learner", sent={"amps/s1/learner/action": 10}, dropped=1),
+    LaneObservation: LaneObservation(header=H, lanes=[0, 3], x=[2, 4], y=[1, 1]),
+    LaneAttention: LaneAttention(header=H, lanes=[0, 3], attending=[True, False]),
+    LaneTrueAttention: LaneTrueAttention(header=H, lanes=[0, 3], attending=[True, True]),
+    LaneAction: LaneAction(header=H, lanes=[0, 3], action=[4, 0], candidates=[17, 31]),
+    LaneTransition: LaneTransition(header=H, lanes=[1], x=[5], y=[3], action=[2], reward=[-125.0], next_x=[6], next_y=[3],
+                                   terminated=[True], truncated=[False], fell=[True]),
+    LaneFeedback: LaneFeedback(header=H, lanes=[0, 1, 2], value=[1, 0, -1]),
+    LaneEpisodeEnd: LaneEpisodeEnd(header=H, lanes=[0, 1], ret=[96.0, -131.5], steps=[6, 20], dropped=[False, True],
+                                   truncated=[False, False]),
+    LaneCheckpoint: LaneCheckpoint(header=H, lanes=[0, 1], n_states=1, q=[0.1, -0.2, 1 / 3, 0.0, 1e-300] * 2,
+                                   positive=[1, 0, 0, 0, 0] * 2, negative=[0, 2, 0, 0, 0] * 2,
+                                   seen=[True, True, False, False, False] * 2, tau=[0.25, 0.25], next_episode=4, seed=9),
 }
 
 

@@ -1,0 +1,340 @@
+"""The service cores of a many-lane session (docs/design.md, "Lanes"): each does its part of a
+step for every running lane at once, with the same vectorised parts of amps.lanes that the
+in-process runner calls, in the same order, so lane (condition, run r) of a session is run r of
+`amps experiment` for that condition, bit for bit.
+
+A step message carries the lanes whose episode still runs at (episode, step) and their values;
+a lane whose episode ended waits for the slowest. The environment decides which lanes run (from
+the transitions); every other core takes the running set from the step's observation and drops
+(and counts) a message whose lanes or array lengths disagree with it.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable
+
+import numpy as np
+
+from amps.cup import Push, push
+from amps.lanes import Agent, Lane, Oracle, Tracker
+from amps.nodes import EnvironmentNode, Node, learner_config_of, oracle_of, sensor_of, table_of, window
+from amps.schemas.messages import (
+    LaneAction, LaneAttention, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition,
+    LaneTrueAttention, Message, SessionConfig, SessionEnd, SessionStart,
+)
+from amps.simulation import Condition, SimConfig, lanes_of
+
+
+def conditions_of(cfg: SessionConfig) -> list[Condition]:
+    """The session's conditions, in order (its own algorithm and schedule if it names none)."""
+    names = cfg.conditions or (f"{cfg.algorithm}/{cfg.schedule}",)
+    return [Condition(*name.split("/", 1), sensor_of(cfg)) for name in names]
+
+
+def session_lanes(cfg: SessionConfig) -> list[Lane]:
+    """The lanes of a session, condition-major as the in-process runner orders them: lane
+    c * runs + i is condition c, run cfg.run + i."""
+    sim = SimConfig(seed=cfg.seed, episodes=cfg.episodes, table=table_of(cfg), oracle=oracle_of(cfg),
+                    learner=learner_config_of(cfg))
+    return lanes_of(conditions_of(cfg), range(cfg.run, cfg.run + cfg.runs), sim)
+
+
+def lane_count(cfg: SessionConfig) -> int:
+    return len(cfg.conditions or (None,)) * cfg.runs
+
+
+def checkpointed(cfg: SessionConfig, episode: int) -> bool:
+    """Whether the learner checkpoints after `episode`: every `checkpoint_every` episodes, and the last."""
+    return (episode + 1) % cfg.checkpoint_every == 0 or episode == cfg.episodes - 1
+
+
+_ARRAYS = {LaneObservation: ("x", "y"), LaneAttention: ("attending",), LaneTrueAttention: ("attending",),
+           LaneAction: ("action", "candidates"), LaneFeedback: ("value",),
+           LaneTransition: ("x", "y", "action", "reward", "next_x", "next_y", "terminated", "truncated", "fell")}
+
+
+def aligned(msg: Message) -> bool:
+    """Every array of a lane step message has one value per listed lane, and the lanes ascend."""
+    n = len(msg.lanes)
+    return all(len(getattr(msg, f)) == n for f in _ARRAYS.get(type(msg), ())) and all(
+        a < b for a, b in zip(msg.lanes, msg.lanes[1:]))
+
+
+class LaneNode(Node):
+    """What every lane core shares: the lane count, the running set per step, the checks."""
+
+    def __init__(self, cfg: SessionConfig):
+        super().__init__(cfg)
+        if cfg.first_episode:
+            raise ValueError("a many-lane session starts at episode 0")
+        self.table = table_of(cfg)
+        self.lanes = session_lanes(cfg)
+        self.n = len(self.lanes)
+        self.mismatched = 0
+        """Messages dropped because their lanes or arrays disagreed with the step (also in `dropped`)."""
+
+    def take(self, store: dict, slot, live: np.ndarray):
+        """The stored message of `slot` if it lists exactly the running lanes `live`; else drop it
+        (counted) and return None: the core waits on for one that does."""
+        msg = store.get(slot)
+        if msg is None:
+            return None
+        if not np.array_equal(msg.lanes, live):
+            del store[slot]
+            self.mismatched += 1
+            self.dropped += 1
+            return None
+        return store.pop(slot)
+
+    def fits(self, msg: Message, lanes: np.ndarray | None) -> bool:
+        """`msg` is aligned and lists exactly `lanes` (the step's running set; None: not known yet)."""
+        ok = aligned(msg) and msg.lanes[-1] < self.n and (lanes is None or np.array_equal(msg.lanes, lanes))
+        if not ok:
+            self.mismatched += 1
+        return ok
+
+
+class LaneEnvironmentNode(LaneNode):
+    """The table of every lane and the episode loop; ends the session after the last checkpoint."""
+
+    name = "environment"
+    inputs = (LaneAction, LaneCheckpoint)
+
+    def __init__(self, cfg: SessionConfig, versions: dict[str, str] | None = None):
+        super().__init__(cfg)
+        self.versions = dict(versions or {})
+        self.episode, self.step, self.total_steps = 0, 0, 0
+        self._new_episode()
+
+    def _new_episode(self) -> None:
+        self.live = np.arange(self.n)
+        self.x = np.full(self.n, self.table.start[0], dtype=np.int64)
+        self.y = np.full(self.n, self.table.start[1], dtype=np.int64)
+        self.ret = np.zeros(self.n)
+        self.steps = np.zeros(self.n, dtype=np.int64)
+        self.dropped_cup = np.zeros(self.n, dtype=bool)
+        self.cut = np.zeros(self.n, dtype=bool)
+
+    adopt = EnvironmentNode.adopt
+
+    def start(self) -> list[Message]:
+        return [SessionStart(header=self.header(0, 0), config=self.cfg, versions=self.versions), self._observation()]
+
+    def _observation(self) -> LaneObservation:
+        return LaneObservation(header=self.header(self.episode, self.step), lanes=self.live.tolist(),
+                               x=self.x[self.live].tolist(), y=self.y[self.live].tolist())
+
+    def on(self, msg: Message) -> list[Message]:
+        match msg:
+            case LaneAction(header=h) if (h.episode, h.step) == (self.episode, self.step) and self.fits(msg, self.live):
+                return self._act(np.asarray(msg.action, dtype=np.int64))
+            case LaneCheckpoint(header=h) if h.episode == self.cfg.episodes - 1 and self.episode == self.cfg.episodes:
+                self.finished = True
+                return [SessionEnd(header=self.header(self.cfg.episodes, 0), episodes=self.cfg.episodes,
+                                   steps=self.total_steps)]
+            case LaneCheckpoint(header=h) if h.episode < self.episode:
+                return []
+        self.dropped += 1
+        return []
+
+    def waiting_for(self) -> str:
+        if self.episode >= self.cfg.episodes:
+            return f"the learner's last checkpoint (episode {self.cfg.episodes - 1})"
+        return f"the learner's actions for episode {self.episode}, step {self.step} ({len(self.live)} lanes)"
+
+    def _act(self, actions: np.ndarray) -> list[Message]:
+        live, t = self.live, self.step
+        x, y = self.x[live], self.y[live]
+        p = push(self.table, x, y, actions, t)
+        h = self.header(self.episode, t)
+        out: list[Message] = [LaneTransition(
+            header=h, lanes=live.tolist(), x=x.tolist(), y=y.tolist(), action=actions.tolist(), reward=p.reward.tolist(),
+            next_x=p.x.tolist(), next_y=p.y.tolist(), terminated=p.terminated.tolist(), truncated=p.truncated.tolist(),
+            fell=p.fell.tolist())]
+        self.ret[live] += p.reward
+        self.steps[live] += 1
+        self.dropped_cup[live] |= p.fell
+        self.cut[live] |= p.truncated
+        self.total_steps += len(live)
+        going = ~(p.terminated | p.truncated)
+        self.x[live], self.y[live] = p.x, p.y
+        self.live = live[going]
+        if len(self.live):
+            self.step += 1
+            return [*out, self._observation()]
+        every = np.arange(self.n)
+        out.append(LaneEpisodeEnd(header=h, lanes=every.tolist(), ret=self.ret.tolist(), steps=self.steps.tolist(),
+                                  dropped=self.dropped_cup.tolist(), truncated=self.cut.tolist()))
+        self.episode, self.step = self.episode + 1, 0
+        self._new_episode()
+        if self.episode < self.cfg.episodes:
+            out.append(self._observation())
+        return out
+
+
+class LaneAttentionNode(LaneNode):
+    """The attention tracker of every lane: true attention from each lane's schedule, perceived as
+    it is or through each lane's noisy sensor, step by step in order (a sensor has state)."""
+
+    name = "attention"
+    inputs = (LaneObservation,)
+
+    def __init__(self, cfg: SessionConfig):
+        super().__init__(cfg)
+        self.tracker = Tracker(cfg.seed, cfg.episodes, cfg.max_pushes, self.lanes)
+        self.cursor = (0, 0)
+
+    def waiting_for(self) -> str:
+        return f"the environment's observation of episode {self.cursor[0]}, step {self.cursor[1]}"
+
+    def on(self, msg: Message) -> list[Message]:
+        key = (msg.header.episode, msg.header.step)
+        # The environment's observations come in step order: the next step's, or the next episode's first.
+        if key not in (self.cursor, (self.cursor[0] + 1, 0)) or not self.fits(msg, None):
+            self.dropped += 1
+            return []
+        e, t = key
+        lanes = np.asarray(msg.lanes, dtype=np.int64)
+        truth = self.tracker.truth(e)[lanes]
+        perceived = self.tracker.perceive(e, t, truth, lanes)
+        self.cursor = (e, t + 1)
+        h = self.header(e, t)
+        if e == self.cfg.episodes - 1:
+            self.episode_done(e)  # its last observation may end it; the end is judged by the session's end
+        return [LaneAttention(header=h, lanes=msg.lanes, attending=perceived.tolist()),
+                LaneTrueAttention(header=h, lanes=msg.lanes, attending=truth.tolist())]
+
+
+class LaneTeacherNode(LaneNode):
+    """The oracle of every lane: feedback on each running lane's push, from its true attention."""
+
+    name = "teacher"
+    inputs = (LaneTrueAttention, LaneTransition)
+
+    def __init__(self, cfg: SessionConfig):
+        super().__init__(cfg)
+        self.oracle = Oracle(cfg.seed, self.table, self.lanes)
+        self.cursor, self.live = (0, 0), np.arange(self.n)
+        self.truth: dict[tuple[int, int], LaneTrueAttention] = {}
+        self.transitions: dict[tuple[int, int], LaneTransition] = {}
+
+    def waiting_for(self) -> str:
+        return f"the true attention and the transition of episode {self.cursor[0]}, step {self.cursor[1]}"
+
+    def on(self, msg: Message) -> list[Message]:
+        key = (msg.header.episode, msg.header.step)
+        store = self.truth if isinstance(msg, LaneTrueAttention) else self.transitions
+        if key not in window(self.cursor) or key in store or not self.fits(msg, None):
+            self.dropped += 1
+            return []
+        store[key] = msg
+        out: list[Message] = []
+        while True:
+            key = self.cursor
+            truth, t = self.take(self.truth, key, self.live), self.take(self.transitions, key, self.live)
+            if truth is None or t is None:  # put back the one that came; wait for the other
+                for store, m in ((self.truth, truth), (self.transitions, t)):
+                    if m is not None:
+                        store[key] = m
+                return out
+            states = self.table.state(np.asarray(t.x), np.asarray(t.y))
+            fb = self.oracle.answer(*key, states, np.asarray(t.action, dtype=np.int64), np.asarray(truth.attending), self.live)
+            out.append(LaneFeedback(header=self.header(*key), lanes=t.lanes, value=fb.tolist()))
+            going = ~(np.asarray(t.terminated) | np.asarray(t.truncated))
+            if going.any():
+                self.cursor, self.live = (key[0], key[1] + 1), self.live[going]
+            else:
+                self.episode_done(key[0])
+                self.cursor, self.live = (key[0] + 1, 0), np.arange(self.n)
+
+
+class LaneLearnerNode(LaneNode):
+    """The learner of every lane: acts on a step's observation and perceived attention, learns from
+    its transition and feedback, checkpoints every `checkpoint_every` episodes and the last."""
+
+    name = "learner"
+    inputs = (LaneObservation, LaneAttention, LaneTransition, LaneFeedback)
+
+    def __init__(self, cfg: SessionConfig):
+        super().__init__(cfg)
+        self.agent = Agent(cfg.seed, self.table, learner_config_of(cfg), self.lanes)
+        self.cursor, self.live = (0, 0), np.arange(self.n)
+        self.outstanding: LaneAction | None = None
+        self.states: np.ndarray | None = None
+        self.inbox: dict[tuple[type, tuple[int, int]], Message] = {}
+
+    def waiting_for(self) -> str:
+        e, t = self.cursor
+        need = (LaneTransition, LaneFeedback) if self.outstanding is not None else (LaneObservation, LaneAttention)
+        lacks = [k.__name__ for k in need if (k, self.cursor) not in self.inbox]
+        return f"{' and '.join(lacks) or 'nothing'} of episode {e}, step {t}"
+
+    def on(self, msg: Message) -> list[Message]:
+        key = (msg.header.episode, msg.header.step)
+        slot = (type(msg), key)
+        if key not in window(self.cursor) or slot in self.inbox or not self.fits(msg, None):
+            self.dropped += 1
+            return []
+        self.inbox[slot] = msg
+        return list(self.advance())
+
+    def advance(self) -> Iterable[Message]:
+        while True:
+            key = self.cursor
+            if key[0] >= self.cfg.episodes:
+                return
+            first, second = (LaneObservation, LaneAttention) if self.outstanding is None else (LaneTransition, LaneFeedback)
+            a, b = self.take(self.inbox, (first, key), self.live), self.take(self.inbox, (second, key), self.live)
+            if a is None or b is None:
+                for m in (a, b):
+                    if m is not None:
+                        self.inbox[(type(m), key)] = m
+                return
+            if self.outstanding is None:
+                yield self._act(key, a, b)
+            elif a.action != self.outstanding.action:  # a transition of another push than the one it made
+                self.mismatched += 1
+                self.dropped += 1
+                self.inbox[(LaneFeedback, key)] = b
+                return
+            else:
+                yield from self._learn(key, a, b)
+
+    def _act(self, key: tuple[int, int], obs: LaneObservation, att: LaneAttention) -> LaneAction:
+        lanes = np.asarray(obs.lanes, dtype=np.int64)
+        self.states = self.table.state(np.asarray(obs.x), np.asarray(obs.y))
+        d = self.agent.decide(*key, self.states, np.asarray(att.attending), lanes)
+        bits = (d.candidates * (1 << np.arange(d.candidates.shape[1]))).sum(axis=1)
+        self.outstanding = LaneAction(header=self.header(*key), lanes=obs.lanes, action=d.actions.tolist(),
+                                      candidates=bits.tolist())
+        return self.outstanding
+
+    def _learn(self, key: tuple[int, int], t: LaneTransition, fb: LaneFeedback) -> Iterable[Message]:
+        lanes = np.asarray(t.lanes, dtype=np.int64)
+        nx, ny = np.asarray(t.next_x), np.asarray(t.next_y)
+        terminated, truncated = np.asarray(t.terminated), np.asarray(t.truncated)
+        p = Push(x=nx, y=ny, reward=np.asarray(t.reward), terminated=terminated, fell=np.asarray(t.fell),
+                 truncated=truncated, state=self.table.state(nx, ny))
+        self.agent.learn(self.states, np.asarray(t.action, dtype=np.int64), p, np.asarray(fb.value, dtype=np.int64), lanes)
+        self.outstanding = None
+        e, step = key
+        going = ~(terminated | truncated)
+        if not going.any():
+            self.agent.end_episode()
+            self.episode_done(e)
+            self.cursor, self.live = (e + 1, 0), np.arange(self.n)
+            if checkpointed(self.cfg, e):
+                yield self.checkpoint(e)
+        else:
+            self.cursor, self.live = (e, step + 1), self.live[going]
+
+    def checkpoint(self, episode: int) -> LaneCheckpoint:
+        st = self.agent.learner.state_dict()
+        return LaneCheckpoint(
+            header=self.header(episode, 0), lanes=list(range(self.n)), n_states=self.table.n_states,
+            q=st["q"].ravel().tolist(), positive=st["positive"].ravel().tolist(), negative=st["negative"].ravel().tolist(),
+            seen=st["seen"].ravel().tolist(), tau=st["tau"].tolist(), next_episode=int(st["episode"][0]), seed=self.cfg.seed)
+
+
+LANE_NODES = {n.name: n for n in (LaneEnvironmentNode, LaneAttentionNode, LaneTeacherNode, LaneLearnerNode)}
+"""The core of each service in a many-lane session."""
