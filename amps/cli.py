@@ -191,10 +191,22 @@ def add_up(sub) -> argparse.ArgumentParser:
     p.add_argument("--restart", type=non_negative_int, default=RESTARTS, metavar="N",
                    help="recover from a service that dies up to N times: continue from the last checkpoint into a "
                         f"new recording whose parent is the broken one (default {RESTARTS}; 0: stop at the first death)")
+    p.add_argument("--algorithms", type=algorithms_arg, default=None,
+                   help="many lanes: these algorithms on --schedule, --runs runs each (the conditions of amps experiment)")
+    p.add_argument("--paper", action="store_true",
+                   help="many lanes: the paper's six conditions (AMPS and PS on two-sessions, half, always), 100 runs each")
+    p.set_defaults(runs=None)  # --runs: 1, or 100 with --paper
     return p
 
 
 def check_up(p: argparse.ArgumentParser, args) -> None:
+    if args.paper:
+        refuse(p, _given(args, "algorithms") + (["--conditions"] if args.conditions else [])
+               + (["--schedule"] if args.schedule != "two-sessions" else []) + (["--algorithm"] if args.algorithm != "amps" else []),
+               "--paper runs its own six conditions")
+    elif args.algorithms:
+        refuse(p, (["--conditions"] if args.conditions else []) + (["--algorithm"] if args.algorithm != "amps" else []),
+               "--algorithms names the conditions (on --schedule)")
     if args.no_record:
         refuse(p, _given(args, "record"), "--no-record runs without a recording")
         from amps.nodes import SERVICES  # lazy: start-up (the up flags loaded it already)
@@ -236,8 +248,15 @@ def cmd_up(args) -> int:
     from amps.services.launcher import up  # lazy: Zenoh, only for bus commands
     from amps.services.session import session_config  # lazy: start-up
 
+    from amps.experiment import PAPER_ALGORITHMS, PAPER_SCHEDULES  # lazy: start-up
+
     services = tuple(s for s in args.services if not (args.no_record and s == "recorder"))
-    cfg = session_config(args, services=services)
+    lanes = {"runs": args.runs if args.runs is not None else (100 if args.paper else 1)}
+    if args.paper:
+        lanes["conditions"] = tuple(f"{a}/{s}" for s in PAPER_SCHEDULES for a in PAPER_ALGORITHMS)
+    elif args.algorithms:
+        lanes["conditions"] = tuple(f"{a}/{args.schedule}" for a in args.algorithms)
+    cfg = session_config(args, services=services, **lanes)
     record = None if "recorder" not in services else (args.record or Path("recordings") / f"{cfg.session}.mcap")
     if record is not None:
         record.parent.mkdir(parents=True, exist_ok=True)
@@ -341,6 +360,7 @@ def add_replay(sub) -> dict[str, argparse.ArgumentParser]:
     rz.add_argument("--schedule", type=schedule_arg, help="attention schedule of the continuation (default: recorded)")
     rz.add_argument("--seed", type=seed_arg, help="session seed of the continuation (default: recorded)")
     rz.add_argument("--session", help="which session of the file")
+    rz.add_argument("--lane", type=non_negative_int, help="a many-lane recording: the lane to resume (its run of its condition)")
     rz.add_argument("--parent", type=Path, metavar="PATH", help="the recording's own parent, if it is resumed and moved")
     rz.add_argument("--json", type=output_file(), help="write the document (with --live: the session summary)")
     rz.add_argument("--plot", type=output_file(".png", ".svg", ".pdf"), help="draw the recorded and simulated returns")
@@ -455,7 +475,14 @@ def cmd_export(args) -> int:
     from amps.replay.export import write  # lazy: start-up (pandas)
     from amps.replay.steps import steps_of  # lazy: start-up
 
-    for p in write(steps_of(_read(args.recording), args.session), args.out, csv=args.csv):
+    from amps.replay.lanes import export_lanes, is_lanes, lane_steps  # lazy: start-up
+
+    rec = _read(args.recording)
+    if is_lanes(rec.session(args.session)):
+        paths = export_lanes(lane_steps(rec, args.session), args.out, csv=args.csv)
+    else:
+        paths = write(steps_of(rec, args.session), args.out, csv=args.csv)
+    for p in paths:
         print(f"wrote {p}")
     return 0
 
@@ -497,6 +524,16 @@ def cmd_verify(args) -> int:
     if changes:
         return counterfactual_report(rec, changes, args.session, parent, args.json)
     t0 = time.perf_counter()
+    from amps.replay.lanes import is_lanes, lane_steps, verify_lanes  # lazy: start-up
+
+    if is_lanes(rec.session(args.session)):
+        lv = verify_lanes(lane_steps(rec, args.session))
+        dt = time.perf_counter() - t0
+        if args.json:
+            write_json(args.json, {"identical": lv.identical, "lanes": lv.lanes, "steps": lv.steps,
+                                   "checkpoints": lv.checkpoints, "seconds": dt, "divergence": lv.divergence})
+        print(lv.line + (f" in {dt:.3f} s" if lv.identical else ""))
+        return 0 if lv.identical else 1
     s = steps_of(rec, args.session)
     v = verify(s, parent)
     dt = time.perf_counter() - t0
@@ -545,7 +582,16 @@ def difference(recorded: dict, counterfactual: dict) -> str:
 
 
 def cmd_resume(args) -> int:
+    from amps.replay.lanes import is_lanes, lane_recording  # lazy: start-up
+
     rec = _read(args.recording)
+    many = is_lanes(rec.session(args.session))
+    if many != (args.lane is not None):
+        raise ConfigError(f"{args.recording} holds {'many lanes: choose one with --lane K' if many else 'one lane: no --lane'}")
+    if many:
+        if args.live:
+            raise ConfigError("--live continues a one-lane session; a lane of many resumes in simulation")
+        rec = lane_recording(rec, args.lane, args.session)
     parent = _parent(rec, args.session, args.parent)
     if args.live:
         from amps.replay.resume import live_config  # lazy: start-up

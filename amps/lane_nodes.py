@@ -48,6 +48,8 @@ def checkpointed(cfg: SessionConfig, episode: int) -> bool:
     return (episode + 1) % cfg.checkpoint_every == 0 or episode == cfg.episodes - 1
 
 
+KEPT = 4
+"""Messages a core keeps for one (kind, episode, step) before it reaches it."""
 _ARRAYS = {LaneObservation: ("x", "y"), LaneAttention: ("attending",), LaneTrueAttention: ("attending",),
            LaneAction: ("action", "candidates"), LaneFeedback: ("value",),
            LaneTransition: ("x", "y", "action", "reward", "next_x", "next_y", "terminated", "truncated", "fell")}
@@ -73,18 +75,28 @@ class LaneNode(Node):
         self.mismatched = 0
         """Messages dropped because their lanes or arrays disagreed with the step (also in `dropped`)."""
 
-    def take(self, store: dict, slot, live: np.ndarray):
-        """The stored message of `slot` if it lists exactly the running lanes `live`; else drop it
-        (counted) and return None: the core waits on for one that does."""
-        msg = store.get(slot)
-        if msg is None:
-            return None
-        if not np.array_equal(msg.lanes, live):
-            del store[slot]
-            self.mismatched += 1
+    def keep(self, store: dict, slot, msg: Message) -> bool:
+        """Keep `msg` for `slot` until the core reaches it (a few per slot: a forged one must not
+        take the place of the real one); False if it is not worth keeping."""
+        kept = store.setdefault(slot, [])
+        if len(kept) >= KEPT or not self.fits(msg, None):
             self.dropped += 1
-            return None
-        return store.pop(slot)
+            return False
+        kept.append(msg)
+        return True
+
+    def take(self, store: dict, slot, live: np.ndarray):
+        """The first message kept for `slot` that lists exactly the running lanes `live` (the others
+        are dropped and counted), or None: the core waits on for one that does."""
+        kept = store.pop(slot, [])
+        for i, msg in enumerate(kept):
+            if np.array_equal(msg.lanes, live):
+                self.mismatched += i
+                self.dropped += len(kept) - 1
+                return msg
+        self.mismatched += len(kept)
+        self.dropped += len(kept)
+        return None
 
     def fits(self, msg: Message, lanes: np.ndarray | None) -> bool:
         """`msg` is aligned and lists exactly `lanes` (the step's running set; None: not known yet)."""
@@ -215,8 +227,8 @@ class LaneTeacherNode(LaneNode):
         super().__init__(cfg)
         self.oracle = Oracle(cfg.seed, self.table, self.lanes)
         self.cursor, self.live = (0, 0), np.arange(self.n)
-        self.truth: dict[tuple[int, int], LaneTrueAttention] = {}
-        self.transitions: dict[tuple[int, int], LaneTransition] = {}
+        self.truth: dict[tuple[int, int], list[LaneTrueAttention]] = {}
+        self.transitions: dict[tuple[int, int], list[LaneTransition]] = {}
 
     def waiting_for(self) -> str:
         return f"the true attention and the transition of episode {self.cursor[0]}, step {self.cursor[1]}"
@@ -224,18 +236,18 @@ class LaneTeacherNode(LaneNode):
     def on(self, msg: Message) -> list[Message]:
         key = (msg.header.episode, msg.header.step)
         store = self.truth if isinstance(msg, LaneTrueAttention) else self.transitions
-        if key not in window(self.cursor) or key in store or not self.fits(msg, None):
+        if key not in window(self.cursor):
             self.dropped += 1
             return []
-        store[key] = msg
+        self.keep(store, key, msg)
         out: list[Message] = []
-        while True:
+        while self.cursor in self.truth and self.cursor in self.transitions:
             key = self.cursor
             truth, t = self.take(self.truth, key, self.live), self.take(self.transitions, key, self.live)
-            if truth is None or t is None:  # put back the one that came; wait for the other
+            if truth is None or t is None:  # put back the one that fits; wait for the other
                 for store, m in ((self.truth, truth), (self.transitions, t)):
                     if m is not None:
-                        store[key] = m
+                        store[key] = [m]
                 return out
             states = self.table.state(np.asarray(t.x), np.asarray(t.y))
             fb = self.oracle.answer(*key, states, np.asarray(t.action, dtype=np.int64), np.asarray(truth.attending), self.live)
@@ -246,6 +258,7 @@ class LaneTeacherNode(LaneNode):
             else:
                 self.episode_done(key[0])
                 self.cursor, self.live = (key[0] + 1, 0), np.arange(self.n)
+        return out
 
 
 class LaneLearnerNode(LaneNode):
@@ -261,7 +274,7 @@ class LaneLearnerNode(LaneNode):
         self.cursor, self.live = (0, 0), np.arange(self.n)
         self.outstanding: LaneAction | None = None
         self.states: np.ndarray | None = None
-        self.inbox: dict[tuple[type, tuple[int, int]], Message] = {}
+        self.inbox: dict[tuple[type, tuple[int, int]], list[Message]] = {}
 
     def waiting_for(self) -> str:
         e, t = self.cursor
@@ -271,11 +284,10 @@ class LaneLearnerNode(LaneNode):
 
     def on(self, msg: Message) -> list[Message]:
         key = (msg.header.episode, msg.header.step)
-        slot = (type(msg), key)
-        if key not in window(self.cursor) or slot in self.inbox or not self.fits(msg, None):
+        if key not in window(self.cursor):
             self.dropped += 1
             return []
-        self.inbox[slot] = msg
+        self.keep(self.inbox, (type(msg), key), msg)
         return list(self.advance())
 
     def advance(self) -> Iterable[Message]:
@@ -284,18 +296,20 @@ class LaneLearnerNode(LaneNode):
             if key[0] >= self.cfg.episodes:
                 return
             first, second = (LaneObservation, LaneAttention) if self.outstanding is None else (LaneTransition, LaneFeedback)
+            if (first, key) not in self.inbox or (second, key) not in self.inbox:
+                return
             a, b = self.take(self.inbox, (first, key), self.live), self.take(self.inbox, (second, key), self.live)
             if a is None or b is None:
                 for m in (a, b):
                     if m is not None:
-                        self.inbox[(type(m), key)] = m
+                        self.inbox[(type(m), key)] = [m]
                 return
             if self.outstanding is None:
                 yield self._act(key, a, b)
             elif a.action != self.outstanding.action:  # a transition of another push than the one it made
                 self.mismatched += 1
                 self.dropped += 1
-                self.inbox[(LaneFeedback, key)] = b
+                self.inbox[(LaneFeedback, key)] = [b]
                 return
             else:
                 yield from self._learn(key, a, b)

@@ -104,8 +104,9 @@ def validate_config(cfg: SessionConfig) -> SessionConfig:
         raise ConfigError(f"unknown teacher {cfg.teacher!r}; choose from {', '.join(TEACHER_KINDS)}")
     lanes = len(cfg.conditions or (None,)) * cfg.runs
     if not 1 <= cfg.runs or lanes > MAX_LANES:
-        raise ConfigError(f"{lanes} lanes ({len(cfg.conditions or (None,))} conditions x {cfg.runs} runs): a session carries "
-                          f"1 to {MAX_LANES}")
+        k = len(cfg.conditions or (None,))
+        raise ConfigError(f"{lanes} lanes ({k} condition{'s' * (k != 1)} x {cfg.runs} run{'s' * (cfg.runs != 1)}): a session "
+                          f"carries 1 to {MAX_LANES}")
     for c in cfg.conditions:
         algorithm, _, schedule = c.partition("/")
         if algorithm not in ALGORITHMS or not schedule:

@@ -6,10 +6,12 @@ from collections import Counter
 from typing import Any
 
 import msgspec
+import numpy as np
 
+from amps.lane_nodes import conditions_of, lane_count
 from amps.nodes import SENSOR_FIELDS
 from amps.storage import Recording
-from amps.schemas.messages import EpisodeEnd, Feedback, SessionEnd, Transition
+from amps.schemas.messages import EpisodeEnd, Feedback, LaneEpisodeEnd, LaneFeedback, LaneTransition, SessionEnd, Transition
 
 
 def describe(rec: Recording) -> dict[str, Any]:
@@ -35,7 +37,18 @@ def describe(rec: Recording) -> dict[str, Any]:
             "duration_s": (max(times) - min(times)) / 1e9 if times else 0.0,
             "parent_recording": start.parent_recording, "parent_episode": start.parent_episode,
             "versions": start.versions, "config": msgspec.to_builtins(cfg),
+            "lanes": lane_count(cfg), "conditions": [c.name for c in conditions_of(cfg)], "runs": cfg.runs,
         })
+        if lane_count(cfg) > 1:  # many lanes: their episodes and steps, and the mean AUC per condition
+            lends = {m.header.episode: m for m in reversed(mine) if isinstance(m, LaneEpisodeEnd)}
+            per = np.array([lends[e].ret for e in sorted(lends)]).T.sum(axis=1) if lends else np.zeros(lane_count(cfg))
+            lfb = Counter(v for m in mine if isinstance(m, LaneFeedback) for v in m.value)
+            sessions[-1].update(
+                episodes_recorded=len(lends), steps=sum(len(m.lanes) for m in mine if isinstance(m, LaneTransition)),
+                auc=float(per.mean()), cups_dropped=int(sum(sum(m.dropped) for m in lends.values())),
+                feedback={"positive": lfb[1], "negative": lfb[-1], "none": lfb[0]},
+                auc_per_condition={c.name: float(per[i * cfg.runs:(i + 1) * cfg.runs].mean())
+                                   for i, c in enumerate(conditions_of(cfg))})
     return {
         "path": str(rec.path), "bytes": rec.total_bytes, "messages": len(rec.entries),
         "format_version": rec.format_version, "schema_version": rec.schema_version,
@@ -55,6 +68,15 @@ def render(doc: dict[str, Any]) -> str:
         lines.append(f"  recovered {doc['recovered_bytes']:,} of {doc['bytes']:,} bytes")
     for s in doc["sessions"]:
         fb = s["feedback"]
+        if s["lanes"] > 1:
+            lines.append(f"session {s['session']}: {s['lanes']} lanes, {len(s['conditions'])} conditions x {s['runs']} runs "
+                         f"(from run {s['run']}), seed {s['seed']}, attention {s['attention']}")
+            lines.append("  mean AUC per condition: " + ", ".join(f"{k} {v:.1f}" for k, v in s["auc_per_condition"].items()))
+            lines.append(f"  episodes {s['episodes_recorded']} of {s['episodes_configured']}, lane-steps {s['steps']:,}, "
+                         f"cups dropped {s['cups_dropped']} over the lanes, duration {s['duration_s']:.2f} s"
+                         + ("" if s["ended"] else ", no session end"))
+            lines.append(f"  feedback: {fb['positive']} good, {fb['negative']} bad, {fb['none']} none")
+            continue
         lines += [
             f"session {s['session']}: {s['algorithm']} on {s['schedule']}, seed {s['seed']}, run {s['run']}, "
             f"attention {s['attention']}"

@@ -310,6 +310,9 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         dropped = node.dropped + inbox.dropped
         out.report(dropped)
         log.info("finished: sent %d messages, dropped %d inputs", sum(out.sent.values()), dropped)
+        if getattr(node, "mismatched", 0):  # a many-lane core: messages whose lanes disagreed with the step
+            log.warning("dropped %d lane messages whose lanes or arrays disagreed with their step (none was used)",
+                        node.mismatched)
         # Stay until the recorder has left: it lags at a lower priority, and what a closing session
         # still holds for it would be lost. It leaves once it has every report (or gives up).
         wait = RECORDER_WAIT if node.finished else RECORDER_WAIT_STOPPED

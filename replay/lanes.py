@@ -1,0 +1,246 @@
+"""Many-lane recordings (docs/design.md, "Lanes"): the recorded lanes as arrays, `verify` per lane,
+`export` one row per lane-step, and one lane as a session of its own (`resume --lane`).
+
+Verify re-runs the session's lanes with the in-process runner (the same parts in the same order
+as the lane cores) from the recorded config, and compares every recorded step of every lane with
+it: the first divergence names its lane, condition, run, episode and step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import pandas as pd
+
+from amps.cup import ACTIONS
+from amps.lane_nodes import conditions_of, lane_count
+from amps.nodes import learner_config_of, oracle_of, table_of
+from amps.schemas.messages import (
+    Checkpoint, EpisodeEnd, Header, TrueAttention, LaneAction, LaneAttention, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition,
+    LaneTrueAttention, SessionConfig, SessionStart,
+)
+from amps.simulation import SimConfig, simulate
+from amps.storage import Entry, Recording, RecordingError
+
+
+def is_lanes(start: SessionStart) -> bool:
+    return lane_count(start.config) > 1
+
+
+@dataclass
+class LaneSteps:
+    """Every recorded lane-step as (lanes, episodes, steps) arrays; -1 / NaN / False where none."""
+
+    start: SessionStart
+    action: np.ndarray
+    feedback: np.ndarray
+    perceived: np.ndarray
+    truth: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    reward: np.ndarray
+    next_x: np.ndarray
+    next_y: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    fell: np.ndarray
+    returns: np.ndarray
+    """(lanes, episodes): the recorded return of each episode, NaN where no episode end was recorded."""
+    checkpoints: dict[int, LaneCheckpoint] = field(default_factory=dict)
+    present: dict[str, np.ndarray] = field(default_factory=dict)
+    """Per message kind, (lanes, episodes, steps): whether the recording holds that lane-step."""
+
+    @property
+    def config(self) -> SessionConfig:
+        return self.start.config
+
+    def lane_name(self, lane: int) -> str:
+        cfg = self.config
+        c = conditions_of(cfg)[lane // cfg.runs]
+        return f"lane {lane} ({c.name}, run {cfg.run + lane % cfg.runs})"
+
+
+def lane_steps(rec: Recording, session: str | None = None) -> LaneSteps:
+    start = rec.session(session)
+    cfg = start.config
+    n, e, t = lane_count(cfg), cfg.episodes, cfg.max_pushes
+    full = {k: np.full((n, e, t), v, dtype=d) for k, v, d in (
+        ("action", -1, np.int8), ("feedback", 0, np.int8), ("perceived", False, bool), ("truth", False, bool),
+        ("x", -1, np.int64), ("y", -1, np.int64), ("reward", np.nan, float), ("next_x", -1, np.int64),
+        ("next_y", -1, np.int64), ("terminated", False, bool), ("truncated", False, bool), ("fell", False, bool))}
+    present = {k: np.zeros((n, e, t), dtype=bool) for k in ("observation", "attention", "true_attention", "action",
+                                                              "transition", "feedback")}
+    returns = np.full((n, e), np.nan)
+    checkpoints: dict[int, LaneCheckpoint] = {}
+    for m in rec.of(LaneObservation, LaneAttention, LaneTrueAttention, LaneAction, LaneTransition, LaneFeedback,
+                    LaneEpisodeEnd, LaneCheckpoint):
+        h = m.header
+        if h.session != cfg.session or not (0 <= h.episode < e and 0 <= h.step < t):
+            continue
+        lanes = np.asarray(m.lanes, dtype=np.int64)
+        if len(lanes) and lanes.max() >= n:
+            continue
+        at = (lanes, h.episode, h.step)
+        match m:
+            case LaneObservation():
+                present["observation"][at] = True
+            case LaneAttention():
+                full["perceived"][at], present["attention"][at] = m.attending, True
+            case LaneTrueAttention():
+                full["truth"][at], present["true_attention"][at] = m.attending, True
+            case LaneAction():
+                full["action"][at], present["action"][at] = m.action, True
+            case LaneFeedback():
+                full["feedback"][at], present["feedback"][at] = m.value, True
+            case LaneTransition():
+                for f in ("x", "y", "reward", "next_x", "next_y", "terminated", "truncated", "fell"):
+                    full[f][at] = getattr(m, f)
+                present["transition"][at] = True
+            case LaneEpisodeEnd():
+                returns[lanes, h.episode] = m.ret
+            case LaneCheckpoint():
+                checkpoints[h.episode] = m
+    return LaneSteps(start=start, returns=returns, checkpoints=checkpoints, present=present, **full)
+
+
+def lane_state(cp: LaneCheckpoint, lanes: int) -> dict[str, np.ndarray]:
+    """A lane checkpoint as the Learner.state_dict of all its lanes."""
+    shape = (lanes, cp.n_states, -1)
+    return {"q": np.array(cp.q, dtype=np.float64).reshape(shape), "positive": np.array(cp.positive, dtype=np.int64).reshape(shape),
+            "negative": np.array(cp.negative, dtype=np.int64).reshape(shape), "seen": np.array(cp.seen, dtype=bool).reshape(shape),
+            "tau": np.array(cp.tau, dtype=np.float64), "episode": np.full(lanes, cp.next_episode, dtype=np.int64)}
+
+
+def _sim(cfg: SessionConfig, episodes: int):
+    sim = SimConfig(seed=cfg.seed, episodes=episodes, table=table_of(cfg), oracle=oracle_of(cfg), learner=learner_config_of(cfg))
+    return simulate(conditions_of(cfg), range(cfg.run, cfg.run + cfg.runs), sim)
+
+
+@dataclass
+class LaneVerdict:
+    identical: bool
+    line: str
+    lanes: int
+    steps: int
+    checkpoints: int
+    divergence: dict | None = None
+
+
+def verify_lanes(ls: LaneSteps) -> LaneVerdict:
+    """Every recorded lane-step and checkpoint against the lanes re-run in process from the config."""
+    cfg = ls.config
+    res = _sim(cfg, cfg.episodes)
+    n = lane_count(cfg)
+    ran = res.actions >= 0  # the lane-steps the session should hold
+    found: list[tuple[int, int, int, str, str, str]] = []  # (episode, step, lane, what, recorded, recomputed)
+
+    def first(mask: np.ndarray, what: str, rec_v, sim_v) -> None:
+        bad = np.argwhere(mask)
+        if len(bad):
+            lane, e, t = min(bad.tolist(), key=lambda b: (b[1], b[2], b[0]))
+            found.append((e, t, lane, what, str(rec_v[lane, e, t]), str(sim_v[lane, e, t])))
+
+    for kind, have in ls.present.items():
+        first(ran & ~have, f"the recording lacks its {kind.replace('_', ' ')}", np.full(ran.shape, "none"), np.full(ran.shape, "one"))
+        first(~ran & have, f"a {kind.replace('_', ' ')} for a lane-step the session never played", np.full(ran.shape, "one"),
+              np.full(ran.shape, "none"))
+    both = ran & ls.present["action"]
+    first(both & (ls.action != res.actions), "action", ls.action, res.actions)
+    fb = ran & ls.present["feedback"]
+    first(fb & (ls.feedback != res.feedback), "feedback", ls.feedback, res.feedback)
+    att = ran & ls.present["attention"]
+    first(att & (ls.perceived != res.perceived), "perceived attention", ls.perceived, res.perceived)
+    ret = ~np.isnan(ls.returns) & (ls.returns != res.returns)
+    if ret.any():
+        lane, e = min(np.argwhere(ret).tolist(), key=lambda b: (b[1], b[0]))
+        found.append((e, cfg.max_pushes, lane, "episode return", str(ls.returns[lane, e]), str(res.returns[lane, e])))
+    missing_ends = np.isnan(ls.returns)
+    if missing_ends.any():
+        lane, e = min(np.argwhere(missing_ends).tolist(), key=lambda b: (b[1], b[0]))
+        found.append((e, cfg.max_pushes, lane, "the recording lacks its episode end", "none", "one"))
+    for e, cp in sorted(ls.checkpoints.items()):
+        state = _sim(cfg, e + 1).state if e + 1 < cfg.episodes else res.state
+        got = lane_state(cp, n)
+        for k in ("q", "positive", "negative", "seen", "tau"):
+            diff = np.flatnonzero(np.any((got[k] != state[k]).reshape(n, -1), axis=1))
+            if len(diff):
+                found.append((e, cfg.max_pushes + 1, int(diff[0]), f"checkpoint {k}", "differs", "recomputed"))
+                break
+    steps = int(ran.sum())
+    if not found:
+        return LaneVerdict(True, f"identical: session {cfg.session}, {n} lanes, {steps:,} lane-steps and "
+                                 f"{len(ls.checkpoints)} checkpoints recomputed bit for bit", n, steps, len(ls.checkpoints))
+    e, t, lane, what, recorded, recomputed = min(found)
+    where = f"episode {e}" + (f", step {t}" if t < cfg.max_pushes else "")
+    line = f"diverges at {ls.lane_name(lane)}, {where}: {what}" + (
+        f" (recorded {recorded}, recomputed {recomputed})" if recorded not in ("none", "one", "differs") else "")
+    return LaneVerdict(False, line, n, steps, len(ls.checkpoints),
+                       {"lane": lane, "episode": e, "step": t if t < cfg.max_pushes else None, "what": what,
+                        "recorded": recorded, "recomputed": recomputed})
+
+
+def export_lanes(ls: LaneSteps, out: Path, csv: bool = False) -> list[Path]:
+    """One row per recorded lane-step (lane, condition and run as columns), and one per lane-episode."""
+    cfg = ls.config
+    names = [c.name for c in conditions_of(cfg)]
+    lane, e, t = np.nonzero(ls.present["transition"])
+    cond = lane // cfg.runs
+    steps = pd.DataFrame({
+        "session": cfg.session, "lane": lane, "condition": pd.Categorical.from_codes(cond, names),
+        "run": cfg.run + lane % cfg.runs, "episode": e, "step": t, "x": ls.x[lane, e, t], "y": ls.y[lane, e, t],
+        "action": pd.Categorical.from_codes(ls.action[lane, e, t].astype(np.int64), ACTIONS),
+        "perceived_attention": ls.perceived[lane, e, t], "true_attention": ls.truth[lane, e, t],
+        "reward": ls.reward[lane, e, t], "next_x": ls.next_x[lane, e, t], "next_y": ls.next_y[lane, e, t],
+        "terminated": ls.terminated[lane, e, t], "truncated": ls.truncated[lane, e, t], "fell": ls.fell[lane, e, t],
+        "feedback": ls.feedback[lane, e, t],
+    })
+    le, ee = np.nonzero(~np.isnan(ls.returns))
+    episodes = pd.DataFrame({"session": cfg.session, "lane": le, "condition": pd.Categorical.from_codes(le // cfg.runs, names),
+                             "run": cfg.run + le % cfg.runs, "episode": ee, "return": ls.returns[le, ee]})
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name, df in (("steps", steps), ("episodes", episodes)):
+        p = out / f"lane_{name}.{'csv' if csv else 'parquet'}"
+        df.to_csv(p, index=False) if csv else df.to_parquet(p, index=False)
+        paths.append(p)
+    return paths
+
+
+def lane_recording(rec: Recording, lane: int, session: str | None = None) -> Recording:
+    """Lane `lane` of a many-lane recording as the recording of a one-lane session: its start (its
+    condition's algorithm and schedule, its run), its true attention, episode ends and checkpoints.
+    `amps resume --lane` resumes it as any recording."""
+    start = rec.session(session)
+    cfg = start.config
+    n = lane_count(cfg)
+    if not 0 <= lane < n:
+        raise RecordingError(f"{rec.path}: --lane {lane}: the session has lanes 0..{n - 1}")
+    c = conditions_of(cfg)[lane // cfg.runs]
+    one = msgspec.structs.replace(cfg, algorithm=c.algorithm, schedule=c.schedule, run=cfg.run + lane % cfg.runs, runs=1,
+                                  conditions=())
+    ls = lane_steps(rec, session)
+
+    def header(h):
+        return msgspec.structs.replace(h, run=one.run)
+
+    msgs: list = [msgspec.structs.replace(start, header=header(start.header), config=one)]
+    for e, t in zip(*np.nonzero(ls.present["true_attention"][lane])):
+        msgs.append(TrueAttention(header=Header(session=cfg.session, run=one.run, episode=int(e), step=int(t)),
+                                  attending=bool(ls.truth[lane, e, t])))
+    for e in np.flatnonzero(~np.isnan(ls.returns[lane])):
+        steps = int(ls.present["transition"][lane, e].sum())
+        msgs.append(EpisodeEnd(header=Header(session=cfg.session, run=one.run, episode=int(e), step=steps - 1),
+                               ret=float(ls.returns[lane, e]), steps=steps, dropped=bool(ls.fell[lane, e].any()),
+                               truncated=bool(ls.truncated[lane, e].any())))
+    for cp in (ls.checkpoints[k] for k in sorted(ls.checkpoints)):
+        st = lane_state(cp, n)
+        msgs.append(Checkpoint(header=header(cp.header), algorithm=c.algorithm, n_states=cp.n_states,
+                               q=st["q"][lane].ravel().tolist(), positive=st["positive"][lane].ravel().tolist(),
+                               negative=st["negative"][lane].ravel().tolist(), seen=st["seen"][lane].ravel().tolist(),
+                               tau=float(st["tau"][lane]), next_episode=cp.next_episode, seed=cp.seed))
+    return Recording(path=rec.path, entries=[Entry(topic="", log_time=0, publish_time=0, msg=m, data=b"") for m in msgs],
+                     metadata=rec.metadata, format_version=rec.format_version, schema_version=rec.schema_version,
+                     finished=rec.finished)

@@ -1,0 +1,182 @@
+"""Many runs in one session (#15): lanes on the bus. Lane (condition, run r) of a session is run r
+of the in-process runner for that condition, bit for bit; the recording verifies per lane,
+exports per lane-step and resumes per lane; bad lane messages are dropped and counted."""
+
+from __future__ import annotations
+
+import collections
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from amps.lane_nodes import LANE_NODES, conditions_of
+from amps.nodes import routes
+from amps.schemas.messages import (
+    LaneAction, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition, SessionConfig, SessionEnd,
+    decode, encode,
+)
+from amps.simulation import SimConfig, simulate
+from helpers import amps, read_messages, rewrite, up
+
+NOISY = dict(attention="noisy", false_negative=0.2, false_positive=0.1, latency=1, flicker=2.0)
+
+
+def in_process(cfg: SessionConfig, tamper=lambda m: [m]):
+    """The four lane cores wired in one process, every message through the codec; `tamper(m)` gives
+    what is delivered in place of each message (a forger's additions first)."""
+    nodes = [LANE_NODES[n](cfg) for n in ("environment", "attention", "teacher", "learner")]
+    to = routes(nodes)
+    queue, log = collections.deque(nodes[0].start()), []
+    while queue:
+        m = queue.popleft()
+        for d in tamper(decode(encode(m))):
+            log.append(d)
+            if isinstance(d, SessionEnd):
+                return nodes, log
+            for n in to.get(type(d), []):
+                queue.extend(n.handle(d))
+    raise AssertionError("the session did not end")
+
+
+def expected(cfg: SessionConfig):
+    return simulate(conditions_of(cfg), range(cfg.run, cfg.run + cfg.runs), SimConfig(seed=cfg.seed, episodes=cfg.episodes))
+
+
+def recorded(log, cfg: SessionConfig):
+    n = len(conditions_of(cfg)) * cfg.runs
+    actions = np.full((n, cfg.episodes, cfg.max_pushes), -1)
+    feedback = np.zeros((n, cfg.episodes, cfg.max_pushes), dtype=int)
+    returns = np.full((n, cfg.episodes), np.nan)
+    for m in log:
+        h = m.header
+        if isinstance(m, LaneAction):
+            actions[m.lanes, h.episode, h.step] = m.action
+        elif isinstance(m, LaneFeedback):
+            feedback[m.lanes, h.episode, h.step] = m.value
+        elif isinstance(m, LaneEpisodeEnd):
+            returns[m.lanes, h.episode] = m.ret
+    return actions, feedback, returns
+
+
+@pytest.mark.parametrize("extra", [{}, NOISY], ids=["scheduled", "noisy"])
+def test_every_lane_is_its_run_of_the_in_process_runner(extra):
+    cfg = SessionConfig(session="lanes", conditions=("q/two-sessions", "ps/half", "amps/two-sessions", "amps/always"),
+                        runs=5, run=3, episodes=30, seed=7, checkpoint_every=10, **extra)
+    nodes, log = in_process(cfg)
+    res = expected(cfg)
+    actions, feedback, returns = recorded(log, cfg)
+    assert np.array_equal(returns, res.returns)
+    assert np.array_equal(actions, res.actions) and np.array_equal(feedback, res.feedback)
+    assert [n.dropped for n in nodes] == [0, 0, 0, 0]
+    assert sorted(m.header.episode for m in log if isinstance(m, LaneCheckpoint)) == [9, 19, 29]
+
+
+def test_lane_messages_that_disagree_with_the_step_are_dropped_and_counted():
+    cfg = SessionConfig(session="lanes", conditions=("ps/two-sessions", "amps/two-sessions"), runs=4, episodes=12, seed=1)
+    forged = collections.Counter()
+    fakes: set[int] = set()
+
+    def tamper(m):
+        h, out = m.header, []
+        if isinstance(m, LaneAction) and h.step == 1:  # short arrays, lanes that do not run, a lane out of range
+            out = [LaneAction(header=h, lanes=m.lanes, action=m.action[:-1], candidates=m.candidates),
+                   LaneAction(header=h, lanes=m.lanes[1:], action=m.action[1:], candidates=m.candidates[1:]),
+                   LaneAction(header=h, lanes=[*m.lanes[:-1], 999], action=m.action, candidates=m.candidates)]
+        elif isinstance(m, LaneTransition) and h.step == 0:  # a mask that leaves out a running lane, first
+            fields = ("x", "y", "action", "reward", "next_x", "next_y", "terminated", "truncated", "fell")
+            out = [LaneTransition(header=h, lanes=m.lanes[1:], **{f: getattr(m, f)[1:] for f in fields})]
+        elif isinstance(m, LaneObservation) and h.step == 2:  # lanes not in order
+            out = [LaneObservation(header=h, lanes=m.lanes[::-1], x=m.x[::-1], y=m.y[::-1])]
+        forged[type(m).__name__] += len(out)
+        fakes.update(id(f) for f in out)
+        return [*out, m]
+
+    nodes, log = in_process(cfg, tamper)
+    res = expected(cfg)
+    honest = [m for m in log if id(m) not in fakes]
+    actions, feedback, returns = recorded(honest, cfg)
+    assert np.array_equal(returns, res.returns) and np.array_equal(actions, res.actions)  # no lane took a forged value
+    env, att, teacher, learner = nodes
+    assert env.mismatched == forged["LaneAction"] > 0  # each forged action: a disagreeing mask or length, counted
+    assert teacher.mismatched == forged["LaneTransition"] > 0
+    assert att.mismatched == forged["LaneObservation"] > 0
+    assert learner.mismatched == forged["LaneTransition"] + forged["LaneObservation"]
+    assert all(n.dropped >= n.mismatched for n in nodes)
+
+
+def test_a_lanes_session_over_the_bus_verifies_exports_and_resumes_per_lane(tmp_path):
+    doc, rec, out = up(tmp_path, "--conditions", "q/two-sessions,ps/two-sessions,amps/two-sessions", "--runs", 5,
+                       "--episodes", 25, "--seed", 4, "--checkpoint-every", 10, session="lanes")
+    cfg = SessionConfig(session="lanes", conditions=("q/two-sessions", "ps/two-sessions", "amps/two-sessions"), runs=5,
+                        episodes=25, seed=4)
+    res = expected(cfg)
+    msgs = [m for _, m, _ in read_messages(rec)]
+    actions, feedback, returns = recorded(msgs, cfg)
+    assert np.array_equal(returns, res.returns) and np.array_equal(actions, res.actions)
+    assert np.array_equal(feedback, res.feedback)
+    assert sorted(m.header.episode for m in msgs if isinstance(m, LaneCheckpoint)) == [9, 19, 24]
+    assert doc["lanes"] == 15 and doc["lane_auc"] == res.returns.sum(axis=1).tolist()
+    assert doc["steps"] == res.steps  # every lane-step, counted by the environment
+    assert "15 lanes (3 conditions x 5 runs)" in out.stdout
+
+    v = amps("replay", "verify", rec, "--json", tmp_path / "v.json")
+    assert v.returncode == 0 and f"15 lanes, {res.steps:,} lane-steps and 3 checkpoints recomputed bit for bit" in v.stdout
+    info = amps("info", rec)
+    assert "15 lanes, 3 conditions x 5 runs" in info.stdout and "ps/two-sessions" in info.stdout
+
+    e = amps("export", rec, "--out", tmp_path / "x")
+    assert e.returncode == 0, e.stderr
+    steps = pd.read_parquet(tmp_path / "x" / "lane_steps.parquet")
+    assert len(steps) == res.steps and set(steps["condition"]) == {"q/two-sessions", "ps/two-sessions", "amps/two-sessions"}
+    lane7 = steps[steps["lane"] == 7].sort_values(["episode", "step"])
+    assert (lane7["run"] == 2).all() and (lane7["condition"] == "ps/two-sessions").all()
+    assert lane7["action"].cat.codes.tolist() == [a for a in res.actions[7].ravel() if a >= 0]
+
+    # Lane 7 resumed at episode 10: its continuation 0 is the rest of what the session recorded for it.
+    js = tmp_path / "r.json"
+    r = amps("resume", rec, "--lane", 7, "--from-episode", 10, "--episodes", 25, "--runs", 3, "--json", js, "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(js.read_text())["returns"][0] == res.returns[7, 10:].tolist()
+    assert amps("resume", rec, "--from-episode", 10, "--episodes", 25).returncode == 2
+
+    # One lane's push changed in the file: verify names the lane, its condition and run, the episode and step.
+    def change(topic, m):
+        if isinstance(m, LaneAction) and m.header.episode == 3 and m.header.step == 2 and 11 in m.lanes:
+            i = m.lanes.index(11)
+            return LaneAction(header=m.header, lanes=m.lanes, action=[*m.action[:i], (m.action[i] + 1) % 5, *m.action[i + 1:]],
+                              candidates=m.candidates)
+        return m
+
+    rewrite(rec, tmp_path / "changed.mcap", change)
+    v = amps("replay", "verify", tmp_path / "changed.mcap")
+    assert v.returncode == 1 and "diverges at lane 11 (amps/two-sessions, run 1), episode 3, step 2: action" in v.stdout
+
+
+def test_the_paper_set_of_600_lanes_with_a_noisy_sensor_is_recorded_whole(tmp_path):
+    """600 lanes: a checkpoint of 600 Q-tables (about 3 MB of JSON) is one message, delivered and recorded whole."""
+    doc, rec, _ = up(tmp_path, "--paper", "--episodes", 6, "--checkpoint-every", 3, "--seed", 5, "--attention", "noisy",
+                     "--false-negative", 0.2, "--latency", 1, session="paper")
+    msgs = [m for _, m, _ in read_messages(rec)]
+    cps = [m for m in msgs if isinstance(m, LaneCheckpoint)]
+    assert [c.header.episode for c in cps] == [2, 5] and all(len(c.q) == 600 * 48 * 5 for c in cps)
+    assert len(encode(cps[-1])) > 1_000_000
+    v = amps("replay", "verify", rec)
+    assert v.returncode == 0 and "600 lanes" in v.stdout and "2 checkpoints" in v.stdout, v.stdout + v.stderr
+    assert doc["lanes"] == 600 and set(doc["conditions"]) == {f"{a}/{s}" for a in ("amps", "ps")
+                                                             for s in ("two-sessions", "half", "always")}
+
+
+@pytest.mark.parametrize("args, why", [
+    (["--runs", "0"], "0 lanes (1 condition x 0 runs): a session carries 1 to 1024"),
+    (["--runs", "600", "--algorithms", "amps,ps"], "1200 lanes (2 conditions x 600 runs)"),
+    (["--runs", "2", "--teacher", "web"], "a person teaches one run at a time"),
+    (["--runs", "2", "--conditions", "amps"], "condition 'amps': write algorithm/schedule"),
+    (["--runs", "2", "--conditions", "amps/sometimes"], "unknown attention schedule 'sometimes'"),
+    (["--paper", "--algorithms", "amps"], "--paper runs its own six conditions"),
+    (["--algorithms", "amps,ps", "--conditions", "q/half"], "--algorithms names the conditions"),
+])
+def test_lane_counts_the_config_cannot_give_are_one_line(args, why):
+    r = amps("up", "--no-record", *args)
+    assert r.returncode == 2 and why in r.stderr and "Traceback" not in r.stderr, r.stderr
