@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 AMPS   := $(VENV)/bin/amps
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo demo-web experiment study bench-study test bench bench-startup bench-bus bench-replay paper system-deps compose-keys screenshots clean
+.PHONY: demo demo-web experiment study bench-study bench-lanes test bench bench-startup bench-bus bench-replay paper system-deps compose-keys screenshots clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -37,6 +37,9 @@ study: $(STAMP)
 
 bench-study: $(STAMP)
 	$(PY) bench/study.py
+
+bench-lanes: $(STAMP)
+	$(PY) bench/lanes.py
 
 # Credentials and access control of the docker-compose deployment (secrets in docker-compose.yml).
 compose-keys: $(STAMP)

@@ -19,7 +19,7 @@ from amps.cup import Push, push
 from amps.lanes import Agent, Lane, Oracle, Tracker
 from amps.nodes import EnvironmentNode, Node, learner_config_of, oracle_of, sensor_of, table_of, window
 from amps.schemas.messages import (
-    LaneAction, LaneAttention, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition,
+    LANE_CHECKPOINTS, LaneAction, LaneAttention, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition,
     LaneTrueAttention, Message, SessionConfig, SessionEnd, SessionStart,
 )
 from amps.simulation import Condition, SimConfig, lanes_of
@@ -44,8 +44,9 @@ def lane_count(cfg: SessionConfig) -> int:
 
 
 def checkpointed(cfg: SessionConfig, episode: int) -> bool:
-    """Whether the learner checkpoints after `episode`: every `checkpoint_every` episodes, and the last."""
-    return (episode + 1) % cfg.checkpoint_every == 0 or episode == cfg.episodes - 1
+    """Whether the learner checkpoints after `episode`: every `checkpoint_every` episodes (0: every
+    LANE_CHECKPOINTS), and the last."""
+    return (episode + 1) % (cfg.checkpoint_every or LANE_CHECKPOINTS) == 0 or episode == cfg.episodes - 1
 
 
 KEPT = 4

@@ -14,12 +14,12 @@ import msgspec
 import numpy as np
 
 from amps.attention import check_schedule_fits, validate_schedule
-from amps.cup import Push, Table, push
+from amps.cup import N_ACTIONS, Push, Table, push
 from amps.errors import ConfigError
 from amps.lanes import Agent, Lane, Oracle, Tracker
 from amps.learner import LearnerConfig
 from amps.schemas.messages import (
-    MAX_LANES,
+    MAX_LANES, TABLE_ENTRIES,
     Action, Attention, Checkpoint, EpisodeEnd, Feedback, Header, Message, Observation, PageSignal, SessionConfig,
     SessionEnd, SessionStart, Transition, TrueAttention, validate_session_id,
 )
@@ -116,6 +116,12 @@ def validate_config(cfg: SessionConfig) -> SessionConfig:
         check_schedule_fits(schedule, cfg.episodes)
     if len(set(cfg.conditions)) != len(cfg.conditions):
         raise ConfigError(f"--conditions names a condition twice: {','.join(cfg.conditions)}")
+    if lanes == 1 and cfg.checkpoint_every not in (0, 1):
+        raise ConfigError(f"--checkpoint-every {cfg.checkpoint_every}: one lane checkpoints every episode (resume and "
+                          "crash recovery continue from them); the period is for many lanes")
+    if lanes * cfg.width * cfg.depth * N_ACTIONS > TABLE_ENTRIES:
+        raise ConfigError(f"{lanes} lanes of a {cfg.width}x{cfg.depth} table: a checkpoint would hold more than "
+                          f"{TABLE_ENTRIES:,} entries")
     if lanes > 1:
         if cfg.teacher == "web" or cfg.attention == "page":
             raise ConfigError(f"a person teaches one run at a time: --teacher web and --attention page need one lane, not {lanes}")

@@ -29,6 +29,8 @@ Temperature = Annotated[float, msgspec.Meta(gt=0.0)]
 SessionId = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 Name = Annotated[str, msgspec.Meta(max_length=64)]
 Text = Annotated[str, msgspec.Meta(max_length=4096)]
+LANE_CHECKPOINTS = 10
+"""Default checkpoint period of a many-lane session (docs/design.md, "Lanes")."""
 MAX_LANES = 1024
 """The most lanes one session carries (the paper's set is 600)."""
 TABLE_ENTRIES = 1 << 20
@@ -114,8 +116,9 @@ class SessionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Lanes per condition: runs `run` .. `run + runs - 1`, each an independent run (docs/design.md, "Lanes")."""
     conditions: Annotated[tuple[Name, ...], msgspec.Meta(max_length=64)] = ()
     """Conditions `algorithm/schedule` of a many-lane session (empty: the one of `algorithm` and `schedule`)."""
-    checkpoint_every: Annotated[int, msgspec.Meta(ge=1)] = 1
-    """The learner's checkpoint period in episodes (the last episode's is always taken)."""
+    checkpoint_every: Annotated[int, msgspec.Meta(ge=0)] = 0
+    """Many lanes: the learner's checkpoint period in episodes, the last episode's always taken (0:
+    every LANE_CHECKPOINTS episodes); one lane checkpoints every episode (resume and crash recovery)."""
     first_episode: int = 0
     """A resumed session starts here, with the learner restored from the parent's checkpoint."""
     parent_recording: Text = ""
