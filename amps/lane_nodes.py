@@ -11,6 +11,7 @@ the transitions); every other core takes the running set from the step's observa
 
 from __future__ import annotations
 
+import operator
 from typing import Iterable
 
 import numpy as np
@@ -58,9 +59,9 @@ _ARRAYS = {LaneObservation: ("x", "y"), LaneAttention: ("attending",), LaneTrueA
 
 def aligned(msg: Message) -> bool:
     """Every array of a lane step message has one value per listed lane, and the lanes ascend."""
-    n = len(msg.lanes)
-    return all(len(getattr(msg, f)) == n for f in _ARRAYS.get(type(msg), ())) and all(
-        a < b for a, b in zip(msg.lanes, msg.lanes[1:]))
+    lanes = msg.lanes
+    n = len(lanes)
+    return all(len(getattr(msg, f)) == n for f in _ARRAYS.get(type(msg), ())) and all(map(operator.lt, lanes, lanes[1:]))
 
 
 class LaneNode(Node):

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import resource
 import statistics
 import subprocess
@@ -64,13 +65,17 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="amps-lanes-"))
     rows = []
     for name, flags in CASES:
-        walls, cpus, inproc, sps = [], [], [], []
+        walls, cpus, inproc, sps, per_service = [], [], [], [], {}
         for k in range(args.repeats):
             rec, js = tmp / f"{k}.mcap", tmp / f"{k}.json"
-            wall, cpu, _ = run(["up", *flags, "--episodes", str(args.episodes), "--seed", str(args.seed), "--session", "bench",
+            wall, cpu, out = run(["up", *flags, "--episodes", str(args.episodes), "--seed", str(args.seed), "--session", "bench",
                                 "--router", f"tcp/127.0.0.1:{free_port()}", "--record", str(rec), "--json", str(js),
                                 *(["--checkpoint-every", "25"] if flags else [])])
             doc = json.loads(js.read_text())
+            for line in out.stderr.splitlines():  # each service says its CPU at its end
+                m = re.search(r"amps\.(\w+) INFO (?:finished|wrote).*, ([0-9.]+) s of CPU", line)
+                if m:
+                    per_service.setdefault(m.group(1), []).append(float(m.group(2)))
             walls.append(wall)
             cpus.append(cpu)
             sps.append(doc["steps_per_second"])
@@ -84,8 +89,10 @@ def main() -> None:
         mb = rec.stat().st_size / 1e6
         sizes = topic_bytes(rec)
         biggest = ", ".join(f"{t} {b / 1e6:.1f} MB" for t, b in sizes.most_common(3))
+        services = ", ".join(f"{k} {statistics.median(v):.2f}" for k, v in sorted(per_service.items()))
         rows.append((name, lanes, steps, statistics.median(walls), statistics.median(cpus), statistics.median(sps),
-                     statistics.median(inproc), mb, mb / (lanes * args.episodes / 1000), verify.returncode == 0, biggest))
+                     statistics.median(inproc), mb, mb / (lanes * args.episodes / 1000), verify.returncode == 0,
+                     (biggest, services)))
     print(f"{args.episodes} episodes, seed {args.seed}, median of {args.repeats} (this machine: {len(__import__('os').sched_getaffinity(0))} CPUs)\n")
     print("| lanes | lane-steps | amps up, end to end | CPU (all processes) | session lane-steps/s | end-to-end lane-steps/s "
           "| amps experiment | ratio | recording | MB / 1,000 lane-episodes | verify |")
@@ -93,9 +100,9 @@ def main() -> None:
     for name, _lanes, steps, wall, cpu, sps, inproc, mb, per, ok, _ in rows:
         print(f"| {name} | {steps:,} | {wall:.2f} s | {cpu:.2f} s | {sps:,.0f} | {steps / wall:,.0f} | {inproc:.2f} s | "
               f"{wall / inproc:.1f}x | {mb:.2f} MB | {per:.2f} | {'identical' if ok else 'DIVERGES'} |")
-    print("\nlargest topics in the recording (JSON bytes before compression):")
-    for name, *_, biggest in rows:
-        print(f"  {name}: {biggest}")
+    print("\nlargest topics in the recording (JSON bytes before compression), and CPU seconds per service:")
+    for name, *_, (biggest, services) in rows:
+        print(f"  {name}: {biggest}\n    CPU: {services}")
 
 
 if __name__ == "__main__":

@@ -26,7 +26,7 @@ from amps.nodes import own_end
 from amps.schemas.messages import (
     Checkpoint, EpisodeEnd, LaneCheckpoint, LaneEpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart,
 )
-from amps.services.runtime import EXIT_CANNOT_WRITE, Inbox, Outbox, Watch, log_for
+from amps.services.runtime import EXIT_CANNOT_WRITE, Inbox, Outbox, Watch, cpu_seconds, log_for
 from amps.storage import RecordingWriter, parent_reference
 
 POLL = 0.005
@@ -196,7 +196,8 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
             "session_ended": "true" if ended.is_set() else "false",
         })
         rec.finish()
-        log.info("wrote %d messages to %s (%s)", rec.count, path, "complete" if complete else "INCOMPLETE")
+        log.info("wrote %d messages to %s (%s), %.2f s of CPU", rec.count, path, "complete" if complete else "INCOMPLETE",
+                 cpu_seconds())
         out.report(inbox.dropped, recorded=rec.count)
         time.sleep(0.1)
         del sub, token, ready

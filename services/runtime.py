@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.metadata
 import itertools
 import logging
+import resource
 import sys
 import threading
 import time
@@ -51,6 +52,12 @@ def versions() -> dict[str, str]:
         except importlib.metadata.PackageNotFoundError:
             out[p] = "not installed"
     return out
+
+
+def cpu_seconds() -> float:
+    """CPU time (user + system) of this process so far: each service says it at its end."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 def log_for(name: str) -> logging.Logger:
@@ -309,7 +316,7 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         watch.ending = True
         dropped = node.dropped + inbox.dropped
         out.report(dropped)
-        log.info("finished: sent %d messages, dropped %d inputs", sum(out.sent.values()), dropped)
+        log.info("finished: sent %d messages, dropped %d inputs, %.2f s of CPU", sum(out.sent.values()), dropped, cpu_seconds())
         if getattr(node, "mismatched", 0):  # a many-lane core: messages whose lanes disagreed with the step
             log.warning("dropped %d lane messages whose lanes or arrays disagreed with their step (none was used)",
                         node.mismatched)
