@@ -370,7 +370,7 @@ def add_replay(sub) -> dict[str, argparse.ArgumentParser]:
     rz.add_argument("--router", type=endpoint, help=f"with --live: embedded router endpoint (default {DEFAULT_ROUTER})")
     rz.add_argument("--no-progress", action="store_true")
 
-    ex = sub.add_parser("export", help="a recording as Parquet (or CSV) tables and a feedback heat map")
+    ex = sub.add_parser("export", help="a recording as Parquet (or CSV) tables (and, for one lane, a feedback heat map)")
     ex.add_argument("recording", type=Path)
     ex.add_argument("--out", type=output_dir, required=True, help="folder for the tables and the heat map")
     ex.add_argument("--csv", action="store_true")
@@ -492,9 +492,9 @@ def cmd_play(args) -> int:
     from amps.replay.play import play, select  # lazy: Zenoh, only for bus commands
 
     rec = _read(args.recording)
-    from amps.schemas.messages import Observation, Transition  # lazy: start-up
+    from amps.schemas.messages import LaneObservation, LaneTransition, Observation, Transition  # lazy: start-up
 
-    episodes = max((m.header.episode for m in rec.of(Observation, Transition)), default=-1)
+    episodes = max((m.header.episode for m in rec.of(Observation, Transition, LaneObservation, LaneTransition)), default=-1)
     if args.start_episode > episodes:
         raise ConfigError(f"--start-episode {args.start_episode}: the recording holds episodes 0..{episodes}")
     entries = select(rec, args.topics, args.start_episode)
@@ -521,10 +521,14 @@ def cmd_verify(args) -> int:
         if "algorithm" in changes:
             raise ConfigError("--algorithm and --replace algorithm=...: give the algorithm once")
         changes["algorithm"] = args.algorithm
+    from amps.replay.lanes import is_lanes, lane_steps, verify_lanes  # lazy: start-up
+
+    if changes and is_lanes(rec.session(args.session)):
+        raise ConfigError("--algorithm and --replace re-drive one lane's learner: for many lanes, run the changed "
+                          "conditions with amps experiment (or resume a lane with amps resume --lane)")
     if changes:
         return counterfactual_report(rec, changes, args.session, parent, args.json)
     t0 = time.perf_counter()
-    from amps.replay.lanes import is_lanes, lane_steps, verify_lanes  # lazy: start-up
 
     if is_lanes(rec.session(args.session)):
         lv = verify_lanes(lane_steps(rec, args.session))

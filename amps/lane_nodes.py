@@ -17,7 +17,7 @@ from typing import Iterable
 import numpy as np
 
 from amps.cup import Push, push
-from amps.lanes import Agent, Lane, Oracle, Tracker
+from amps.lanes import Agent, Lane, Oracle, Tracker, candidate_bits
 from amps.nodes import EnvironmentNode, Node, learner_config_of, oracle_of, sensor_of, table_of, window
 from amps.schemas.messages import (
     LANE_CHECKPOINTS, LaneAction, LaneAttention, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition,
@@ -320,9 +320,8 @@ class LaneLearnerNode(LaneNode):
         lanes = np.asarray(obs.lanes, dtype=np.int64)
         self.states = self.table.state(np.asarray(obs.x), np.asarray(obs.y))
         d = self.agent.decide(*key, self.states, np.asarray(att.attending), lanes)
-        bits = (d.candidates * (1 << np.arange(d.candidates.shape[1]))).sum(axis=1)
         self.outstanding = LaneAction(header=self.header(*key), lanes=obs.lanes, action=d.actions.tolist(),
-                                      candidates=bits.tolist())
+                                      candidates=candidate_bits(d.candidates).tolist())
         return self.outstanding
 
     def _learn(self, key: tuple[int, int], t: LaneTransition, fb: LaneFeedback) -> Iterable[Message]:

@@ -38,6 +38,11 @@ GIVE, FLIP = purpose("teacher", "give"), purpose("teacher", "flip")
 NOISE = purpose("sensor", "noise")
 
 
+def candidate_bits(candidates: np.ndarray) -> np.ndarray:
+    """A candidate set per lane (bool, lanes x actions) as one integer per lane: bit a is action a."""
+    return (np.asarray(candidates, dtype=np.int64) << np.arange(candidates.shape[1])).sum(axis=1)
+
+
 @dataclass(frozen=True)
 class Lane:
     """What one lane runs: a condition and a run index."""

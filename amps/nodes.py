@@ -116,6 +116,8 @@ def validate_config(cfg: SessionConfig) -> SessionConfig:
         check_schedule_fits(schedule, cfg.episodes)
     if len(set(cfg.conditions)) != len(cfg.conditions):
         raise ConfigError(f"--conditions names a condition twice: {','.join(cfg.conditions)}")
+    if cfg.checkpoint_every < 0:
+        raise ConfigError(f"--checkpoint-every {cfg.checkpoint_every}: a number of episodes, or 0 for the default")
     if lanes == 1 and cfg.checkpoint_every not in (0, 1):
         raise ConfigError(f"--checkpoint-every {cfg.checkpoint_every}: one lane checkpoints every episode (resume and "
                           "crash recovery continue from them); the period is for many lanes")

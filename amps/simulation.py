@@ -13,7 +13,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from amps.cup import Outcomes, Table
-from amps.lanes import Agent, Lane, Oracle, Tracker
+from amps.lanes import Agent, Lane, Oracle, Tracker, candidate_bits
 from amps.learner import LearnerConfig
 from amps.progress import progress_bar
 from amps.sensor import SensorConfig
@@ -80,6 +80,8 @@ class SimResult:
     """Episode index of column 0 of the per-episode arrays (non-zero when resumed)."""
     perceived: np.ndarray | None = None
     """Perceived attention per step, (lanes, episodes, max_pushes) bool (False after the episode ended)."""
+    candidates: np.ndarray | None = None
+    """The learner's candidate set per step as bits (lanes.candidate_bits), (lanes, episodes, max_pushes) int8."""
 
     def lanes_of(self, condition: Condition) -> slice:
         """Slice of the lanes that belong to `condition`."""
@@ -127,6 +129,7 @@ def simulate(
     dropped = np.zeros((n, n_eps), dtype=bool)
     actions = np.full((n, n_eps, steps), -1, dtype=np.int8)
     feedback = np.zeros((n, n_eps, steps), dtype=np.int8)
+    candidates = np.zeros((n, n_eps, steps), dtype=np.int8)
     total_steps = 0
 
     bar = progress_bar(n_eps, f"{n} lanes", "episode") if progress else None
@@ -149,6 +152,7 @@ def simulate(
             actions[live, i, t] = d.actions
             feedback[live, i, t] = fb
             perceived_log[live, i, t] = perceived
+            candidates[live, i, t] = candidate_bits(d.candidates)
             total_steps += len(live)
             going = np.flatnonzero(~(p.terminated | p.truncated))
             live, s = live[going], p.state[going]
@@ -162,5 +166,5 @@ def simulate(
     return SimResult(
         conditions=conditions, runs=runs, returns=returns, attended=tracker.truth_table[:, first_episode:],
         dropped=dropped, actions=actions, feedback=feedback, q=agent.learner.q, steps=total_steps,
-        state=agent.learner.state_dict(), first_episode=first_episode, perceived=perceived_log,
+        state=agent.learner.state_dict(), first_episode=first_episode, perceived=perceived_log, candidates=candidates,
     )

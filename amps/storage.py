@@ -152,7 +152,8 @@ class Recording:
         sid = self.session(session).config.session
         cps = {m.header.episode: m for m in self.of(Checkpoint) if m.header.session == sid}
         if episode - 1 not in cps:
-            have = f"episodes {min(cps)}..{max(cps)}" if cps else "none"
+            have = ("none" if not cps else f"episodes {min(cps)}..{max(cps)}" if len(cps) == max(cps) - min(cps) + 1
+                    else "episodes " + ", ".join(map(str, sorted(cps))))
             raise RecordingError(f"{self.path}: no checkpoint at the end of episode {episode - 1} (checkpoints: {have})")
         return cps[episode - 1]
 

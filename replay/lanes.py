@@ -15,8 +15,8 @@ import msgspec
 import numpy as np
 import pandas as pd
 
-from amps.cup import ACTIONS
-from amps.lane_nodes import conditions_of, lane_count
+from amps.cup import ACTIONS, push
+from amps.lane_nodes import aligned, conditions_of, lane_count
 from amps.nodes import learner_config_of, oracle_of, table_of
 from amps.schemas.messages import (
     Checkpoint, EpisodeEnd, Header, TrueAttention, LaneAction, LaneAttention, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition,
@@ -36,6 +36,7 @@ class LaneSteps:
 
     start: SessionStart
     action: np.ndarray
+    candidates: np.ndarray
     feedback: np.ndarray
     perceived: np.ndarray
     truth: np.ndarray
@@ -49,9 +50,16 @@ class LaneSteps:
     fell: np.ndarray
     returns: np.ndarray
     """(lanes, episodes): the recorded return of each episode, NaN where no episode end was recorded."""
+    ends: dict[str, np.ndarray] = field(default_factory=dict)
+    """(lanes, episodes) of the episode ends' steps, dropped and truncated (-1 where none)."""
     checkpoints: dict[int, LaneCheckpoint] = field(default_factory=dict)
     present: dict[str, np.ndarray] = field(default_factory=dict)
     """Per message kind, (lanes, episodes, steps): whether the recording holds that lane-step."""
+    bad: int = 0
+    """Lane messages left out: arrays that disagree with their lanes, lanes out of range."""
+    truncated_file: bool = False
+    """The file was cut (read up to its last good chunk), or the session did not end (killed), or the recorder
+    says it is incomplete: what it lacks from its first hole on is where it stops, not a divergence."""
 
     @property
     def config(self) -> SessionConfig:
@@ -68,20 +76,23 @@ def lane_steps(rec: Recording, session: str | None = None) -> LaneSteps:
     cfg = start.config
     n, e, t = lane_count(cfg), cfg.episodes, cfg.max_pushes
     full = {k: np.full((n, e, t), v, dtype=d) for k, v, d in (
-        ("action", -1, np.int8), ("feedback", 0, np.int8), ("perceived", False, bool), ("truth", False, bool),
+        ("action", -1, np.int8), ("candidates", 0, np.int8), ("feedback", 0, np.int8), ("perceived", False, bool), ("truth", False, bool),
         ("x", -1, np.int64), ("y", -1, np.int64), ("reward", np.nan, float), ("next_x", -1, np.int64),
         ("next_y", -1, np.int64), ("terminated", False, bool), ("truncated", False, bool), ("fell", False, bool))}
     present = {k: np.zeros((n, e, t), dtype=bool) for k in ("observation", "attention", "true_attention", "action",
                                                               "transition", "feedback")}
     returns = np.full((n, e), np.nan)
+    ends = {k: np.full((n, e), -1, dtype=np.int64) for k in ("steps", "dropped", "truncated")}
     checkpoints: dict[int, LaneCheckpoint] = {}
+    bad = 0
     for m in rec.of(LaneObservation, LaneAttention, LaneTrueAttention, LaneAction, LaneTransition, LaneFeedback,
                     LaneEpisodeEnd, LaneCheckpoint):
         h = m.header
         if h.session != cfg.session or not (0 <= h.episode < e and 0 <= h.step < t):
             continue
         lanes = np.asarray(m.lanes, dtype=np.int64)
-        if len(lanes) and lanes.max() >= n:
+        if not aligned(m) or (len(lanes) and lanes.max() >= n):  # never placed: the lane-steps it claims stay missing
+            bad += 1
             continue
         at = (lanes, h.episode, h.step)
         match m:
@@ -92,7 +103,7 @@ def lane_steps(rec: Recording, session: str | None = None) -> LaneSteps:
             case LaneTrueAttention():
                 full["truth"][at], present["true_attention"][at] = m.attending, True
             case LaneAction():
-                full["action"][at], present["action"][at] = m.action, True
+                full["action"][at], full["candidates"][at], present["action"][at] = m.action, m.candidates, True
             case LaneFeedback():
                 full["feedback"][at], present["feedback"][at] = m.value, True
             case LaneTransition():
@@ -100,10 +111,16 @@ def lane_steps(rec: Recording, session: str | None = None) -> LaneSteps:
                     full[f][at] = getattr(m, f)
                 present["transition"][at] = True
             case LaneEpisodeEnd():
-                returns[lanes, h.episode] = m.ret
+                if len(m.ret) == len(m.steps) == len(m.dropped) == len(m.truncated) == len(lanes):
+                    returns[lanes, h.episode] = m.ret
+                    for k in ends:
+                        ends[k][lanes, h.episode] = getattr(m, k)
+                else:
+                    bad += 1
             case LaneCheckpoint():
                 checkpoints[h.episode] = m
-    return LaneSteps(start=start, returns=returns, checkpoints=checkpoints, present=present, **full)
+    return LaneSteps(start=start, returns=returns, ends=ends, checkpoints=checkpoints, present=present, bad=bad,
+                     truncated_file=rec.truncated or not rec.complete, **full)
 
 
 def lane_state(cp: LaneCheckpoint, lanes: int) -> dict[str, np.ndarray]:
@@ -127,59 +144,106 @@ class LaneVerdict:
     steps: int
     checkpoints: int
     divergence: dict | None = None
+    incomplete_from: list[int] | None = None
+
+
+def environment_of(cfg: SessionConfig, actions: np.ndarray) -> dict[str, np.ndarray]:
+    """The table's answer to the given pushes ((lanes, episodes, steps), -1 where none): every
+    transition's values, from cup.push (the environment's own rules)."""
+    table = table_of(cfg)
+    n, e_n, t_n = actions.shape
+    out = {k: np.full(actions.shape, v, dtype=d) for k, v, d in (
+        ("x", -1, np.int64), ("y", -1, np.int64), ("reward", np.nan, float), ("next_x", -1, np.int64),
+        ("next_y", -1, np.int64), ("terminated", False, bool), ("truncated", False, bool), ("fell", False, bool))}
+    for e in range(e_n):
+        x, y = np.full(n, table.start[0]), np.full(n, table.start[1])
+        for t in range(t_n):
+            live = np.flatnonzero(actions[:, e, t] >= 0)
+            if not len(live):
+                break
+            p = push(table, x[live], y[live], actions[live, e, t].astype(np.int64), t)
+            for k, v in (("x", x[live]), ("y", y[live]), ("reward", p.reward), ("next_x", p.x), ("next_y", p.y),
+                         ("terminated", p.terminated), ("truncated", p.truncated), ("fell", p.fell)):
+                out[k][live, e, t] = v
+            x[live], y[live] = p.x, p.y
+    return out
 
 
 def verify_lanes(ls: LaneSteps) -> LaneVerdict:
-    """Every recorded lane-step and checkpoint against the lanes re-run in process from the config."""
+    """Every recorded lane-step, episode end and checkpoint against the lanes re-run in process
+    from the config: the learner's pushes and candidates, the attention (true and perceived), the
+    teacher's feedback, the table's every value. A recording cut short (every lane-step it lacks
+    comes after every one it holds) is identical for what it holds, and says where it stops."""
     cfg = ls.config
     res = _sim(cfg, cfg.episodes)
     n = lane_count(cfg)
     ran = res.actions >= 0  # the lane-steps the session should hold
+    env = environment_of(cfg, res.actions)
+    truth = np.broadcast_to(res.attended[:, :, None], ran.shape)
+    order = lambda lane, e, t: (e, t, lane)  # noqa: E731
+    holds = np.zeros(ran.shape, dtype=bool)
+    for have in ls.present.values():
+        holds |= have
+    lacking = ran[..., None] & ~np.stack(list(ls.present.values()), axis=-1)
+    first_lack = min((order(*b[:3]) for b in np.argwhere(lacking)), default=None)
+    cut = first_lack is not None and ls.truncated_file
     found: list[tuple[int, int, int, str, str, str]] = []  # (episode, step, lane, what, recorded, recomputed)
 
-    def first(mask: np.ndarray, what: str, rec_v, sim_v) -> None:
+    def first(mask: np.ndarray, what: str, rec_v=None, sim_v=None) -> None:
         bad = np.argwhere(mask)
         if len(bad):
-            lane, e, t = min(bad.tolist(), key=lambda b: (b[1], b[2], b[0]))
-            found.append((e, t, lane, what, str(rec_v[lane, e, t]), str(sim_v[lane, e, t])))
+            lane, e, t = min(bad.tolist(), key=lambda b: order(*b))
+            found.append((e, t, lane, what, "-" if rec_v is None else str(rec_v[lane, e, t]),
+                          "-" if sim_v is None else str(sim_v[lane, e, t])))
 
     for kind, have in ls.present.items():
-        first(ran & ~have, f"the recording lacks its {kind.replace('_', ' ')}", np.full(ran.shape, "none"), np.full(ran.shape, "one"))
-        first(~ran & have, f"a {kind.replace('_', ' ')} for a lane-step the session never played", np.full(ran.shape, "one"),
-              np.full(ran.shape, "none"))
-    both = ran & ls.present["action"]
-    first(both & (ls.action != res.actions), "action", ls.action, res.actions)
-    fb = ran & ls.present["feedback"]
-    first(fb & (ls.feedback != res.feedback), "feedback", ls.feedback, res.feedback)
-    att = ran & ls.present["attention"]
-    first(att & (ls.perceived != res.perceived), "perceived attention", ls.perceived, res.perceived)
-    ret = ~np.isnan(ls.returns) & (ls.returns != res.returns)
-    if ret.any():
-        lane, e = min(np.argwhere(ret).tolist(), key=lambda b: (b[1], b[0]))
-        found.append((e, cfg.max_pushes, lane, "episode return", str(ls.returns[lane, e]), str(res.returns[lane, e])))
-    missing_ends = np.isnan(ls.returns)
-    if missing_ends.any():
-        lane, e = min(np.argwhere(missing_ends).tolist(), key=lambda b: (b[1], b[0]))
-        found.append((e, cfg.max_pushes, lane, "the recording lacks its episode end", "none", "one"))
+        if not cut:
+            first(ran & ~have, f"the recording lacks its {kind.replace('_', ' ')}")
+        first(~ran & have, f"a {kind.replace('_', ' ')} for a lane-step the session never played")
+    checks = [("action", "action", ls.action, res.actions), ("action", "candidate set", ls.candidates, res.candidates),
+              ("feedback", "feedback", ls.feedback, res.feedback),
+              ("attention", "perceived attention", ls.perceived, res.perceived),
+              ("true_attention", "true attention", ls.truth, truth)]
+    checks += [("transition", f"transition {k.replace('_', ' ')}", getattr(ls, k), env[k]) for k in env]
+    checks += [("observation", f"observation {k}", getattr(ls, k), env[k]) for k in ("x", "y")]
+    for kind, what, got, want in checks:
+        m = ran & ls.present[kind] & (got != want)
+        first(m, what, got, want)
+    recomputed = {"return": res.returns, "steps": ran.sum(axis=2), "dropped": env["fell"].any(axis=2).astype(np.int64),
+                  "truncated": env["truncated"].any(axis=2).astype(np.int64)}
+    held = ~np.isnan(ls.returns)
+    for k, want in recomputed.items():
+        got = ls.returns if k == "return" else ls.ends[k]
+        wrong = held & (got != want)
+        if wrong.any():
+            lane, e = min(np.argwhere(wrong).tolist(), key=lambda b: (b[1], b[0]))
+            found.append((e, cfg.max_pushes, lane, f"episode {k}", str(got[lane, e]), str(want[lane, e])))
+    if not cut and (~held).any():
+        lane, e = min(np.argwhere(~held).tolist(), key=lambda b: (b[1], b[0]))
+        found.append((e, cfg.max_pushes, lane, "the recording lacks its episode end", "-", "-"))
     for e, cp in sorted(ls.checkpoints.items()):
         state = _sim(cfg, e + 1).state if e + 1 < cfg.episodes else res.state
         got = lane_state(cp, n)
         for k in ("q", "positive", "negative", "seen", "tau"):
             diff = np.flatnonzero(np.any((got[k] != state[k]).reshape(n, -1), axis=1))
             if len(diff):
-                found.append((e, cfg.max_pushes + 1, int(diff[0]), f"checkpoint {k}", "differs", "recomputed"))
+                found.append((e, cfg.max_pushes + 1, int(diff[0]), f"checkpoint {k}", "-", "-"))
                 break
-    steps = int(ran.sum())
+    steps = int((ran & holds).sum())
     if not found:
+        tail = (f"; the recording stops at episode {first_lack[0]}, step {first_lack[1]} (cut or killed: identical for what "
+                "it holds)") if cut else ""
+        tail += f"; {ls.bad} lane messages left out (arrays that disagree with their lanes)" if ls.bad else ""
         return LaneVerdict(True, f"identical: session {cfg.session}, {n} lanes, {steps:,} lane-steps and "
-                                 f"{len(ls.checkpoints)} checkpoints recomputed bit for bit", n, steps, len(ls.checkpoints))
-    e, t, lane, what, recorded, recomputed = min(found)
+                                 f"{len(ls.checkpoints)} checkpoints recomputed bit for bit{tail}", n, steps, len(ls.checkpoints),
+                           incomplete_from=list(first_lack[:2]) if cut else None)
+    e, t, lane, what, recorded, recomputed_v = min(found)
     where = f"episode {e}" + (f", step {t}" if t < cfg.max_pushes else "")
     line = f"diverges at {ls.lane_name(lane)}, {where}: {what}" + (
-        f" (recorded {recorded}, recomputed {recomputed})" if recorded not in ("none", "one", "differs") else "")
+        f" (recorded {recorded}, recomputed {recomputed_v})" if recorded != "-" else "")
     return LaneVerdict(False, line, n, steps, len(ls.checkpoints),
                        {"lane": lane, "episode": e, "step": t if t < cfg.max_pushes else None, "what": what,
-                        "recorded": recorded, "recomputed": recomputed})
+                        "recorded": recorded, "recomputed": recomputed_v})
 
 
 def export_lanes(ls: LaneSteps, out: Path, csv: bool = False) -> list[Path]:

@@ -36,6 +36,14 @@ def _docs() -> dict[str, str]:
     return field_docs(SessionConfig, Table, LearnerConfig, OracleConfig, SensorConfig)
 
 
+def conditions_arg(text: str) -> tuple[str, ...]:
+    """A comma list of algorithm/schedule conditions (no empty entry)."""
+    items = tuple(x.strip() for x in text.split(","))
+    if not all(items) or not all("/" in x for x in items):
+        raise argparse.ArgumentTypeError(f"expected a comma list of algorithm/schedule, e.g. amps/half,ps/half, got {text!r}")
+    return items
+
+
 def add_session_flags(parser: argparse.ArgumentParser, defaults: SessionConfig = SessionConfig()) -> None:
     """One flag per SessionConfig field, defaults from `defaults`, help from the field docs."""
     g = parser.add_argument_group("session")
@@ -46,7 +54,7 @@ def add_session_flags(parser: argparse.ArgumentParser, defaults: SessionConfig =
             g.add_argument("--services", type=lambda t: tuple(x for x in t.split(",") if x), default=default,
                            help="comma list of the services in the session (the environment waits for them)")
         elif f.name == "conditions":
-            g.add_argument("--conditions", type=lambda t: tuple(x for x in t.split(",") if x), default=default,
+            g.add_argument("--conditions", type=conditions_arg, default=default,
                            help="a many-lane session: comma list of algorithm/schedule, e.g. amps/half,ps/half "
                                 "(default: --algorithm on --schedule)")
         elif isinstance(default, tuple):
@@ -63,6 +71,9 @@ def session_config(args: argparse.Namespace, **overrides) -> SessionConfig:
     values.update(overrides)
     values["services"] = tuple(values["services"])
     values["conditions"] = tuple(values["conditions"])
+    if len(values["conditions"]) == 1:  # one condition is the session's algorithm on its schedule
+        values["algorithm"], values["schedule"] = values["conditions"][0].split("/", 1)
+        values["conditions"] = ()
     for k in ("start", "goal"):
         values[k] = tuple(values[k])
     return validate_config(SessionConfig(**values))

@@ -7,6 +7,7 @@ from __future__ import annotations
 import collections
 import json
 
+import msgspec
 import numpy as np
 import pandas as pd
 import pytest
@@ -153,6 +154,46 @@ def test_a_lanes_session_over_the_bus_verifies_exports_and_resumes_per_lane(tmp_
     v = amps("replay", "verify", tmp_path / "changed.mcap")
     assert v.returncode == 1 and "diverges at lane 11 (amps/two-sessions, run 1), episode 3, step 2: action" in v.stdout
 
+    # The table's values are checked too: a reward changed in one transition.
+    def reward(topic, m):
+        if isinstance(m, LaneTransition) and (m.header.episode, m.header.step) == (2, 1) and 4 in m.lanes:
+            i = m.lanes.index(4)
+            return msgspec.structs.replace(m, reward=[*m.reward[:i], m.reward[i] + 5.0, *m.reward[i + 1:]])
+        return m
+
+    rewrite(rec, tmp_path / "reward.mcap", reward)
+    v = amps("replay", "verify", tmp_path / "reward.mcap")
+    assert v.returncode == 1 and "diverges at lane 4 (q/two-sessions, run 4), episode 2, step 1: transition reward" in v.stdout
+
+    # A feedback whose values disagree with its lanes is never placed: its lane-steps are missing, not a traceback.
+    def short(topic, m):
+        if isinstance(m, LaneFeedback) and (m.header.episode, m.header.step) == (1, 0):
+            return msgspec.structs.replace(m, value=m.value[:-1])
+        return m
+
+    rewrite(rec, tmp_path / "short.mcap", short)
+    for cmd in (["replay", "verify"], ["export", "--out", tmp_path / "sx"]):
+        r = amps(*cmd[:2], tmp_path / "short.mcap", *cmd[2:]) if cmd[0] == "replay" else amps(cmd[0], tmp_path / "short.mcap", *cmd[1:])
+        assert "Traceback" not in r.stderr, r.stderr
+    v = amps("replay", "verify", tmp_path / "short.mcap")
+    assert v.returncode == 1 and "episode 1, step 0: the recording lacks its feedback" in v.stdout
+
+    # A file cut short is identical for what it holds, and says where it stops.
+    data = rec.read_bytes()
+    (tmp_path / "cut.mcap").write_bytes(data[: len(data) // 2])
+    v = amps("replay", "verify", tmp_path / "cut.mcap")
+    assert v.returncode == 0 and "identical" in v.stdout and "the recording stops at episode" in v.stdout, v.stdout
+    r = amps("replay", "verify", rec, "--algorithm", "q")
+    assert r.returncode == 2 and "re-drive one lane's learner" in r.stderr
+
+
+def test_one_condition_of_one_run_is_the_one_lane_session(tmp_path):
+    for flags, algorithm, schedule in ((["--algorithms", "ps"], "ps", "two-sessions"), (["--conditions", "q/always"], "q", "always")):
+        doc, _, _ = up(tmp_path / algorithm, *flags, "--episodes", 8, "--seed", 2, session=algorithm)
+        assert (doc["algorithm"], doc["schedule"]) == (algorithm, schedule)
+        res = simulate(conditions_of(SessionConfig(algorithm=algorithm, schedule=schedule)), [0], SimConfig(seed=2, episodes=8))
+        assert doc["returns"] == res.returns[0].tolist()
+
 
 def test_the_paper_set_of_600_lanes_with_a_noisy_sensor_is_recorded_whole(tmp_path):
     """600 lanes: a checkpoint of 600 Q-tables (about 3 MB of JSON) is one message, delivered and recorded whole."""
@@ -172,10 +213,14 @@ def test_the_paper_set_of_600_lanes_with_a_noisy_sensor_is_recorded_whole(tmp_pa
     (["--runs", "0"], "0 lanes (1 condition x 0 runs): a session carries 1 to 1024"),
     (["--runs", "600", "--algorithms", "amps,ps"], "1200 lanes (2 conditions x 600 runs)"),
     (["--runs", "2", "--teacher", "web"], "a person teaches one run at a time"),
-    (["--runs", "2", "--conditions", "amps"], "condition 'amps': write algorithm/schedule"),
+    (["--runs", "2", "--conditions", "amps"], "expected a comma list of algorithm/schedule"),
+    (["--runs", "2", "--conditions", "foo/half"], "unknown algorithm 'foo'"),
     (["--runs", "2", "--conditions", "amps/sometimes"], "unknown attention schedule 'sometimes'"),
     (["--paper", "--algorithms", "amps"], "--paper runs its own six conditions"),
     (["--algorithms", "amps,ps", "--conditions", "q/half"], "--algorithms names the conditions"),
+    (["--runs", "2", "--checkpoint-every", "-1"], "--checkpoint-every -1: a number of episodes"),
+    (["--checkpoint-every", "5"], "one lane checkpoints every episode"),
+    (["--conditions", "amps/half,,ps/half", "--runs", "2"], "expected a comma list of algorithm/schedule"),
 ])
 def test_lane_counts_the_config_cannot_give_are_one_line(args, why):
     r = amps("up", "--no-record", *args)
