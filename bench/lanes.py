@@ -70,7 +70,7 @@ def main() -> None:
             rec, js = tmp / f"{k}.mcap", tmp / f"{k}.json"
             wall, cpu, out = run(["up", *flags, "--episodes", str(args.episodes), "--seed", str(args.seed), "--session", "bench",
                                 "--router", f"tcp/127.0.0.1:{free_port()}", "--record", str(rec), "--json", str(js),
-                                *(["--checkpoint-every", "25"] if flags else [])])
+                                ])
             doc = json.loads(js.read_text())
             for line in out.stderr.splitlines():  # each service says its CPU at its end
                 m = re.search(r"amps\.(\w+) INFO (?:finished|wrote).*, ([0-9.]+) s of CPU", line)
