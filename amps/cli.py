@@ -531,7 +531,7 @@ def cmd_verify(args) -> int:
     t0 = time.perf_counter()
 
     if is_lanes(rec.session(args.session)):
-        lv = verify_lanes(lane_steps(rec, args.session))
+        lv = verify_lanes(lane_steps(rec, args.session), parent)
         dt = time.perf_counter() - t0
         if args.json:
             write_json(args.json, {"identical": lv.identical, "lanes": lv.lanes, "steps": lv.steps,

@@ -24,6 +24,7 @@ from amps.schemas.messages import (
     LaneTrueAttention, Message, SessionConfig, SessionEnd, SessionStart,
 )
 from amps.simulation import Condition, SimConfig, lanes_of
+from amps.storage import RecordingError
 
 
 def conditions_of(cfg: SessionConfig) -> list[Condition]:
@@ -52,6 +53,33 @@ def checkpointed(cfg: SessionConfig, episode: int) -> bool:
 
 KEPT = 4
 """Messages a core keeps for one (kind, episode, step) before it reaches it."""
+def lane_state(cp: LaneCheckpoint, lanes: int) -> dict[str, np.ndarray]:
+    """A lane checkpoint as the Learner.state_dict of all its lanes."""
+    shape = (lanes, cp.n_states, -1)
+    return {"q": np.array(cp.q, dtype=np.float64).reshape(shape), "positive": np.array(cp.positive, dtype=np.int64).reshape(shape),
+            "negative": np.array(cp.negative, dtype=np.int64).reshape(shape), "seen": np.array(cp.seen, dtype=bool).reshape(shape),
+            "tau": np.array(cp.tau, dtype=np.float64), "episode": np.full(lanes, cp.next_episode, dtype=np.int64)}
+
+
+def lane_checkpoint_before(rec, episode: int) -> LaneCheckpoint:
+    """The lane checkpoint taken at the end of episode `episode - 1` of a recording (amps.storage.Recording)."""
+    cps = {m.header.episode: m for m in rec.of(LaneCheckpoint)}
+    if episode - 1 not in cps:
+        raise RecordingError(f"{rec.path}: no lane checkpoint at the end of episode {episode - 1} "
+                             f"(checkpoints: {', '.join(map(str, sorted(cps))) or 'none'})")
+    return cps[episode - 1]
+
+
+def warm_lanes(tracker: Tracker, truths: Iterable[LaneTrueAttention]) -> None:
+    """Bring every lane's sensor to its state after the recorded true attention (in step order): a
+    continued session perceives as the uninterrupted one would have."""
+    if tracker.sensor is None:
+        return
+    for m in sorted(truths, key=lambda m: (m.header.episode, m.header.step)):
+        lanes = np.asarray(m.lanes, dtype=np.int64)
+        tracker.perceive(m.header.episode, m.header.step, np.asarray(m.attending), lanes)
+
+
 _ARRAYS = {LaneObservation: ("x", "y"), LaneAttention: ("attending",), LaneTrueAttention: ("attending",),
            LaneAction: ("action", "candidates"), LaneFeedback: ("value",),
            LaneTransition: ("x", "y", "action", "reward", "next_x", "next_y", "terminated", "truncated", "fell")}
@@ -69,8 +97,6 @@ class LaneNode(Node):
 
     def __init__(self, cfg: SessionConfig):
         super().__init__(cfg)
-        if cfg.first_episode:
-            raise ValueError("a many-lane session starts at episode 0")
         self.table = table_of(cfg)
         self.lanes = session_lanes(cfg)
         self.n = len(self.lanes)
@@ -117,7 +143,7 @@ class LaneEnvironmentNode(LaneNode):
     def __init__(self, cfg: SessionConfig, versions: dict[str, str] | None = None):
         super().__init__(cfg)
         self.versions = dict(versions or {})
-        self.episode, self.step, self.total_steps = 0, 0, 0
+        self.episode, self.step, self.total_steps = cfg.first_episode, 0, 0
         self._new_episode()
 
     def _new_episode(self) -> None:
@@ -132,7 +158,10 @@ class LaneEnvironmentNode(LaneNode):
     adopt = EnvironmentNode.adopt
 
     def start(self) -> list[Message]:
-        return [SessionStart(header=self.header(0, 0), config=self.cfg, versions=self.versions), self._observation()]
+        c = self.cfg
+        return [SessionStart(header=self.header(self.episode, 0), config=c, versions=self.versions,
+                             parent_recording=c.parent_recording, parent_episode=c.first_episode if c.parent_recording else -1),
+                self._observation()]
 
     def _observation(self) -> LaneObservation:
         return LaneObservation(header=self.header(self.episode, self.step), lanes=self.live.tolist(),
@@ -196,7 +225,7 @@ class LaneAttentionNode(LaneNode):
     def __init__(self, cfg: SessionConfig):
         super().__init__(cfg)
         self.tracker = Tracker(cfg.seed, cfg.episodes, cfg.max_pushes, self.lanes)
-        self.cursor = (0, 0)
+        self.cursor = (cfg.first_episode, 0)
 
     def waiting_for(self) -> str:
         return f"the environment's observation of episode {self.cursor[0]}, step {self.cursor[1]}"
@@ -228,7 +257,7 @@ class LaneTeacherNode(LaneNode):
     def __init__(self, cfg: SessionConfig):
         super().__init__(cfg)
         self.oracle = Oracle(cfg.seed, self.table, self.lanes)
-        self.cursor, self.live = (0, 0), np.arange(self.n)
+        self.cursor, self.live = (cfg.first_episode, 0), np.arange(self.n)
         self.truth: dict[tuple[int, int], list[LaneTrueAttention]] = {}
         self.transitions: dict[tuple[int, int], list[LaneTransition]] = {}
 
@@ -273,7 +302,8 @@ class LaneLearnerNode(LaneNode):
     def __init__(self, cfg: SessionConfig):
         super().__init__(cfg)
         self.agent = Agent(cfg.seed, self.table, learner_config_of(cfg), self.lanes)
-        self.cursor, self.live = (0, 0), np.arange(self.n)
+        self.agent.learner.episode[:] = cfg.first_episode
+        self.cursor, self.live = (cfg.first_episode, 0), np.arange(self.n)
         self.outstanding: LaneAction | None = None
         self.states: np.ndarray | None = None
         self.inbox: dict[tuple[type, tuple[int, int]], list[Message]] = {}
@@ -342,6 +372,11 @@ class LaneLearnerNode(LaneNode):
                 yield self.checkpoint(e)
         else:
             self.cursor, self.live = (e, step + 1), self.live[going]
+
+    def restore(self, cp: LaneCheckpoint) -> None:
+        """Continue from a checkpoint of every lane (a restart after a crash)."""
+        self.agent.learner.load_state_dict(lane_state(cp, self.n))
+        self.cursor = (cp.next_episode, 0)
 
     def checkpoint(self, episode: int) -> LaneCheckpoint:
         st = self.agent.learner.state_dict()

@@ -127,8 +127,6 @@ def validate_config(cfg: SessionConfig) -> SessionConfig:
     if lanes > 1:
         if cfg.teacher == "web" or cfg.attention == "page":
             raise ConfigError(f"a person teaches one run at a time: --teacher web and --attention page need one lane, not {lanes}")
-        if cfg.first_episode:
-            raise ConfigError(f"a session of {lanes} lanes starts at episode 0 (resuming one lane is `amps resume --lane`)")
     if cfg.teacher == "web":
         oracle = [f"--{f.replace('_', '-')} {getattr(cfg, f)}" for f in ORACLE_FIELDS if getattr(cfg, f) != getattr(SessionConfig(), f)]
         if oracle:

@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from amps.cup import ACTIONS, push
-from amps.lane_nodes import aligned, conditions_of, lane_count
+from amps.lane_nodes import aligned, conditions_of, lane_checkpoint_before, lane_count, lane_state, warm_lanes
 from amps.nodes import learner_config_of, oracle_of, table_of
 from amps.schemas.messages import (
     Checkpoint, EpisodeEnd, Header, TrueAttention, LaneAction, LaneAttention, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition,
@@ -123,17 +123,25 @@ def lane_steps(rec: Recording, session: str | None = None) -> LaneSteps:
                      truncated_file=rec.truncated or not rec.complete, **full)
 
 
-def lane_state(cp: LaneCheckpoint, lanes: int) -> dict[str, np.ndarray]:
-    """A lane checkpoint as the Learner.state_dict of all its lanes."""
-    shape = (lanes, cp.n_states, -1)
-    return {"q": np.array(cp.q, dtype=np.float64).reshape(shape), "positive": np.array(cp.positive, dtype=np.int64).reshape(shape),
-            "negative": np.array(cp.negative, dtype=np.int64).reshape(shape), "seen": np.array(cp.seen, dtype=bool).reshape(shape),
-            "tau": np.array(cp.tau, dtype=np.float64), "episode": np.full(lanes, cp.next_episode, dtype=np.int64)}
-
-
-def _sim(cfg: SessionConfig, episodes: int):
+def _sim(cfg: SessionConfig, episodes: int, parent: Recording | None = None):
+    """The session's lanes in process to `episodes`; a continued session (first_episode > 0) from its
+    parent's lane checkpoint, its sensors warmed with the parent's true attention. The per-step arrays
+    are padded to start at episode 0."""
     sim = SimConfig(seed=cfg.seed, episodes=episodes, table=table_of(cfg), oracle=oracle_of(cfg), learner=learner_config_of(cfg))
-    return simulate(conditions_of(cfg), range(cfg.run, cfg.run + cfg.runs), sim)
+    runs, k = range(cfg.run, cfg.run + cfg.runs), cfg.first_episode
+    if not k:
+        return simulate(conditions_of(cfg), runs, sim)
+    if parent is None:
+        raise RecordingError("a continued many-lane session verifies with its parent recording (--parent)")
+    state = lane_state(lane_checkpoint_before(parent, k), lane_count(cfg))
+    truths = [m for m in parent.of(LaneTrueAttention) if m.header.episode < k]
+    res = simulate(conditions_of(cfg), runs, sim, learner_state=state, first_episode=k, warm=lambda tr: warm_lanes(tr, truths))
+    for name, fill in (("actions", -1), ("feedback", 0), ("perceived", False), ("candidates", 0), ("returns", np.nan),
+                       ("attended", False), ("dropped", False)):
+        a = getattr(res, name)
+        pad = np.full((a.shape[0], k, *a.shape[2:]), fill, dtype=a.dtype if not np.isnan(fill) else float)
+        setattr(res, name, np.concatenate([pad, a.astype(pad.dtype)], axis=1))
+    return res
 
 
 @dataclass
@@ -169,13 +177,13 @@ def environment_of(cfg: SessionConfig, actions: np.ndarray) -> dict[str, np.ndar
     return out
 
 
-def verify_lanes(ls: LaneSteps) -> LaneVerdict:
+def verify_lanes(ls: LaneSteps, parent: Recording | None = None) -> LaneVerdict:
     """Every recorded lane-step, episode end and checkpoint against the lanes re-run in process
     from the config: the learner's pushes and candidates, the attention (true and perceived), the
     teacher's feedback, the table's every value. A recording cut short (every lane-step it lacks
     comes after every one it holds) is identical for what it holds, and says where it stops."""
     cfg = ls.config
-    res = _sim(cfg, cfg.episodes)
+    res = _sim(cfg, cfg.episodes, parent)
     n = lane_count(cfg)
     ran = res.actions >= 0  # the lane-steps the session should hold
     env = environment_of(cfg, res.actions)
@@ -218,11 +226,12 @@ def verify_lanes(ls: LaneSteps) -> LaneVerdict:
         if wrong.any():
             lane, e = min(np.argwhere(wrong).tolist(), key=lambda b: (b[1], b[0]))
             found.append((e, cfg.max_pushes, lane, f"episode {k}", str(got[lane, e]), str(want[lane, e])))
-    if not cut and (~held).any():
-        lane, e = min(np.argwhere(~held).tolist(), key=lambda b: (b[1], b[0]))
+    unheld = ran.any(axis=2) & ~held  # lane-episodes the session played whose end the file lacks
+    if not cut and unheld.any():
+        lane, e = min(np.argwhere(unheld).tolist(), key=lambda b: (b[1], b[0]))
         found.append((e, cfg.max_pushes, lane, "the recording lacks its episode end", "-", "-"))
     for e, cp in sorted(ls.checkpoints.items()):
-        state = _sim(cfg, e + 1).state if e + 1 < cfg.episodes else res.state
+        state = _sim(cfg, e + 1, parent).state if e + 1 < cfg.episodes else res.state
         got = lane_state(cp, n)
         for k in ("q", "positive", "negative", "seen", "tau"):
             diff = np.flatnonzero(np.any((got[k] != state[k]).reshape(n, -1), axis=1))

@@ -10,7 +10,8 @@ from pathlib import Path
 from amps.bus import config_from_args
 from amps.errors import AmpsError, ConfigError
 from amps.flags import Parser, add_bus_flags, output_file, port_number, seconds
-from amps.lane_nodes import LANE_NODES, lane_count
+from amps.lane_nodes import LANE_NODES, lane_checkpoint_before, lane_count, warm_lanes
+from amps.schemas.messages import LaneTrueAttention
 from amps.nodes import NODES, SERVICES, attention_of, teacher_of
 from amps.services.launcher import die_with_parent
 from amps.services.recorder import record
@@ -56,7 +57,14 @@ def run_service(name: str, argv: list[str]) -> int:
             return record(cfg, conf, args.record)
         if lane_count(cfg) > 1:  # a many-lane session: the lane cores (docs/design.md, "Lanes")
             if name != "environment":
-                return serve(LANE_NODES[name](cfg), conf)
+                node = LANE_NODES[name](cfg)
+                if cfg.first_episode > 0 and name in ("learner", "attention"):  # a restart: from the parent's checkpoint
+                    parent = read(parent_path(cfg.parent_recording, args.parent))
+                    if name == "learner":
+                        node.restore(lane_checkpoint_before(parent, cfg.first_episode))
+                    else:
+                        warm_lanes(node.tracker, [m for m in parent.of(LaneTrueAttention) if m.header.episode < cfg.first_episode])
+                return serve(node, conf)
             node = LANE_NODES[name](cfg, versions=versions())
             return serve(node, conf, wait_for=[s for s in cfg.services if s != "environment"], ready_timeout=args.ready_timeout)
         if name == "environment":

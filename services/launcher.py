@@ -23,7 +23,7 @@ import zenoh
 from amps.lane_nodes import conditions_of, lane_count
 from amps.nodes import OWNED, continuation
 from amps.schemas.messages import (
-    Checkpoint, EpisodeEnd, LaneEpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart, decode, key_expr,
+    Checkpoint, EpisodeEnd, LaneCheckpoint, LaneEpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart, decode, key_expr,
 )
 from amps.bus import bus_config, open_session, stop_on_signals
 from amps.flags import DEFAULT_ROUTER
@@ -280,7 +280,7 @@ def restart_from(part: Part, attempt: int, episodes: int) -> Part | None:
     try:
         rec = read(part.record)
         sid = rec.session(part.cfg.session).config.session
-        done = [m.header.episode for m in rec.of(Checkpoint) if m.header.session == sid]
+        done = [m.header.episode for m in rec.of(Checkpoint, LaneCheckpoint) if m.header.session == sid]
     except RecordingError:
         done = []  # nothing readable: start again from the beginning
     start = part.cfg.first_episode
@@ -364,13 +364,14 @@ def finish(parts: list[Part], json_path: Path | None) -> int:
             print(f"amps up: error: {problem}", file=sys.stderr)
             return 1
     cfg, summary = last.cfg, last.summary
-    returns, dropped = [], 0
+    returns, dropped, lane_returns = [], 0, {}
     for part, nxt in zip(parts, [*parts[1:], None]):
         upto = nxt.cfg.first_episode if nxt else cfg.episodes
         for e in sorted(part.summary.by_episode):
             if e < upto:
                 returns.append(part.summary.by_episode[e][0])
                 dropped += part.summary.by_episode[e][1]
+        lane_returns.update({e: r for e, r in part.summary.lane_returns.items() if e < upto})
     elapsed = (summary.end_ns - summary.start_ns) / 1e9 if summary.end_ns > summary.start_ns else float("nan")
     sps = summary.steps / elapsed if elapsed == elapsed and elapsed > 0 else 0.0
     auc = float(sum(returns))
@@ -387,7 +388,7 @@ def finish(parts: list[Part], json_path: Path | None) -> int:
     }
     lanes = lane_count(cfg)
     if lanes > 1:  # per condition: the mean over its runs of the lanes' AUC
-        per = np.array([summary.lane_returns[e] for e in sorted(summary.lane_returns)]).T.sum(axis=1)
+        per = np.array([lane_returns[e] for e in sorted(lane_returns)]).T.sum(axis=1)
         doc["lanes"] = lanes
         doc["conditions"] = {c.name: float(per[i * cfg.runs:(i + 1) * cfg.runs].mean()) for i, c in enumerate(conditions_of(cfg))}
         doc["lane_auc"] = per.tolist()

@@ -225,3 +225,41 @@ def test_the_paper_set_of_600_lanes_with_a_noisy_sensor_is_recorded_whole(tmp_pa
 def test_lane_counts_the_config_cannot_give_are_one_line(args, why):
     r = amps("up", "--no-record", *args)
     assert r.returncode == 2 and why in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("victim", ["learner", "attention"])
+def test_a_killed_service_of_a_lanes_session_continues_from_the_last_lane_checkpoint(tmp_path, victim):
+    """kill -9 mid-session: `amps up` continues every lane from the last lane checkpoint (noisy sensors
+    warmed from the broken part's true attention), and every lane ends as the uninterrupted run."""
+    import os
+    import signal
+
+    from helpers import Lines, amps_popen, children, free_port, observer, stop_all
+    from amps.storage import read
+
+    port, rec, js = free_port(), tmp_path / "k.mcap", tmp_path / "k.json"
+    flags = ["--conditions", "ps/two-sessions,amps/two-sessions", "--runs", 6, "--episodes", 60, "--seed", 8,
+             "--checkpoint-every", 5, "--attention", "noisy", "--false-negative", 0.2, "--latency", 1, "--flicker", 2.0]
+    p = amps_popen("up", "--session", "lk", "--router", f"tcp/127.0.0.1:{port}", *flags, "--record", rec, "--json", js,
+                   "--timeout", 150)
+    err = Lines(p.stderr)
+    try:
+        with observer(err, port, "amps/lk/learner/lane_checkpoint") as bus:
+            bus.wait_for(lambda m: isinstance(m, LaneCheckpoint) and m.header.episode >= 14)
+            os.kill(children(p.pid)[victim], signal.SIGKILL)
+        p.wait(150)
+    finally:
+        stop_all({"up": p})
+    text = err.text()
+    assert p.returncode == 0, text[-3000:]
+    summary = json.loads(js.read_text())
+    (restart,) = summary["restarts"]
+    assert restart["continued_from_episode"] >= 15 and restart["continued_from_episode"] % 5 == 0, restart
+    cfg = SessionConfig(session="lk", conditions=("ps/two-sessions", "amps/two-sessions"), runs=6, episodes=60, seed=8,
+                        attention="noisy", false_negative=0.2, latency=1, flicker=2.0)
+    clean = simulate(conditions_of(cfg), range(6), SimConfig(seed=8, episodes=60))
+    assert summary["lane_auc"] == clean.returns.sum(axis=1).tolist()
+    child = read(restart["recording"])
+    assert child.session().config.first_episode == restart["continued_from_episode"]
+    v = amps("replay", "verify", restart["recording"])
+    assert v.returncode == 0 and "identical" in v.stdout, v.stdout + v.stderr
