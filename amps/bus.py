@@ -40,6 +40,10 @@ def bus_config(connect: list[str], listen: list[str], mode: str | None = "peer",
             conf.insert_json5("listen/endpoints", json.dumps(listen))
         if connect or listen:
             conf.insert_json5("scouting/multicast/enabled", "false")
+        if json.loads(conf.get_json("mode")) == "router" and json.loads(conf.get_json("scouting/multicast/enabled")) is False:
+            # A router waits `scouting/delay` (500 ms) for scouted peers before zenoh.open returns; with
+            # multicast scouting off there are none to wait for (every `amps up` started 0.5 s later).
+            conf.insert_json5("scouting/delay", "0")
     except zenoh.ZError as e:
         raise BusError(f"bad Zenoh configuration: {_first_line(e)}") from None
     return conf
