@@ -40,12 +40,17 @@ def bus_config(connect: list[str], listen: list[str], mode: str | None = "peer",
             conf.insert_json5("listen/endpoints", json.dumps(listen))
         if connect or listen:
             conf.insert_json5("scouting/multicast/enabled", "false")
-        if json.loads(conf.get_json("mode")) == "router" and json.loads(conf.get_json("scouting/multicast/enabled")) is False:
-            # A router waits `scouting/delay` (500 ms) for scouted peers before zenoh.open returns; with
-            # multicast scouting off there are none to wait for (every `amps up` started 0.5 s later).
-            conf.insert_json5("scouting/delay", "0")
     except zenoh.ZError as e:
         raise BusError(f"bad Zenoh configuration: {_first_line(e)}") from None
+    return conf
+
+
+def clients_only(conf: zenoh.Config) -> zenoh.Config:
+    """A router whose every session is a client (authenticated: amps.services.access) need not wait
+    Zenoh's `scouting/delay` (500 ms) for scouted peers before zenoh.open returns: every `amps up`
+    started half a second later for it. With peers (`--open-bus`) the delay stays: without it a
+    peer's first puts were sometimes routed nowhere (1 run in 5 of the open-bus attack test)."""
+    conf.insert_json5("scouting/delay", "0")
     return conf
 
 

@@ -59,9 +59,14 @@ class Intruder:
 
     def _flood(self, key: str, once: bool) -> None:
         pub = self.session.declare_publisher(key, allowed_destination=zenoh.Locality.REMOTE)  # it hears others only
-        if once:
-            while not (self.first.wait(0.1) or self.stop.is_set()):
-                pass
+        if once:  # one round, once it hears the session and a subscriber of its key is known (else the puts go nowhere)
+            matched = threading.Event()
+            listener = pub.declare_matching_listener(lambda status: matched.set() if status.matching else None)
+            if pub.matching_status.matching:
+                matched.set()
+            while not ((self.first.is_set() and matched.wait(0.1)) or self.stop.is_set()):
+                self.first.wait(0.1)
+            listener.undeclare()
         while not self.stop.is_set():
             for data in self.forged:
                 pub.put(data)

@@ -21,7 +21,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
-from helpers import Lines, amps_popen, free_port, teach  # noqa: E402
+from helpers import CHROMIUM, CHROMIUM_ARGS, Lines, amps_popen, free_port, teach  # noqa: E402
 
 
 def good(push: dict, goal: list[int]) -> int:
@@ -50,8 +50,7 @@ def main() -> None:
         err = Lines(p.stderr)
         url = err.wait_for("amps teacher: teach at").split("teach at ")[1].strip()
         with sync_playwright() as pw:
-            b = pw.chromium.launch(executable_path="/usr/bin/chromium",
-                                   args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+            b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
             page = b.new_page()
             page.goto(url)
             clicks = len(teach(page, lambda st: good(st["push"], st["goal"])))

@@ -25,7 +25,7 @@ from amps.nodes import OWNED, continuation
 from amps.schemas.messages import (
     Checkpoint, EpisodeEnd, LaneCheckpoint, LaneEpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart, decode, key_expr,
 )
-from amps.bus import bus_config, open_session, stop_on_signals
+from amps.bus import bus_config, clients_only, open_session, stop_on_signals
 from amps.flags import DEFAULT_ROUTER
 from amps.progress import progress_bar
 from amps.services.access import MONITOR, Credentials, write_keys
@@ -230,6 +230,8 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
             made = write_keys(Path(private), [cfg.session]) if secure else None
             keys = made.session(cfg.session) if made else None
             conf = bus_config([], [router], "router", made.router if made else None)
+            if made:  # every service is an authenticated client
+                clients_only(conf)
         parts: list[Part] = []
         with open_session(conf) as session:
             if made:  # the embedded router authenticates, and it listens now

@@ -105,10 +105,10 @@ def answered(server: survey.SurveyServer) -> str:
 def finish_survey(server: survey.SurveyServer, pid: str) -> None:
     """After the session: the survey stays open (the teacher's page shows it) until it is answered
     whole, or Ctrl-C (what is answered is saved; `amps study survey` reopens it)."""
-    print(f"amps study: {pid}'s session is recorded; the survey stays open at {server.url} "
-          f"({len(server.survey.answers)} of {survey.total(server.survey)} answered) until it is finished or Ctrl-C",
-          file=sys.stderr, flush=True)
-    try:
+    try:  # from before it says so: a Ctrl-C that comes as soon as it is said is this one's
+        print(f"amps study: {pid}'s session is recorded; the survey stays open at {server.url} "
+              f"({len(server.survey.answers)} of {survey.total(server.survey)} answered) until it is finished or Ctrl-C",
+              file=sys.stderr, flush=True)
         while not server.survey.complete:
             server.saved.wait(0.5)
             server.saved.clear()

@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
 import threading
+import urllib.error
+import urllib.request
 import time
 from pathlib import Path
 
@@ -257,3 +261,24 @@ def teach(page, judge=lambda state: 1, windows: int | None = None) -> dict[tuple
                                arg=last, timeout=30_000)
         clicked[tuple(s["window"])] = value
     return clicked
+
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+"""Debian's chromium (Playwright's own browser download is not used)."""
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def keep(shot: Path) -> None:
+    """`make screenshots` (AMPS_SCREENSHOTS=1) puts the tests' screenshots in docs/; `make test` leaves docs/ alone."""
+    if os.environ.get("AMPS_SCREENSHOTS") and shot.exists():
+        shutil.copy(shot, ROOT / "docs" / shot.name)
+
+
+def status(url: str, data: bytes | None = None) -> int:
+    """The HTTP status of a GET (or, with `data`, a POST) of `url`."""
+    try:
+        with urllib.request.urlopen(urllib.request.Request(url, data=data), timeout=10) as r:
+            return r.status
+    except urllib.error.HTTPError as e:
+        return e.code

@@ -8,8 +8,6 @@ import json
 import os
 import shutil
 import signal
-import urllib.error
-import urllib.request
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +18,7 @@ from amps.cup import ACTIONS
 from amps.schemas.messages import EpisodeEnd, Feedback, Transition
 from amps.study import survey
 from amps.study.protocol import participant_seed
-from helpers import Lines, amps, amps_popen, free_port, read_messages, teach
+from helpers import Lines, amps, amps_popen, free_port, keep, read_messages, status, teach
 
 RUNS, TO = 4, 40  # small: the pipeline, not the study's numbers (bench/study.py runs those)
 
@@ -171,34 +169,6 @@ def test_study_flags_are_checked(tmp_path):
 
 
 # --- in a real browser -------------------------------------------------------------------------
-
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
-ROOT = Path(__file__).resolve().parent.parent
-
-
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    assert Path(CHROMIUM).exists(), "chromium is missing: `make test` installs Debian's chromium package"
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        yield b
-        b.close()
-
-
-def keep(shot: Path) -> None:
-    if os.environ.get("AMPS_SCREENSHOTS") and shot.exists():
-        shutil.copy(shot, ROOT / "docs" / shot.name)
-
-
-def status(url: str, data: bytes | None = None) -> int:
-    try:
-        with urllib.request.urlopen(urllib.request.Request(url, data=data), timeout=10) as r:
-            return r.status
-    except urllib.error.HTTPError as e:
-        return e.code
 
 
 def test_the_survey_in_a_browser(tmp_path, browser):

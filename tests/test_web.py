@@ -3,47 +3,14 @@ against `amps up --teacher web`, and what the page did checked in the MCAP recor
 
 from __future__ import annotations
 
-import shutil
-import urllib.error
-import urllib.request
 from pathlib import Path
 
-import pytest
 
 from amps.schemas.messages import Click, Feedback, PageEvent, Transition
-from helpers import Lines, amps, amps_popen, free_port, read_messages, stop_all, teach
+from helpers import Lines, amps, amps_popen, free_port, keep, read_messages, status, stop_all, teach
 
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
 ROOT = Path(__file__).resolve().parent.parent
 WINDOW = 4.0  # seconds: long enough that a click the test makes at once is never late on a loaded machine
-
-
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    assert Path(CHROMIUM).exists(), "chromium is missing: `make test` installs Debian's chromium package"
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        yield b
-        b.close()
-
-
-def keep(shot: Path) -> None:
-    """`make screenshots` (AMPS_SCREENSHOTS=1) puts the tests' screenshots in docs/; `make test` leaves docs/ alone."""
-    import os
-
-    if os.environ.get("AMPS_SCREENSHOTS") and shot.exists():
-        shutil.copy(shot, ROOT / "docs" / shot.name)
-
-
-def status(url: str) -> int:
-    try:
-        with urllib.request.urlopen(url, timeout=10) as r:
-            return r.status
-    except urllib.error.HTTPError as e:
-        return e.code
 
 
 def test_a_person_teaches_through_the_page(tmp_path, browser):
