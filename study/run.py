@@ -12,6 +12,7 @@ from pathlib import Path
 
 from amps.errors import ConfigError
 from amps.nodes import table_of, validate_config
+from amps.schemas.messages import SessionConfig
 from amps.services.launcher import Part, restart_from, up
 from amps.services.runtime import log_for
 from amps.services.web import SURVEY_ENV
@@ -22,22 +23,22 @@ from amps.study.protocol import (
 )
 
 
-def _folder_state(folder: Path) -> dict[str, Participant]:
+def _folder_state(folder: Path, pid: str | None = None) -> dict[str, Participant]:
+    """The folder's participants, each recording it leaves out said as a warning; a problem with
+    participant `pid`'s own recordings (recorded twice...) is an error."""
     participants, problems = scan(folder) if folder.is_dir() else ({}, [])
     for line in problems:
+        if pid is not None and line.startswith(f"{pid} "):
+            raise ConfigError(line)
         print(f"amps study: warning: {line}", file=sys.stderr)
     return participants
 
 
-def session_of(folder: Path, pid: str, algorithm: str, seed: int, **settings) -> tuple[object, Path, str]:
+def session_of(folder: Path, pid: str, algorithm: str, seed: int, **settings) -> tuple[SessionConfig, Path, str]:
     """(config, recording, what is done) of participant `pid`'s session: a new one on the study
     protocol, or, if the folder holds an unfinished one, its continuation from the last checkpoint
     (after a crash of the whole study session: the participant's recording goes on)."""
-    participants, problems = scan(folder) if folder.is_dir() else ({}, [])
-    for line in problems:
-        if line.startswith(f"{pid} "):  # this participant's recordings are in doubt (recorded twice...)
-            raise ConfigError(line)
-        print(f"amps study: warning: {line}", file=sys.stderr)
+    participants = _folder_state(folder, pid)
     if pid in participants:
         p = participants[pid]
         if p.complete:
