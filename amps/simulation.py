@@ -82,6 +82,8 @@ class SimResult:
     """Perceived attention per step, (lanes, episodes, max_pushes) bool (False after the episode ended)."""
     candidates: np.ndarray | None = None
     """The learner's candidate set per step as bits (lanes.candidate_bits), (lanes, episodes, max_pushes) int8."""
+    snapshots: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)
+    """The learners' state (Learner.state_dict) after each episode asked for (`snapshot_after`)."""
 
     def lanes_of(self, condition: Condition) -> slice:
         """Slice of the lanes that belong to `condition`."""
@@ -100,13 +102,14 @@ def lanes_of(conditions: Sequence[Condition], runs: Sequence[int], config: SimCo
 def simulate(
     conditions: Sequence[Condition], runs: Sequence[int], config: SimConfig, progress: bool = False,
     learner_state: dict[str, np.ndarray] | None = None, first_episode: int = 0,
-    warm: Callable[[Tracker], None] | None = None,
+    warm: Callable[[Tracker], None] | None = None, snapshot_after: Sequence[int] = (),
 ) -> SimResult:
     """Run every condition for every run index, all lanes at once.
 
     `learner_state` (one lane's Learner.state_dict, e.g. a recorded checkpoint) starts every lane
     from that state, playing episodes `first_episode` .. config.episodes - 1; `warm` brings the
-    attention tracker to its state at that episode (a noisy sensor carries state across episodes).
+    attention tracker to its state at that episode (a noisy sensor carries state across episodes);
+    the learners' state after each episode of `snapshot_after` is kept (replay verify's checkpoints).
     """
     conditions = list(conditions)
     runs = [int(r) for r in runs]
@@ -133,6 +136,7 @@ def simulate(
     total_steps = 0
 
     bar = progress_bar(n_eps, f"{n} lanes", "episode") if progress else None
+    snapshots: dict[int, dict[str, np.ndarray]] = dict.fromkeys(snapshot_after)
     outcomes = Outcomes(table)
     start = table.state(np.array(table.start[0]), np.array(table.start[1]))
     for e in range(first_episode, episodes):
@@ -159,6 +163,8 @@ def simulate(
             if not len(live):
                 break
         agent.end_episode()
+        if e in snapshots:
+            snapshots[e] = agent.learner.state_dict()
         if bar is not None:
             bar.update(1)
     if bar is not None:
@@ -167,4 +173,5 @@ def simulate(
         conditions=conditions, runs=runs, returns=returns, attended=tracker.truth_table[:, first_episode:],
         dropped=dropped, actions=actions, feedback=feedback, q=agent.learner.q, steps=total_steps,
         state=agent.learner.state_dict(), first_episode=first_episode, perceived=perceived_log, candidates=candidates,
+        snapshots={e: st for e, st in snapshots.items() if st is not None},
     )

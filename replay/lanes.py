@@ -123,19 +123,20 @@ def lane_steps(rec: Recording, session: str | None = None) -> LaneSteps:
                      truncated_file=rec.truncated or not rec.complete, **full)
 
 
-def _sim(cfg: SessionConfig, episodes: int, parent: Recording | None = None):
+def _sim(cfg: SessionConfig, episodes: int, parent: Recording | None = None, snapshot_after: tuple[int, ...] = ()):
     """The session's lanes in process to `episodes`; a continued session (first_episode > 0) from its
     parent's lane checkpoint, its sensors warmed with the parent's true attention. The per-step arrays
     are padded to start at episode 0."""
     sim = SimConfig(seed=cfg.seed, episodes=episodes, table=table_of(cfg), oracle=oracle_of(cfg), learner=learner_config_of(cfg))
     runs, k = range(cfg.run, cfg.run + cfg.runs), cfg.first_episode
     if not k:
-        return simulate(conditions_of(cfg), runs, sim)
+        return simulate(conditions_of(cfg), runs, sim, snapshot_after=snapshot_after)
     if parent is None:
         raise RecordingError("a continued many-lane session verifies with its parent recording (--parent)")
     state = lane_state(lane_checkpoint_before(parent, k), lane_count(cfg))
     truths = [m for m in parent.of(LaneTrueAttention) if m.header.episode < k]
-    res = simulate(conditions_of(cfg), runs, sim, learner_state=state, first_episode=k, warm=lambda tr: warm_lanes(tr, truths))
+    res = simulate(conditions_of(cfg), runs, sim, learner_state=state, first_episode=k, warm=lambda tr: warm_lanes(tr, truths),
+                   snapshot_after=snapshot_after)
     for name, fill in (("actions", -1), ("feedback", 0), ("perceived", False), ("candidates", 0), ("returns", np.nan),
                        ("attended", False), ("dropped", False)):
         a = getattr(res, name)
@@ -183,7 +184,7 @@ def verify_lanes(ls: LaneSteps, parent: Recording | None = None) -> LaneVerdict:
     teacher's feedback, the table's every value. A recording cut short (every lane-step it lacks
     comes after every one it holds) is identical for what it holds, and says where it stops."""
     cfg = ls.config
-    res = _sim(cfg, cfg.episodes, parent)
+    res = _sim(cfg, cfg.episodes, parent, tuple(ls.checkpoints))  # one run, the state kept after each checkpointed episode
     n = lane_count(cfg)
     ran = res.actions >= 0  # the lane-steps the session should hold
     env = environment_of(cfg, res.actions)
@@ -231,7 +232,10 @@ def verify_lanes(ls: LaneSteps, parent: Recording | None = None) -> LaneVerdict:
         lane, e = min(np.argwhere(unheld).tolist(), key=lambda b: (b[1], b[0]))
         found.append((e, cfg.max_pushes, lane, "the recording lacks its episode end", "-", "-"))
     for e, cp in sorted(ls.checkpoints.items()):
-        state = _sim(cfg, e + 1, parent).state if e + 1 < cfg.episodes else res.state
+        state = res.snapshots.get(e)
+        if state is None:  # a checkpoint of an episode the session never played
+            found.append((e, cfg.max_pushes + 1, 0, "a checkpoint of an episode the session never played", "-", "-"))
+            continue
         got = lane_state(cp, n)
         for k in ("q", "positive", "negative", "seen", "tau"):
             diff = np.flatnonzero(np.any((got[k] != state[k]).reshape(n, -1), axis=1))

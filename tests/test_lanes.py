@@ -178,6 +178,16 @@ def test_a_lanes_session_over_the_bus_verifies_exports_and_resumes_per_lane(tmp_
     v = amps("replay", "verify", tmp_path / "short.mcap")
     assert v.returncode == 1 and "episode 1, step 0: the recording lacks its feedback" in v.stdout
 
+    # A checkpoint's Q-table changed: named by its episode and the first lane that differs.
+    def q(topic, m):
+        if isinstance(m, LaneCheckpoint) and m.header.episode == 19:
+            return msgspec.structs.replace(m, q=[*m.q[:240 * 6], m.q[240 * 6] + 1.0, *m.q[240 * 6 + 1:]])
+        return m
+
+    rewrite(rec, tmp_path / "q.mcap", q)
+    v = amps("replay", "verify", tmp_path / "q.mcap")
+    assert v.returncode == 1 and "diverges at lane 6 (ps/two-sessions, run 1), episode 19: checkpoint q" in v.stdout, v.stdout
+
     # A file cut short is identical for what it holds, and says where it stops.
     data = rec.read_bytes()
     (tmp_path / "cut.mcap").write_bytes(data[: len(data) // 2])
