@@ -59,9 +59,9 @@ system-deps:
 test: $(STAMP) system-deps
 	$(PY) -m pytest -q
 
-# The README's pictures of the web pages, taken by the browser tests.
+# The README's pictures of the web pages (teacher, watcher, survey, study), taken by the browser tests.
 screenshots: $(STAMP) system-deps
-	AMPS_SCREENSHOTS=1 $(PY) -m pytest -q tests/test_web.py
+	AMPS_SCREENSHOTS=1 $(PY) -m pytest -q tests/test_web.py tests/test_study.py
 
 bench: $(STAMP)
 	$(PY) bench/bench_experiment.py
