@@ -254,7 +254,9 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         token = session.liveliness().declare_token(LIVELINESS.format(session=sid, service=node.name))
         others = [s for s in node.cfg.services if s != node.name]
         watch = Watch(session, sid, others, log, done, lambda: node.finished)
-        log.info("up in session %s (run %d)", sid, node.cfg.run)
+        c = node.cfg
+        log.info("up in session %s (%s)", sid, f"run {c.run}" if getattr(node, "n", 1) == 1 else
+                 f"{node.n} lanes: {len(c.conditions or (None,))} condition(s) x runs {c.run}..{c.run + c.runs - 1}")
         warn_if_alone(session, log)
         def serve_page() -> None:
             """Once every other service is up (so what the page makes it publish is recorded), serve
