@@ -102,14 +102,15 @@ def lanes_of(conditions: Sequence[Condition], runs: Sequence[int], config: SimCo
 def simulate(
     conditions: Sequence[Condition], runs: Sequence[int], config: SimConfig, progress: bool = False,
     learner_state: dict[str, np.ndarray] | None = None, first_episode: int = 0,
-    warm: Callable[[Tracker], None] | None = None, snapshot_after: Sequence[int] = (),
+    warm: Callable[[Tracker], None] | None = None, snapshot_after: Sequence[int] = (), with_candidates: bool = False,
 ) -> SimResult:
     """Run every condition for every run index, all lanes at once.
 
     `learner_state` (one lane's Learner.state_dict, e.g. a recorded checkpoint) starts every lane
     from that state, playing episodes `first_episode` .. config.episodes - 1; `warm` brings the
     attention tracker to its state at that episode (a noisy sensor carries state across episodes);
-    the learners' state after each episode of `snapshot_after` is kept (replay verify's checkpoints).
+    the learners' state after each episode of `snapshot_after` is kept, and with `with_candidates` the
+    candidate set of every step (replay verify's checkpoints and candidates; off the runner's hot path otherwise).
     """
     conditions = list(conditions)
     runs = [int(r) for r in runs]
@@ -132,7 +133,7 @@ def simulate(
     dropped = np.zeros((n, n_eps), dtype=bool)
     actions = np.full((n, n_eps, steps), -1, dtype=np.int8)
     feedback = np.zeros((n, n_eps, steps), dtype=np.int8)
-    candidates = np.zeros((n, n_eps, steps), dtype=np.int8)
+    candidates = np.zeros((n, n_eps, steps) if with_candidates else (0, 0, 0), dtype=np.int8)
     total_steps = 0
 
     bar = progress_bar(n_eps, f"{n} lanes", "episode") if progress else None
@@ -156,7 +157,8 @@ def simulate(
             actions[live, i, t] = d.actions
             feedback[live, i, t] = fb
             perceived_log[live, i, t] = perceived
-            candidates[live, i, t] = candidate_bits(d.candidates)
+            if with_candidates:
+                candidates[live, i, t] = candidate_bits(d.candidates)
             total_steps += len(live)
             going = np.flatnonzero(~(p.terminated | p.truncated))
             live, s = live[going], p.state[going]
@@ -172,6 +174,7 @@ def simulate(
     return SimResult(
         conditions=conditions, runs=runs, returns=returns, attended=tracker.truth_table[:, first_episode:],
         dropped=dropped, actions=actions, feedback=feedback, q=agent.learner.q, steps=total_steps,
-        state=agent.learner.state_dict(), first_episode=first_episode, perceived=perceived_log, candidates=candidates,
+        state=agent.learner.state_dict(), first_episode=first_episode, perceived=perceived_log,
+        candidates=candidates if with_candidates else None,
         snapshots={e: st for e, st in snapshots.items() if st is not None},
     )

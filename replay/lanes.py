@@ -130,13 +130,13 @@ def _sim(cfg: SessionConfig, episodes: int, parent: Recording | None = None, sna
     sim = SimConfig(seed=cfg.seed, episodes=episodes, table=table_of(cfg), oracle=oracle_of(cfg), learner=learner_config_of(cfg))
     runs, k = range(cfg.run, cfg.run + cfg.runs), cfg.first_episode
     if not k:
-        return simulate(conditions_of(cfg), runs, sim, snapshot_after=snapshot_after)
+        return simulate(conditions_of(cfg), runs, sim, snapshot_after=snapshot_after, with_candidates=True)
     if parent is None:
         raise RecordingError("a continued many-lane session verifies with its parent recording (--parent)")
     state = lane_state(lane_checkpoint_before(parent, k), lane_count(cfg))
     truths = [m for m in parent.of(LaneTrueAttention) if m.header.episode < k]
     res = simulate(conditions_of(cfg), runs, sim, learner_state=state, first_episode=k, warm=lambda tr: warm_lanes(tr, truths),
-                   snapshot_after=snapshot_after)
+                   snapshot_after=snapshot_after, with_candidates=True)
     for name, fill in (("actions", -1), ("feedback", 0), ("perceived", False), ("candidates", 0), ("returns", np.nan),
                        ("attended", False), ("dropped", False)):
         a = getattr(res, name)
