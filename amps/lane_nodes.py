@@ -41,10 +41,6 @@ def session_lanes(cfg: SessionConfig) -> list[Lane]:
     return lanes_of(conditions_of(cfg), range(cfg.run, cfg.run + cfg.runs), sim)
 
 
-def lane_count(cfg: SessionConfig) -> int:
-    return len(cfg.conditions or (None,)) * cfg.runs
-
-
 def checkpointed(cfg: SessionConfig, episode: int) -> bool:
     """Whether the learner checkpoints after `episode`: every `checkpoint_every` episodes (0: every
     LANE_CHECKPOINTS), and the last."""

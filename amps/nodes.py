@@ -83,6 +83,11 @@ def continuation(cfg: SessionConfig, parent: str, from_episode: int, **changes) 
     return msgspec.structs.replace(cfg, first_episode=from_episode, parent_recording=parent if from_episode else "", **changes)
 
 
+def lane_count(cfg: SessionConfig) -> int:
+    """The lanes a session carries: its conditions (one if it names none) times its runs (docs/design.md, "Lanes")."""
+    return len(cfg.conditions or (None,)) * cfg.runs
+
+
 def validate_config(cfg: SessionConfig) -> SessionConfig:
     """Check every field (ConfigError with one clear sentence) and return the config."""
     validate_session_id(cfg.session)
@@ -102,9 +107,8 @@ def validate_config(cfg: SessionConfig) -> SessionConfig:
         raise ConfigError("--parent-recording goes with --first-episode N > 0 (a session resumed at episode N)")
     if cfg.teacher not in TEACHER_KINDS:
         raise ConfigError(f"unknown teacher {cfg.teacher!r}; choose from {', '.join(TEACHER_KINDS)}")
-    lanes = len(cfg.conditions or (None,)) * cfg.runs
+    lanes, k = lane_count(cfg), len(cfg.conditions or (None,))
     if not 1 <= cfg.runs or lanes > MAX_LANES:
-        k = len(cfg.conditions or (None,))
         raise ConfigError(f"{lanes} lanes ({k} condition{'s' * (k != 1)} x {cfg.runs} run{'s' * (cfg.runs != 1)}): a session "
                           f"carries 1 to {MAX_LANES}")
     for c in cfg.conditions:

@@ -8,8 +8,8 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from amps.lane_nodes import conditions_of, lane_count
-from amps.nodes import SENSOR_FIELDS
+from amps.lane_nodes import conditions_of
+from amps.nodes import SENSOR_FIELDS, lane_count
 from amps.storage import Recording
 from amps.schemas.messages import EpisodeEnd, Feedback, LaneEpisodeEnd, LaneFeedback, LaneTransition, SessionEnd, Transition
 

@@ -16,8 +16,8 @@ import numpy as np
 import pandas as pd
 
 from amps.cup import ACTIONS, push
-from amps.lane_nodes import aligned, conditions_of, lane_checkpoint_before, lane_count, lane_state, warm_lanes
-from amps.nodes import learner_config_of, oracle_of, table_of
+from amps.lane_nodes import aligned, conditions_of, lane_checkpoint_before, lane_state, warm_lanes
+from amps.nodes import lane_count, learner_config_of, oracle_of, table_of
 from amps.schemas.messages import (
     Checkpoint, EpisodeEnd, Header, TrueAttention, LaneAction, LaneAttention, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition,
     LaneTrueAttention, SessionConfig, SessionStart,

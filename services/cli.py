@@ -10,9 +10,9 @@ from pathlib import Path
 from amps.bus import config_from_args
 from amps.errors import AmpsError, ConfigError
 from amps.flags import Parser, add_bus_flags, output_file, port_number, seconds
-from amps.lane_nodes import LANE_NODES, lane_checkpoint_before, lane_count, warm_lanes
+from amps.lane_nodes import LANE_NODES, lane_checkpoint_before, warm_lanes
 from amps.schemas.messages import LaneTrueAttention
-from amps.nodes import NODES, SERVICES, attention_of, teacher_of
+from amps.nodes import NODES, SERVICES, attention_of, lane_count, teacher_of
 from amps.services.launcher import die_with_parent
 from amps.services.recorder import record
 from amps.services.runtime import log_for, serve, versions
@@ -55,23 +55,12 @@ def run_service(name: str, argv: list[str]) -> int:
         conf = config_from_args(args)
         if name == "recorder":
             return record(cfg, conf, args.record)
-        if lane_count(cfg) > 1:  # a many-lane session: the lane cores (docs/design.md, "Lanes")
-            if name != "environment":
-                node = LANE_NODES[name](cfg)
-                if cfg.first_episode > 0 and name in ("learner", "attention"):  # a restart: from the parent's checkpoint
-                    parent = read(parent_path(cfg.parent_recording, args.parent))
-                    if name == "learner":
-                        node.restore(lane_checkpoint_before(parent, cfg.first_episode))
-                    else:
-                        warm_lanes(node.tracker, [m for m in parent.of(LaneTrueAttention) if m.header.episode < cfg.first_episode])
-                return serve(node, conf)
-            node = LANE_NODES[name](cfg, versions=versions())
-            return serve(node, conf, wait_for=[s for s in cfg.services if s != "environment"], ready_timeout=args.ready_timeout)
+        many = lane_count(cfg) > 1  # a many-lane session runs the lane cores (docs/design.md, "Lanes")
         if name == "environment":
-            node = NODES[name](cfg, versions=versions())
+            node = (LANE_NODES if many else NODES)[name](cfg, versions=versions())
             others = [s for s in cfg.services if s != "environment"]
             return serve(node, conf, wait_for=others, ready_timeout=args.ready_timeout)
-        if name == "teacher":
+        if name == "teacher" and not many:
             web = args.web_host != "127.0.0.1" or args.web_port != 0
             if web and cfg.teacher != "web":
                 raise ConfigError("--web-host and --web-port go with --teacher web")
@@ -82,13 +71,16 @@ def run_service(name: str, argv: list[str]) -> int:
                 page = WebTeacher(node, args.web_host, args.web_port, os.environ.get(TOKEN_ENV), log_for("teacher"))
                 return serve(node, conf, frontend=page)
             return serve(node, conf)
-        node = attention_of(cfg) if name == "attention" else NODES[name](cfg)
-        if cfg.first_episode > 0 and name in ("learner", "attention"):
+        node = LANE_NODES[name](cfg) if many else attention_of(cfg) if name == "attention" else NODES[name](cfg)
+        k = cfg.first_episode
+        if k > 0 and name in ("learner", "attention"):  # resumed or restarted: from the parent's checkpoint
             parent = read(parent_path(cfg.parent_recording, args.parent))
             if name == "learner":
-                node.restore(parent.checkpoint_before(cfg.first_episode))
+                node.restore(lane_checkpoint_before(parent, k) if many else parent.checkpoint_before(k))
+            elif many:
+                warm_lanes(node.tracker, [m for m in parent.of(LaneTrueAttention) if m.header.episode < k])
             else:
-                node.tracker.warm(*parent.true_attention(cfg.first_episode))
+                node.tracker.warm(*parent.true_attention(k))
         return serve(node, conf)
     except AmpsError as e:
         print(f"amps service {name}: error: {e}", file=sys.stderr)

@@ -20,8 +20,8 @@ import msgspec
 import numpy as np
 import zenoh
 
-from amps.lane_nodes import conditions_of, lane_count
-from amps.nodes import OWNED, continuation
+from amps.lane_nodes import conditions_of
+from amps.nodes import OWNED, continuation, lane_count
 from amps.schemas.messages import (
     Checkpoint, EpisodeEnd, LaneCheckpoint, LaneEpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart, decode, key_expr,
 )

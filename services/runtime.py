@@ -14,7 +14,7 @@ from collections import Counter
 import msgspec
 import zenoh
 
-from amps.nodes import OWNED, Node, config_differences
+from amps.nodes import OWNED, Node, config_differences, lane_count
 from amps.schemas.messages import Header, Message, ServiceReport, SessionConfig, SessionEnd, decode, encode, key_expr, type_for_key
 from amps.bus import (
     LIVELINESS, READY, BusError, declare_ready, open_session, publisher, stop_on_signals, wait_for_services, warn_if_alone,
@@ -254,9 +254,9 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         token = session.liveliness().declare_token(LIVELINESS.format(session=sid, service=node.name))
         others = [s for s in node.cfg.services if s != node.name]
         watch = Watch(session, sid, others, log, done, lambda: node.finished)
-        c = node.cfg
-        log.info("up in session %s (%s)", sid, f"run {c.run}" if getattr(node, "n", 1) == 1 else
-                 f"{node.n} lanes: {len(c.conditions or (None,))} condition(s) x runs {c.run}..{c.run + c.runs - 1}")
+        c, lanes = node.cfg, lane_count(node.cfg)
+        log.info("up in session %s (%s)", sid, f"run {c.run}" if lanes == 1 else
+                 f"{lanes} lanes: {lanes // c.runs} condition(s) x runs {c.run}..{c.run + c.runs - 1}")
         warn_if_alone(session, log)
         def serve_page() -> None:
             """Once every other service is up (so what the page makes it publish is recorded), serve
