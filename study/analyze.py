@@ -20,6 +20,7 @@ import numpy as np
 from amps.attention import attended_episodes
 from amps.cup import ACTIONS
 from amps.errors import ConfigError
+from amps.nodes import ORACLE_FIELDS
 from amps.plots import COLORS, LABELS, _pyplot, save, shade_attended
 from amps.progress import progress_bar
 from amps.replay.resume import resume
@@ -34,8 +35,18 @@ participant's oracle watching every continued episode."""
 
 
 def continuation_schedule(teacher: str, to_episode: int) -> str:
-    """The schedule of the live episodes, then the continuation's attention."""
-    return SCHEDULE if teacher == "none" else f"0-9,15-18,{EPISODES}-{to_episode - 1}"
+    """The schedule of the live episodes, then the continuation's attention: the study's own
+    schedule (no teacher), or its watched episodes and every continued one (the oracle)."""
+    if teacher == "none":
+        return SCHEDULE
+    watched = [*np.flatnonzero(attended_episodes(SCHEDULE, EPISODES)).tolist(), *range(EPISODES, to_episode)]
+    runs: list[list[int]] = []
+    for e in watched:
+        if runs and runs[-1][1] == e - 1:
+            runs[-1][1] = e
+        else:
+            runs.append([e, e])
+    return ",".join(f"{a}-{b}" for a, b in runs)
 
 
 def participant_numbers(p: Participant, runs: int, to_episode: int, teacher: str, seed: int | None) -> dict[str, Any]:
@@ -45,17 +56,15 @@ def participant_numbers(p: Participant, runs: int, to_episode: int, teacher: str
     parent = p.parts[-2] if len(p.parts) > 1 else None
     seed = None if seed is None else participant_seed(seed, p.pid)  # participants still share no stream
     doc, _ = resume(p.last, EPISODES, to_episode, runs, continuation_schedule(teacher, to_episode), seed, parent=parent)
-    auc = [float(sum(r)) for r in doc["returns"]]
     cfg = p.config
     return {
         "participant": p.pid, "algorithm": cfg.algorithm, "teacher": cfg.teacher, "seed": cfg.seed,
         "continuation_seed": doc["seed"],
         "recordings": [str(r.path.name) for r in p.parts],
-        "traits": ({k: getattr(cfg, k) for k in ("feedback_prob", "accuracy", "confusion", "reaction_ms")}
-                   if cfg.teacher == "oracle" else None),
+        "traits": {k: getattr(cfg, k) for k in ORACLE_FIELDS} if cfg.teacher == "oracle" else None,
         "live_returns": live, "live_auc": float(sum(live)),
-        "continuation_runs": doc["run_ids"], "continuation_auc": auc,
-        "continuation_auc_mean": float(np.mean(auc)), "continuation_auc_sd": float(np.std(auc, ddof=1)) if runs > 1 else None,
+        "continuation_runs": doc["run_ids"], "continuation_auc": [float(sum(r)) for r in doc["returns"]],
+        "continuation_auc_mean": doc["auc_continuation_mean"], "continuation_auc_sd": doc["auc_continuation_sd"],
         "continuation_mean_return": doc["mean_return"],
     }
 
