@@ -595,8 +595,10 @@ def cmd_resume(args) -> int:
     if many:
         if args.live:
             raise ConfigError("--live continues a one-lane session; a lane of many resumes in simulation")
-        rec = lane_recording(rec, args.lane, args.session)
-    parent = _parent(rec, args.session, args.parent)
+        # The lane's view holds its sensor's history over the chain: it needs no parent after this.
+        rec, parent = lane_recording(rec, args.lane, args.session, _parent(rec, args.session, args.parent)), None
+    else:
+        parent = _parent(rec, args.session, args.parent)
     if args.live:
         from amps.replay.resume import live_config  # lazy: start-up
         from amps.services.launcher import up  # lazy: Zenoh, only for bus commands

@@ -23,9 +23,10 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from amps.errors import AmpsError
+from amps.nodes import lane_count
 from amps.schemas.messages import (
-    MESSAGE_TYPES, SCHEMA_VERSION, Checkpoint, EpisodeEnd, ServiceReport, SessionStart, TrueAttention, json_schema,
-    type_for_key,
+    MESSAGE_TYPES, SCHEMA_VERSION, Checkpoint, EpisodeEnd, LaneTrueAttention, ServiceReport, SessionStart, TrueAttention,
+    json_schema, type_for_key,
 )
 
 PROFILE = "amps"
@@ -157,13 +158,35 @@ class Recording:
             raise RecordingError(f"{self.path}: no checkpoint at the end of episode {episode - 1} (checkpoints: {have})")
         return cps[episode - 1]
 
-    def true_attention(self, before_episode: int, session: str | None = None) -> tuple[list[int], list[int], list[bool]]:
-        """(episodes, steps, attending) of the recorded true attention before `before_episode`, in
-        step order: what a resumed attention tracker is warmed with (Tracker.warm)."""
-        cfg = self.session(session).config
-        keyed = sorted((m.header.episode, m.header.step, m.attending) for m in self.of(TrueAttention)
-                       if m.header.session == cfg.session and m.header.run == cfg.run and m.header.episode < before_episode)
+    def true_attention(self, before_episode: int, session: str | None = None,
+                       parent: Recording | None = None) -> tuple[list[int], list[int], list[bool]]:
+        """(episodes, steps, attending) of the true attention a session's sensor perceived before
+        `before_episode`, in step order: what a resumed attention tracker is warmed with (Tracker.warm).
+        Over the whole chain for a continued session with a noisy sensor (sensor_history)."""
+        keyed = sorted((m.header.episode, m.header.step, m.attending) for m in self.sensor_history(before_episode, session, parent))
         return [k[0] for k in keyed], [k[1] for k in keyed], [k[2] for k in keyed]
+
+    def sensor_history(self, before_episode: int, session: str | None = None,
+                       parent: Recording | None = None) -> list[TrueAttention | LaneTrueAttention]:
+        """The true attention messages (one lane's, or every lane's) of a session before
+        `before_episode`. A noisy sensor has state, so for a session that continued another
+        (first_episode > 0) the history goes on in its parent before the episode it took over, and
+        so on up the chain (docs/design.md, "Crash recovery"); RecordingError if a parent is missing.
+        `parent`: this recording's parent, already read (--parent), instead of looking for it."""
+        out: list = []
+        rec, upto, sid, seen = self, before_episode, session, set()
+        while True:
+            cfg = rec.session(sid).config
+            lanes = lane_count(cfg) > 1
+            out += [m for m in rec.of(LaneTrueAttention if lanes else TrueAttention)
+                    if m.header.session == cfg.session and (lanes or m.header.run == cfg.run) and m.header.episode < upto]
+            if cfg.first_episode == 0 or cfg.attention != "noisy":  # a scheduled tracker has no state to carry
+                return out
+            seen.add(rec.path.resolve())
+            up = parent if parent is not None else read(parent_of(rec, rec.session(sid)))
+            if up.path.resolve() in seen:
+                raise RecordingError(f"{rec.path}: its chain of parent recordings comes back to {up.path}")
+            rec, upto, sid, parent = up, cfg.first_episode, None, None
 
     @property
     def complete(self) -> bool:

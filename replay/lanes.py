@@ -134,7 +134,7 @@ def _sim(cfg: SessionConfig, episodes: int, parent: Recording | None = None, sna
     if parent is None:
         raise RecordingError("a continued many-lane session verifies with its parent recording (--parent)")
     state = lane_state(lane_checkpoint_before(parent, k), lane_count(cfg))
-    truths = [m for m in parent.of(LaneTrueAttention) if m.header.episode < k]
+    truths = parent.sensor_history(k)  # a noisy sensor's history, up the chain of parents
     res = simulate(conditions_of(cfg), runs, sim, learner_state=state, first_episode=k, warm=lambda tr: warm_lanes(tr, truths),
                    snapshot_after=snapshot_after, with_candidates=True)
     for name, fill in (("actions", -1), ("feedback", 0), ("perceived", False), ("candidates", 0), ("returns", np.nan),
@@ -286,27 +286,30 @@ def export_lanes(ls: LaneSteps, out: Path, csv: bool = False) -> list[Path]:
     return paths
 
 
-def lane_recording(rec: Recording, lane: int, session: str | None = None) -> Recording:
+def lane_recording(rec: Recording, lane: int, session: str | None = None, parent: Recording | None = None) -> Recording:
     """Lane `lane` of a many-lane recording as the recording of a one-lane session: its start (its
     condition's algorithm and schedule, its run), its true attention, episode ends and checkpoints.
-    `amps resume --lane` resumes it as any recording."""
+    `amps resume --lane` resumes it as any recording. `parent`: the recording's parent, if already
+    read (--parent)."""
     start = rec.session(session)
     cfg = start.config
     n = lane_count(cfg)
     if not 0 <= lane < n:
         raise RecordingError(f"{rec.path}: --lane {lane}: the session has lanes 0..{n - 1}")
     c = conditions_of(cfg)[lane // cfg.runs]
+    # The view holds the lane's true attention over the whole chain of a continued session (a noisy
+    # sensor's history), so it stands alone: no parent, as if it started at episode 0.
     one = msgspec.structs.replace(cfg, algorithm=c.algorithm, schedule=c.schedule, run=cfg.run + lane % cfg.runs, runs=1,
-                                  conditions=())
+                                  conditions=(), first_episode=0, parent_recording="")
     ls = lane_steps(rec, session)
 
     def header(h):
         return msgspec.structs.replace(h, run=one.run)
 
-    msgs: list = [msgspec.structs.replace(start, header=header(start.header), config=one)]
-    for e, t in zip(*np.nonzero(ls.present["true_attention"][lane])):
-        msgs.append(TrueAttention(header=Header(session=cfg.session, run=one.run, episode=int(e), step=int(t)),
-                                  attending=bool(ls.truth[lane, e, t])))
+    msgs: list = [msgspec.structs.replace(start, header=header(start.header), config=one, parent_recording="", parent_episode=-1)]
+    for m in rec.sensor_history(cfg.episodes, session, parent):
+        if lane in m.lanes:
+            msgs.append(TrueAttention(header=header(m.header), attending=bool(m.attending[m.lanes.index(lane)])))
     for e in np.flatnonzero(~np.isnan(ls.returns[lane])):
         steps = int(ls.present["transition"][lane, e].sum())
         msgs.append(EpisodeEnd(header=Header(session=cfg.session, run=one.run, episode=int(e), step=steps - 1),

@@ -37,12 +37,7 @@ def resume(rec: Recording, from_episode: int, episodes: int, runs: int, schedule
     schedule = schedule or cfg.schedule
     sim = SimConfig(seed=cfg.seed if seed is None else seed, episodes=episodes, table=table_of(cfg),
                     oracle=oracle_of(cfg), learner=learner_config_of(cfg))
-    truth = rec.true_attention(from_episode, cfg.session)
-    if cfg.first_episode > 0 and sensor_of(cfg) is not None:  # the sensor's history starts in the parent
-        if parent is None:
-            raise RecordingError(f"{rec.path}: a resumed session with a noisy sensor resumes with its parent recording")
-        before = parent.true_attention(cfg.first_episode)
-        truth = tuple(a + b for a, b in zip(before, truth))
+    truth = rec.true_attention(from_episode, cfg.session, parent)  # a noisy sensor's history, up the chain of parents
     run_ids = range(cfg.run, cfg.run + runs)
     result = simulate([Condition(cfg.algorithm, schedule, sensor_of(cfg))], run_ids, sim, progress=progress,
                       learner_state=checkpoint_state(cp), first_episode=from_episode,

@@ -11,7 +11,6 @@ from amps.bus import config_from_args
 from amps.errors import AmpsError, ConfigError
 from amps.flags import Parser, add_bus_flags, output_file, port_number, seconds
 from amps.lane_nodes import LANE_NODES, lane_checkpoint_before, warm_lanes
-from amps.schemas.messages import LaneTrueAttention
 from amps.nodes import NODES, SERVICES, attention_of, lane_count, teacher_of
 from amps.services.launcher import die_with_parent
 from amps.services.recorder import record
@@ -78,7 +77,7 @@ def run_service(name: str, argv: list[str]) -> int:
             if name == "learner":
                 node.restore(lane_checkpoint_before(parent, k) if many else parent.checkpoint_before(k))
             elif many:
-                warm_lanes(node.tracker, [m for m in parent.of(LaneTrueAttention) if m.header.episode < k])
+                warm_lanes(node.tracker, parent.sensor_history(k))
             else:
                 node.tracker.warm(*parent.true_attention(k))
         return serve(node, conf)

@@ -273,3 +273,43 @@ def test_a_killed_service_of_a_lanes_session_continues_from_the_last_lane_checkp
     assert child.session().config.first_episode == restart["continued_from_episode"]
     v = amps("replay", "verify", restart["recording"])
     assert v.returncode == 0 and "identical" in v.stdout, v.stdout + v.stderr
+
+
+def test_a_noisy_lanes_session_killed_twice_warms_its_sensors_over_the_whole_chain(tmp_path):
+    """The second continuation of a noisy many-lane session warms every lane's sensor with the true
+    attention of its parent and its grandparent: every lane still ends as the uninterrupted run,
+    the last part verifies, and one lane of it resumes as that lane of the clean run."""
+    import os
+    import signal
+
+    from helpers import Lines, amps_popen, children, free_port, observer, stop_all
+
+    port, rec, js = free_port(), tmp_path / "k2.mcap", tmp_path / "k2.json"
+    # A sensor whose errors come in long runs (flicker 100) remembers well beyond one part of the chain.
+    flags = ["--runs", 8, "--episodes", 50, "--seed", 3, "--checkpoint-every", 5, "--attention", "noisy",
+             "--false-negative", 0.45, "--false-positive", 0.45, "--latency", 1, "--flicker", 100.0]
+    p = amps_popen("up", "--session", "k2", "--router", f"tcp/127.0.0.1:{port}", *flags, "--record", rec, "--json", js,
+                   "--timeout", 150)
+    err = Lines(p.stderr)
+    try:
+        with observer(err, port, "amps/k2/learner/lane_checkpoint") as bus:
+            for at in (9, 14):  # the second, at the first continuation's first checkpoint: a short middle part
+                bus.wait_for(lambda m: isinstance(m, LaneCheckpoint) and m.header.episode >= at)
+                os.kill(children(p.pid)["attention"], signal.SIGKILL)
+        p.wait(150)
+    finally:
+        stop_all({"up": p})
+    text = err.text()
+    assert p.returncode == 0, text[-3000:]
+    summary = json.loads(js.read_text())
+    assert len(summary["restarts"]) == 2, summary["restarts"]
+    cfg = SessionConfig(session="k2", runs=8, episodes=50, seed=3, attention="noisy", false_negative=0.45,
+                        false_positive=0.45, latency=1, flicker=100.0)
+    clean = simulate(conditions_of(cfg), range(8), SimConfig(seed=3, episodes=50))
+    assert summary["lane_auc"] == clean.returns.sum(axis=1).tolist()
+    last = summary["restarts"][-1]["recording"]
+    v = amps("replay", "verify", last)
+    assert v.returncode == 0 and "identical" in v.stdout, v.stdout + v.stderr
+    r = amps("resume", last, "--lane", 2, "--from-episode", 45, "--episodes", 50, "--runs", 1, "--json", tmp_path / "r.json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "r.json").read_text())["returns"][0] == clean.returns[2, 45:].tolist()

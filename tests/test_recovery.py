@@ -11,7 +11,8 @@ import signal
 
 import pytest
 
-from amps.schemas.messages import EpisodeEnd
+from amps.nodes import checkpoint_state
+from amps.schemas.messages import EpisodeEnd, TrueAttention
 from amps.simulation import Condition, SimConfig, simulate
 from amps.storage import read
 from helpers import Lines, amps, amps_popen, children, free_port, observer, stop_all
@@ -63,3 +64,36 @@ def test_without_restarts_a_death_stops_the_session(tmp_path):
         stop_all({"up": p})
     assert p.returncode == 1
     assert "service learner exited with code -9" in err.text() and "amps up: restart" not in err.text()
+
+
+
+def test_a_noisy_session_continued_twice_warms_its_sensor_over_the_whole_chain(tmp_path):
+    """A noisy sensor has state that outlives an episode. A session continued from a continuation
+    (A, then B from A's episode 10, then C from B's episode 12) warms its sensor with the true
+    attention of the whole chain, B's and A's before B took over, so C plays as A would have on."""
+    from amps.sensor import SensorConfig
+    from helpers import up
+
+    seed, sensor = 5, SensorConfig(false_negative=0.45, false_positive=0.45, flicker=20.0, latency=1)
+    flags = ["--attention", "noisy", "--false-negative", 0.45, "--false-positive", 0.45, "--flicker", 20.0, "--latency", 1]
+    _, a, _ = up(tmp_path, "--episodes", 20, "--seed", seed, *map(str, flags), session="a")
+    parts = {"a": a}
+    for name, parent, k in (("b", "a", 10), ("c", "b", 12)):
+        rec, js = tmp_path / f"{name}.mcap", tmp_path / f"{name}.json"
+        r = amps("resume", parts[parent], "--live", "--from-episode", k, "--episodes", 20, "--new-session", name,
+                 "--router", f"tcp/127.0.0.1:{free_port()}", "--record", rec, "--json", js, timeout=120)
+        assert r.returncode == 0, r.stderr[-3000:]
+        parts[name] = rec
+    c = json.loads(js.read_text())
+    cond, sim = [Condition("amps", "two-sessions", sensor)], SimConfig(seed=seed, episodes=20)
+    clean = simulate(cond, [0], sim)
+    assert c["returns"] == clean.returns[0, 12:].tolist()
+    # What this is about: warmed with B's true attention alone, C's sensor (and so its returns) would differ.
+    b = read(parts["b"])
+    alone = [m for m in b.of(TrueAttention) if m.header.episode < 12]
+    state = checkpoint_state(b.checkpoint_before(12))
+    parent_only = simulate(cond, [0], sim, learner_state=state, first_episode=12, warm=lambda tracker: tracker.warm(
+        [m.header.episode for m in alone], [m.header.step for m in alone], [m.attending for m in alone]))
+    assert parent_only.returns[0].tolist() != c["returns"]
+    v = amps("replay", "verify", parts["c"])
+    assert v.returncode == 0 and "identical" in v.stdout, v.stdout + v.stderr
