@@ -98,6 +98,14 @@ class Summary:
     """A progress bar over episodes (tqdm; silent when stderr is not a terminal)."""
     lane_returns: dict[int, list[float]] = field(default_factory=dict)
     """A many-lane session: every lane's return per episode."""
+    heard: threading.Condition = field(default_factory=threading.Condition)
+    """Notified when the recorder's report arrives."""
+    record: Path | None = None
+    """The part's recording, read back as soon as the recorder reports (it reports once its file is finished)."""
+    read_back: threading.Thread | None = None
+    """That read-back, while the services are still leaving."""
+    problem: list[str | None] = field(default_factory=list)
+    """What it found (read_back's answer), once done."""
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         try:
@@ -120,7 +128,14 @@ class Summary:
             case SessionEnd():
                 self.steps, self.end_ns = msg.steps, msg.header.stamp_ns
             case ServiceReport(service="recorder"):
-                self.recorded = msg.recorded
+                with self.heard:
+                    if self.read_back is None and self.record is not None:
+                        record = self.record
+                        self.read_back = threading.Thread(target=lambda: self.problem.append(read_back(record)),
+                                                          name="read-back", daemon=True)
+                        self.read_back.start()
+                    self.recorded = msg.recorded
+                    self.heard.notify_all()
 
 
 def router(listen: list[str], config_file: Path | None = None) -> int:
@@ -185,6 +200,10 @@ def watch_children(procs: dict[str, subprocess.Popen], timeout: float | None) ->
     if failed is None and stopped:
         failed = f"service {', '.join(stopped)} stopped because a peer left the session"
     return failed, died
+
+
+REPORT_WAIT = 2.0
+"""Seconds the launcher waits, after the recorder exited, for its report to arrive."""
 
 
 def read_back(record: Path) -> str | None:
@@ -334,6 +353,7 @@ def run_part(session: zenoh.Session, cfg: SessionConfig, record: Path | None, ro
     names = list(cfg.services)
     procs: dict[str, subprocess.Popen] = {}
     cpus = sorted(os.sched_getaffinity(0))
+    summary.record = record
     subs = [session.declare_subscriber(key_expr(cfg.session, t), summary.on_sample)
             for t in (SessionStart, EpisodeEnd, LaneEpisodeEnd, SessionEnd)]
     subs.append(session.declare_subscriber(key_expr(cfg.session, ServiceReport, "recorder"), summary.on_sample))
@@ -347,7 +367,9 @@ def run_part(session: zenoh.Session, cfg: SessionConfig, record: Path | None, ro
     if pin and len(cpus) >= 2:
         os.sched_setaffinity(0, set(cpus[1:]))
     failed, died = watch_children(procs, timeout)
-    time.sleep(0.05)
+    if "recorder" in procs and procs["recorder"].returncode == 0:  # its report (how many it recorded) may still be on its way
+        with summary.heard:
+            summary.heard.wait_for(lambda: summary.recorded >= 0, REPORT_WAIT)
     for sub in subs:
         sub.undeclare()
     summary.bar.close()
@@ -361,7 +383,10 @@ def finish(parts: list[Part], json_path: Path | None) -> int:
     its parts: each part's episodes up to where the next one took over)."""
     last = parts[-1]
     if last.record is not None:  # exit 0 only for a recording that reads back whole
-        problem = read_back(last.record)
+        early = last.summary.read_back  # begun when the recorder reported; read again after the exits if it found fault
+        if early is not None:
+            early.join()
+        problem = last.summary.problem[0] if early is not None and last.summary.problem == [None] else read_back(last.record)
         if problem:
             print(f"amps up: error: {problem}", file=sys.stderr)
             return 1

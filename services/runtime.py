@@ -325,9 +325,12 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
         # Stay until the recorder has left: it lags at a lower priority, and what a closing session
         # still holds for it would be lost. It leaves once it has every report (or gives up).
         wait = RECORDER_WAIT if node.finished else RECORDER_WAIT_STOPPED
+        recorded = "recorder" in watch.seen
         if not watch.wait_gone("recorder", wait):
             log.warning("the recorder did not finish within %.0f s; leaving anyway", wait)
-        time.sleep(0.1)  # let the report leave before the session closes
+            recorded = False
+        if not recorded:  # no recorder left with the report (it leaves once it has every one): let it leave
+            time.sleep(0.1)
         left = watch.left
         del subs, token, ready, queryable, watch
     if failed:
