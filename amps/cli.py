@@ -761,9 +761,10 @@ def build_parser(command: str | None) -> tuple[Parser, dict[str, argparse.Argume
 
 
 def main(argv: list[str] | None = None) -> int:
+    process = argv is None
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["service"]:
-        from amps.services.cli import SERVICES, run_service  # lazy: Zenoh, only for bus commands
+        from amps.services.cli import SERVICES, leave, run_service  # lazy: Zenoh, only for bus commands
 
         usage = f"usage: amps service {{{','.join(SERVICES)}}} [flags]; `amps service NAME --help` lists them"
         if len(argv) < 2:
@@ -772,7 +773,10 @@ def main(argv: list[str] | None = None) -> int:
         if argv[1] in ("-h", "--help"):
             print(usage)
             return 0
-        return run_service(argv[1], argv[2:])
+        code = run_service(argv[1], argv[2:])
+        if process:  # this process is the service: it leaves at once (services.cli.leave)
+            leave(code)
+        return code
     parser, parsers = build_parser(argv[0] if argv else None)
     args, extra = parser.parse_known_args(argv)
     command = {"replay": lambda: args.replay_command, "study": lambda: f"study-{args.study_command}"}.get(

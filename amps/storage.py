@@ -16,11 +16,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import msgspec
-import zstandard
-from mcap.exceptions import McapError
-from mcap.records import Channel, DataEnd, Footer, Header as McapHeader, Message, Metadata
-from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
 
 from amps.errors import AmpsError
 from amps.nodes import lane_count
@@ -37,7 +32,12 @@ FORMAT_VERSION = 1
 VERSION_RECORD = "amps"
 """Name of the metadata record holding format_version and schema_version, written first."""
 _DECODERS = {t: msgspec.json.Decoder(t) for t in MESSAGE_TYPES}
-_CORRUPT = (McapError, struct.error, EOFError, ValueError, KeyError, OSError, zstandard.ZstdError, RuntimeError)
+def _corrupt() -> tuple[type[Exception], ...]:
+    """What reading a cut or corrupt file can raise."""
+    import zstandard  # lazy: MCAP's modules cost a service that writes and reads no file 30 ms at start
+    from mcap.exceptions import McapError  # lazy: as above
+
+    return McapError, struct.error, EOFError, ValueError, KeyError, OSError, zstandard.ZstdError, RuntimeError
 """What the MCAP stream reader raises on a cut or corrupt file (RuntimeError: a bad LZ4 frame)."""
 
 
@@ -49,6 +49,8 @@ class RecordingWriter:
     """An MCAP file being written: schemas per message type, channels per key expression."""
 
     def __init__(self, path: Path):
+        from mcap.writer import CompressionType, Writer  # lazy: see _corrupt
+
         self.path = path
         self._file = open(path, "wb")
         self.writer = Writer(self._file, chunk_size=256 * 1024, compression=CompressionType.ZSTD)
@@ -229,6 +231,9 @@ def read(path: str | Path) -> Recording:
         if head[:5] != b"\x89MCAP":
             raise RecordingError(f"{path}: not an MCAP file")
         f.seek(0)
+        from mcap.records import Channel, DataEnd, Footer, Header as McapHeader, Message, Metadata  # lazy: see _corrupt
+        from mcap.stream_reader import StreamReader  # lazy: see _corrupt
+
         reader = StreamReader(f, validate_crcs=True)
         try:
             for record in reader.records:
@@ -263,7 +268,7 @@ def read(path: str | Path) -> Recording:
                 rec.recovered_bytes = max(rec.recovered_bytes, f.tell())
         except RecordingError:
             raise
-        except _CORRUPT as e:
+        except _corrupt() as e:
             if profile is None:
                 raise RecordingError(f"{path}: not a readable MCAP file ({type(e).__name__})") from None
             rec.truncated = True

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import sys
 from pathlib import Path
@@ -12,9 +13,8 @@ from amps.errors import AmpsError, ConfigError
 from amps.flags import Parser, add_bus_flags, output_file, port_number, seconds
 from amps.lane_nodes import LANE_NODES, lane_checkpoint_before, warm_lanes
 from amps.nodes import NODES, SERVICES, attention_of, lane_count, teacher_of
-from amps.services.launcher import die_with_parent
 from amps.services.recorder import record
-from amps.services.runtime import log_for, serve, versions
+from amps.services.runtime import die_with_parent, log_for, serve, versions
 from amps.services.session import add_session_flags, session_config
 from amps.storage import read
 
@@ -84,6 +84,20 @@ def run_service(name: str, argv: list[str]) -> int:
     except AmpsError as e:
         print(f"amps service {name}: error: {e}", file=sys.stderr)
         return 2
+
+
+def leave(code: int) -> None:
+    """End a service's process with `code`, without the interpreter's teardown: its session is
+    closed and its files are finished by then, and tearing down the interpreter (modules, Zenoh's
+    runtime) took 40-80 ms, which the end of every session waited for (the launcher waits for every
+    service). What is buffered for stdout and stderr, and the logs, are flushed first."""
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # closed, or the reader left
+            pass
+    os._exit(code)
 
 
 def parent_path(stored: str, override: Path | None) -> Path:

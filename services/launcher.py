@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import ctypes
 import json
 import os
 import queue
@@ -29,7 +28,7 @@ from amps.bus import bus_config, clients_only, open_session, stop_on_signals
 from amps.flags import DEFAULT_ROUTER
 from amps.progress import progress_bar
 from amps.services.access import MONITOR, Credentials, write_keys
-from amps.services.runtime import EXIT_CANNOT_WRITE, EXIT_PEER_LEFT, EXIT_STALLED, restartable
+from amps.services.runtime import EXIT_CANNOT_WRITE, EXIT_PEER_LEFT, EXIT_STALLED, LAUNCHER_PID, restartable
 from amps.services.session import session_argv
 from amps.storage import RecordingError, read
 
@@ -52,26 +51,6 @@ def service_command(name: str, cfg: SessionConfig, record: Path | None = None) -
     if name == "recorder":
         cmd += ["--record", str(record)]
     return cmd
-
-
-LAUNCHER_PID = "AMPS_LAUNCHER_PID"
-"""Environment variable: the pid of the `amps up` that started this service."""
-
-
-def die_with_parent() -> None:
-    """In a service started by `amps up`: get SIGTERM when the launcher dies (Linux), so no service
-    outlives it. Done by the child itself at start, not in a preexec_fn (which Python documents as
-    unsafe in a process with threads, as the launcher's Zenoh session has); if the launcher died
-    before this ran, the child's parent is no longer it, and the child stops at once."""
-    launcher = os.environ.get(LAUNCHER_PID)
-    if not launcher:
-        return
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):  # not Linux: the launcher stops its children itself
-        return
-    if os.getppid() != int(launcher):
-        os.kill(os.getpid(), signal.SIGTERM)
 
 
 def bus_flags(router: str, keys: Credentials | None, name: str) -> list[str]:

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.metadata
+import ctypes
 import itertools
 import logging
+import os
 import resource
+import signal
 import sys
 import threading
 import time
@@ -38,6 +40,26 @@ EXIT_CANNOT_WRITE = 5
 """Exit code of a recorder that cannot write its file (disk full, file gone): restarting would not help."""
 
 
+LAUNCHER_PID = "AMPS_LAUNCHER_PID"
+"""Environment variable: the pid of the `amps up` that started this service."""
+
+
+def die_with_parent() -> None:
+    """In a service started by `amps up`: get SIGTERM when the launcher dies (Linux), so no service
+    outlives it. Done by the child itself at start, not in a preexec_fn (which Python documents as
+    unsafe in a process with threads, as the launcher's Zenoh session has); if the launcher died
+    before this ran, the child's parent is no longer it, and the child stops at once."""
+    launcher = os.environ.get(LAUNCHER_PID)
+    if not launcher:
+        return
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the launcher stops its children itself
+        return
+    if os.getppid() != int(launcher):
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
 def restartable(code: int) -> bool:
     """Whether `amps up --restart` restarts the session after a service exited with `code`."""
     return code < 0 or code == 1
@@ -45,6 +67,8 @@ def restartable(code: int) -> bool:
 
 def versions() -> dict[str, str]:
     """Installed versions of the packages a session depends on."""
+    import importlib.metadata  # lazy: 20 ms at every service's start, for the environment's SessionStart only
+
     out = {}
     for p in PACKAGES:
         try:
