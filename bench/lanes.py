@@ -56,6 +56,28 @@ def topic_bytes(path: Path) -> Counter:
     return sizes
 
 
+def cores_in_one_process(runs: int, episodes: int, seed: int) -> tuple[float, int]:
+    """(seconds, bus steps) of the four lane cores of `amps up --runs N` passing the session's
+    messages in one process, every message encoded and decoded as on the bus: the work of a session
+    without Zenoh, the processes and the recorder."""
+    from amps.lane_nodes import LANE_NODES
+    from amps.nodes import routes
+    from amps.schemas.messages import LaneFeedback, SessionConfig, SessionEnd, decode, encode
+
+    cfg = SessionConfig(session="bench", runs=runs, episodes=episodes, seed=seed)
+    t0 = time.perf_counter()
+    nodes = [LANE_NODES[n](cfg) for n in ("environment", "attention", "teacher", "learner")]
+    to, queue, steps = routes(nodes), list(nodes[0].start()), 0
+    while queue:
+        m = decode(encode(queue.pop(0)))
+        if isinstance(m, SessionEnd):
+            return time.perf_counter() - t0, steps
+        steps += isinstance(m, LaneFeedback)
+        for n in to.get(type(m), []):
+            queue.extend(n.handle(m))
+    raise SystemExit("the in-process session did not end")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=100)
@@ -100,6 +122,13 @@ def main() -> None:
     for name, _lanes, steps, wall, cpu, sps, inproc, mb, per, ok, _ in rows:
         print(f"| {name} | {steps:,} | {wall:.2f} s | {cpu:.2f} s | {sps:,.0f} | {steps / wall:,.0f} | {inproc:.2f} s | "
               f"{wall / inproc:.1f}x | {mb:.2f} MB | {per:.2f} | {'identical' if ok else 'DIVERGES'} |")
+    print("\nthe four lane cores in one process, every message through the codec (no Zenoh, no processes, no recorder):")
+    for name, flags in CASES:
+        if flags[:1] == ["--runs"]:
+            runs = int(flags[1])
+            times = [cores_in_one_process(runs, args.episodes, args.seed) for _ in range(args.repeats)]
+            secs, steps = statistics.median(t for t, _ in times), times[0][1]
+            print(f"  {name}: {secs:.2f} s for {steps:,} bus steps ({secs / steps * 1e3:.2f} ms a step)")
     print("\nlargest topics in the recording (JSON bytes before compression), and CPU seconds per service:")
     for name, *_, (biggest, services) in rows:
         print(f"  {name}: {biggest}\n    CPU: {services}")
