@@ -398,7 +398,9 @@ def finish(parts: list[Part], json_path: Path | None) -> int:
         doc["lanes"] = lanes
         doc["conditions"] = {c.name: float(per[i * cfg.runs:(i + 1) * cfg.runs].mean()) for i, c in enumerate(conditions_of(cfg))}
         doc["lane_auc"] = per.tolist()
-        doc.update(algorithm=None, schedule=None, auc=None, returns=None)  # per lane and condition above, not one run's
+        doc.update(auc=None, returns=None)  # per lane and condition above, not one run's
+        if len(doc["conditions"]) > 1:  # one condition of many runs keeps its algorithm and schedule
+            doc.update(algorithm=None, schedule=None)
         k = len(doc["conditions"])
         print(f"session {cfg.session}: {lanes} lanes ({k} condition{'s' * (k != 1)} x {cfg.runs} runs), seed {cfg.seed}")
         print(f"  episodes {len(returns)}, cups dropped {dropped} over the lanes; mean AUC per condition: "

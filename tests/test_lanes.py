@@ -119,6 +119,7 @@ def test_a_lanes_session_over_the_bus_verifies_exports_and_resumes_per_lane(tmp_
     assert np.array_equal(feedback, res.feedback)
     assert sorted(m.header.episode for m in msgs if isinstance(m, LaneCheckpoint)) == [9, 19, 24]
     assert doc["lanes"] == 15 and doc["lane_auc"] == res.returns.sum(axis=1).tolist()
+    assert doc["algorithm"] is None and doc["conditions"].keys() == {"q/two-sessions", "ps/two-sessions", "amps/two-sessions"}
     assert doc["steps"] == res.steps  # every lane-step, counted by the environment
     assert "15 lanes (3 conditions x 5 runs)" in out.stdout
 
@@ -303,6 +304,7 @@ def test_a_noisy_lanes_session_killed_twice_warms_its_sensors_over_the_whole_cha
     assert p.returncode == 0, text[-3000:]
     summary = json.loads(js.read_text())
     assert len(summary["restarts"]) == 2, summary["restarts"]
+    assert (summary["algorithm"], summary["schedule"], summary["auc"]) == ("amps", "two-sessions", None)  # one condition
     cfg = SessionConfig(session="k2", runs=8, episodes=50, seed=3, attention="noisy", false_negative=0.45,
                         false_positive=0.45, latency=1, flicker=100.0)
     clean = simulate(conditions_of(cfg), range(8), SimConfig(seed=3, episodes=50))
