@@ -238,32 +238,40 @@ def test_lane_counts_the_config_cannot_give_are_one_line(args, why):
     assert r.returncode == 2 and why in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
-@pytest.mark.parametrize("victim", ["learner", "attention"])
-def test_a_killed_service_of_a_lanes_session_continues_from_the_last_lane_checkpoint(tmp_path, victim):
-    """kill -9 mid-session: `amps up` continues every lane from the last lane checkpoint (noisy sensors
-    warmed from the broken part's true attention), and every lane ends as the uninterrupted run."""
+def killed(tmp_path, session: str, flags: list, victim: str, after: tuple[int, ...]) -> dict:
+    """`amps up` of a lanes session whose `victim` service is killed (kill -9) once the learner's
+    lane checkpoint of each episode in `after` (or a later one) is on the bus; its summary."""
     import os
     import signal
 
     from helpers import Lines, amps_popen, children, free_port, observer, stop_all
-    from amps.storage import read
 
-    port, rec, js = free_port(), tmp_path / "k.mcap", tmp_path / "k.json"
-    flags = ["--conditions", "ps/two-sessions,amps/two-sessions", "--runs", 6, "--episodes", 60, "--seed", 8,
-             "--checkpoint-every", 5, "--attention", "noisy", "--false-negative", 0.2, "--latency", 1, "--flicker", 2.0]
-    p = amps_popen("up", "--session", "lk", "--router", f"tcp/127.0.0.1:{port}", *flags, "--record", rec, "--json", js,
+    port, rec, js = free_port(), tmp_path / f"{session}.mcap", tmp_path / f"{session}.json"
+    p = amps_popen("up", "--session", session, "--router", f"tcp/127.0.0.1:{port}", *flags, "--record", rec, "--json", js,
                    "--timeout", 150)
     err = Lines(p.stderr)
     try:
-        with observer(err, port, "amps/lk/learner/lane_checkpoint") as bus:
-            bus.wait_for(lambda m: isinstance(m, LaneCheckpoint) and m.header.episode >= 14)
-            os.kill(children(p.pid)[victim], signal.SIGKILL)
+        with observer(err, port, f"amps/{session}/learner/lane_checkpoint") as bus:
+            for at in after:
+                bus.wait_for(lambda m, at=at: isinstance(m, LaneCheckpoint) and m.header.episode >= at)
+                os.kill(children(p.pid)[victim], signal.SIGKILL)
         p.wait(150)
     finally:
         stop_all({"up": p})
     text = err.text()
     assert p.returncode == 0, text[-3000:]
-    summary = json.loads(js.read_text())
+    return json.loads(js.read_text())
+
+
+@pytest.mark.parametrize("victim", ["learner", "attention"])
+def test_a_killed_service_of_a_lanes_session_continues_from_the_last_lane_checkpoint(tmp_path, victim):
+    """kill -9 mid-session: `amps up` continues every lane from the last lane checkpoint (noisy sensors
+    warmed over the chain's true attention), and every lane ends as the uninterrupted run."""
+    from amps.storage import read
+
+    flags = ["--conditions", "ps/two-sessions,amps/two-sessions", "--runs", 6, "--episodes", 60, "--seed", 8,
+             "--checkpoint-every", 5, "--attention", "noisy", "--false-negative", 0.2, "--latency", 1, "--flicker", 2.0]
+    summary = killed(tmp_path, "lk", flags, victim, after=(14,))
     (restart,) = summary["restarts"]
     assert restart["continued_from_episode"] >= 15 and restart["continued_from_episode"] % 5 == 0, restart
     cfg = SessionConfig(session="lk", conditions=("ps/two-sessions", "amps/two-sessions"), runs=6, episodes=60, seed=8,
@@ -280,29 +288,11 @@ def test_a_noisy_lanes_session_killed_twice_warms_its_sensors_over_the_whole_cha
     """The second continuation of a noisy many-lane session warms every lane's sensor with the true
     attention of its parent and its grandparent: every lane still ends as the uninterrupted run,
     the last part verifies, and one lane of it resumes as that lane of the clean run."""
-    import os
-    import signal
-
-    from helpers import Lines, amps_popen, children, free_port, observer, stop_all
-
-    port, rec, js = free_port(), tmp_path / "k2.mcap", tmp_path / "k2.json"
     # A sensor whose errors come in long runs (flicker 100) remembers well beyond one part of the chain.
     flags = ["--runs", 8, "--episodes", 50, "--seed", 3, "--checkpoint-every", 5, "--attention", "noisy",
              "--false-negative", 0.45, "--false-positive", 0.45, "--latency", 1, "--flicker", 100.0]
-    p = amps_popen("up", "--session", "k2", "--router", f"tcp/127.0.0.1:{port}", *flags, "--record", rec, "--json", js,
-                   "--timeout", 150)
-    err = Lines(p.stderr)
-    try:
-        with observer(err, port, "amps/k2/learner/lane_checkpoint") as bus:
-            for at in (9, 14):  # the second, at the first continuation's first checkpoint: a short middle part
-                bus.wait_for(lambda m: isinstance(m, LaneCheckpoint) and m.header.episode >= at)
-                os.kill(children(p.pid)["attention"], signal.SIGKILL)
-        p.wait(150)
-    finally:
-        stop_all({"up": p})
-    text = err.text()
-    assert p.returncode == 0, text[-3000:]
-    summary = json.loads(js.read_text())
+    # The second kill at the first continuation's first checkpoint: a short middle part.
+    summary = killed(tmp_path, "k2", flags, "attention", after=(9, 14))
     assert len(summary["restarts"]) == 2, summary["restarts"]
     assert (summary["algorithm"], summary["schedule"], summary["auc"]) == ("amps", "two-sessions", None)  # one condition
     cfg = SessionConfig(session="k2", runs=8, episodes=50, seed=3, attention="noisy", false_negative=0.45,
