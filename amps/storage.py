@@ -32,13 +32,14 @@ FORMAT_VERSION = 1
 VERSION_RECORD = "amps"
 """Name of the metadata record holding format_version and schema_version, written first."""
 _DECODERS = {t: msgspec.json.Decoder(t) for t in MESSAGE_TYPES}
+
+
 def _corrupt() -> tuple[type[Exception], ...]:
-    """What reading a cut or corrupt file can raise."""
+    """What the MCAP stream reader raises on a cut or corrupt file (RuntimeError: a bad LZ4 frame)."""
     import zstandard  # lazy: MCAP's modules cost a service that writes and reads no file 30 ms at start
     from mcap.exceptions import McapError  # lazy: as above
 
     return McapError, struct.error, EOFError, ValueError, KeyError, OSError, zstandard.ZstdError, RuntimeError
-"""What the MCAP stream reader raises on a cut or corrupt file (RuntimeError: a bad LZ4 frame)."""
 
 
 class RecordingError(AmpsError):
