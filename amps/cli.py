@@ -590,11 +590,14 @@ def cmd_resume(args) -> int:
 
     rec = _read(args.recording)
     many = is_lanes(rec.session(args.session))
+    if many and args.live:
+        raise ConfigError("--live continues a one-lane session; a lane of many resumes in simulation")
     if many != (args.lane is not None):
         raise ConfigError(f"{args.recording} holds {'many lanes: choose one with --lane K' if many else 'one lane: no --lane'}")
+    if args.live and args.parent is not None:
+        raise ConfigError("--parent goes with a resume in simulation; live, each service finds every recording of the "
+                          "chain at the path it names or beside its child")
     if many:
-        if args.live:
-            raise ConfigError("--live continues a one-lane session; a lane of many resumes in simulation")
         # The lane's view holds its sensor's history over the chain: it needs no parent after this.
         rec, parent = lane_recording(rec, args.lane, args.session, _parent(rec, args.session, args.parent)), None
     else:
@@ -603,10 +606,15 @@ def cmd_resume(args) -> int:
         from amps.replay.resume import live_config  # lazy: start-up
         from amps.services.launcher import up  # lazy: Zenoh, only for bus commands
 
+        from amps.storage import lineage  # lazy: start-up
+
         cfg = live_config(rec, args.from_episode, args.episodes, args.schedule, args.seed, args.new_session, args.session)
         record = args.record or Path("recordings") / f"{cfg.session}.mcap"
-        if record.resolve() == Path(rec.path).resolve():
-            raise ConfigError(f"--record {record} is the recording it resumes: give the new session another file")
+        chain = lineage(rec, args.session)
+        if record.resolve() in chain:
+            which = "the recording it resumes" if record.resolve() == chain[0] else "a recording of the chain it continues"
+            raise ConfigError(f"--record {record} is {which}: give the new session another file")
+        rec.true_attention(args.from_episode, args.session)  # the sensor's history is whole, before any service starts
         record.parent.mkdir(parents=True, exist_ok=True)
         start = rec.session(args.session).config
         over = [f"{k} {getattr(cfg, k)}" for k in ("schedule", "seed") if getattr(cfg, k) != getattr(start, k)]

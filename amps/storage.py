@@ -20,7 +20,7 @@ import msgspec
 from amps.errors import AmpsError
 from amps.nodes import lane_count
 from amps.schemas.messages import (
-    MESSAGE_TYPES, SCHEMA_VERSION, Checkpoint, EpisodeEnd, LaneTrueAttention, ServiceReport, SessionStart, TrueAttention,
+    MESSAGE_TYPES, SCHEMA_VERSION, Checkpoint, EpisodeEnd, LaneEpisodeEnd, LaneTrueAttention, ServiceReport, SessionStart, TrueAttention,
     json_schema, type_for_key,
 )
 
@@ -186,10 +186,13 @@ class Recording:
             if cfg.first_episode == 0 or cfg.attention != "noisy":  # a scheduled tracker has no state to carry
                 return out
             seen.add(rec.path.resolve())
-            up = parent if parent is not None else read(parent_of(rec, rec.session(sid)))
+            hint = ("point at it with --parent PATH" if rec is self else
+                    f"a noisy sensor's history runs through every recording of the chain: put it back there or beside {rec.path}")
+            up = parent if parent is not None else read(parent_of(rec, rec.session(sid), hint=hint))
             if up.path.resolve() in seen:
                 raise RecordingError(f"{rec.path}: its chain of parent recordings comes back to {up.path}")
             rec, upto, sid, parent = up, cfg.first_episode, None, None
+            _covers(rec, upto)
 
     @property
     def complete(self) -> bool:
@@ -227,7 +230,11 @@ def read(path: str | Path) -> Recording:
     rec = Recording(path=path, total_bytes=path.stat().st_size)
     channels: dict[int, tuple[str, type | None]] = {}
     profile = None
-    with open(path, "rb") as f:
+    try:
+        f = open(path, "rb")
+    except OSError as e:  # no permission, a broken link
+        raise RecordingError(f"{path}: cannot be read ({e.strerror})") from None
+    with f:
         head = f.read(8)
         if head[:5] != b"\x89MCAP":
             raise RecordingError(f"{path}: not an MCAP file")
@@ -317,16 +324,45 @@ def own_messages(entries: list[Entry]) -> tuple[list[Entry], int]:
     return out, strays
 
 
+def lineage(rec: Recording, session: str | None = None) -> list[Path]:
+    """The files of a recording and its chain of parents, nearest first, as far as they are found
+    (a new session must not overwrite one: `amps resume --live --record`)."""
+    out, start = [rec.path.resolve()], rec.session(session)
+    while start.config.first_episode > 0:
+        try:
+            rec = read(parent_of(rec, start))
+            start = rec.session()
+        except RecordingError:  # missing, or not readable: the chain is known up to here
+            break
+        if rec.path.resolve() in out:
+            break
+        out.append(rec.path.resolve())
+    return out
+
+
+def _covers(rec: Recording, upto: int) -> None:
+    """A recording up the chain holds the end of every episode it played before `upto`, where its
+    child took over (its true attention of those episodes, the sensor's history, is whole); else
+    RecordingError: a file cut short there would warm the sensor wrongly, and silently."""
+    cfg = rec.session().config
+    ends = {m.header.episode for m in rec.of(EpisodeEnd, LaneEpisodeEnd) if m.header.session == cfg.session}
+    lost = [e for e in range(cfg.first_episode, upto) if e not in ends]
+    if lost:
+        raise RecordingError(f"{rec.path}: holds no end of episode {lost[0]} (cut short?), which the recording continued "
+                             f"from it needs: the noisy sensor's history before episode {upto} is not whole")
+
+
 def parent_reference(parent: Path, child: Path) -> str:
     """How a child recording names its parent besides the absolute path: relative to the child's
     folder, so that the two can move together."""
     return os.path.relpath(parent.resolve(), child.resolve().parent)
 
 
-def parent_of(child: Recording, start: SessionStart, override: Path | None = None) -> Path:
+def parent_of(child: Recording, start: SessionStart, override: Path | None = None,
+              hint: str = "point at it with --parent PATH") -> Path:
     """The parent recording of a resumed session: `override` (--parent), else the path the session
     recorded, else the same file relative to the child's folder (where the recorder noted it);
-    RecordingError saying that it is the parent that is missing."""
+    RecordingError saying that it is the parent that is missing, and `hint`."""
     stored = start.config.parent_recording
     if override is not None:
         if not override.is_file():
@@ -337,5 +373,4 @@ def parent_of(child: Recording, start: SessionStart, override: Path | None = Non
     for p in (Path(stored), here / rel if rel else None, here / Path(stored).name):
         if p is not None and p.is_file():
             return p
-    raise RecordingError(f"{child.path}: its parent recording {stored} is missing (also looked beside it); "
-                         "point at it with --parent PATH")
+    raise RecordingError(f"{child.path}: its parent recording {stored} is missing (also looked beside it); {hint}")

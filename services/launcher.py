@@ -79,10 +79,10 @@ class Summary:
     """A many-lane session: every lane's return per episode."""
     heard: threading.Condition = field(default_factory=threading.Condition)
     """Notified when the recorder's report arrives."""
-    record: Path | None = None
-    """The part's recording, read back as soon as the recorder reports (it reports once its file is finished)."""
     read_back: threading.Thread | None = None
-    """That read-back, while the services are still leaving."""
+    """Reading the part's recording back, begun when the recorder exited (its file finished) while
+    the other services may still be leaving. Not at its report: on an open bus anyone can send one,
+    and a read then could find the file of an earlier session at the same path."""
     problem: list[str | None] = field(default_factory=list)
     """What it found (read_back's answer), once done."""
 
@@ -108,11 +108,6 @@ class Summary:
                 self.steps, self.end_ns = msg.steps, msg.header.stamp_ns
             case ServiceReport(service="recorder"):
                 with self.heard:
-                    if self.read_back is None and self.record is not None:
-                        record = self.record
-                        self.read_back = threading.Thread(target=lambda: self.problem.append(read_back(record)),
-                                                          name="read-back", daemon=True)
-                        self.read_back.start()
                     self.recorded = msg.recorded
                     self.heard.notify_all()
 
@@ -135,9 +130,11 @@ def router(listen: list[str], config_file: Path | None = None) -> int:
     return 0
 
 
-def watch_children(procs: dict[str, subprocess.Popen], timeout: float | None) -> tuple[str | None, str | None]:
+def watch_children(procs: dict[str, subprocess.Popen], timeout: float | None,
+                   on_exit=lambda name, code: None) -> tuple[str | None, str | None]:
     """Wait for every child; return (None, None) if all ended well, else (what went wrong first,
-    the service if it was one that died: runtime.restartable).
+    the service if it was one that died: runtime.restartable). `on_exit(name, code)` hears of each
+    exit as it comes, while the others may still run.
 
     The first failure is named by when each child exited (a thread waits on each), not by polling
     order; a child that stopped because a peer left (EXIT_PEER_LEFT) is a consequence, not a cause.
@@ -156,6 +153,7 @@ def watch_children(procs: dict[str, subprocess.Popen], timeout: float | None) ->
                 failed = f"session did not finish within {timeout:g} s (still running: {', '.join(sorted(running))})"
                 break
             running.discard(name)
+            on_exit(name, code)
             if code == EXIT_PEER_LEFT:
                 stopped.append(name)
             elif code != 0:
@@ -332,7 +330,6 @@ def run_part(session: zenoh.Session, cfg: SessionConfig, record: Path | None, ro
     names = list(cfg.services)
     procs: dict[str, subprocess.Popen] = {}
     cpus = sorted(os.sched_getaffinity(0))
-    summary.record = record
     subs = [session.declare_subscriber(key_expr(cfg.session, t), summary.on_sample)
             for t in (SessionStart, EpisodeEnd, LaneEpisodeEnd, SessionEnd)]
     subs.append(session.declare_subscriber(key_expr(cfg.session, ServiceReport, "recorder"), summary.on_sample))
@@ -345,8 +342,14 @@ def run_part(session: zenoh.Session, cfg: SessionConfig, record: Path | None, ro
             os.sched_setaffinity(procs[name].pid, {cpus[0]} if name in CRITICAL_PATH else set(cpus[1:]))
     if pin and len(cpus) >= 2:
         os.sched_setaffinity(0, set(cpus[1:]))
-    failed, died = watch_children(procs, timeout)
-    if "recorder" in procs and procs["recorder"].returncode == 0:  # its report (how many it recorded) may still be on its way
+    def on_exit(name: str, code: int) -> None:
+        if name == "recorder" and code == 0 and record is not None:  # its file is finished: read it back meanwhile
+            summary.read_back = threading.Thread(target=lambda: summary.problem.append(read_back(record)), name="read-back",
+                                                 daemon=True)
+            summary.read_back.start()
+
+    failed, died = watch_children(procs, timeout, on_exit)
+    if summary.read_back is not None:  # the recorder finished: its report (how many it recorded) may still be on its way
         with summary.heard:
             summary.heard.wait_for(lambda: summary.recorded >= 0, REPORT_WAIT)
     for sub in subs:
@@ -362,10 +365,10 @@ def finish(parts: list[Part], json_path: Path | None) -> int:
     its parts: each part's episodes up to where the next one took over)."""
     last = parts[-1]
     if last.record is not None:  # exit 0 only for a recording that reads back whole
-        early = last.summary.read_back  # begun when the recorder reported; read again after the exits if it found fault
+        early = last.summary.read_back  # begun when the recorder exited
         if early is not None:
             early.join()
-        problem = last.summary.problem[0] if early is not None and last.summary.problem == [None] else read_back(last.record)
+        problem = last.summary.problem[0] if last.summary.problem else read_back(last.record)
         if problem:
             print(f"amps up: error: {problem}", file=sys.stderr)
             return 1

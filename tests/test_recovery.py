@@ -97,3 +97,20 @@ def test_a_noisy_session_continued_twice_warms_its_sensor_over_the_whole_chain(t
     assert parent_only.returns[0].tolist() != c["returns"]
     v = amps("replay", "verify", parts["c"])
     assert v.returncode == 0 and "identical" in v.stdout, v.stdout + v.stderr
+
+    # Bad chains are one line each, before any service starts.
+    port = ["--router", f"tcp/127.0.0.1:{free_port()}"]
+    again = ["--from-episode", 15, "--episodes", 20]
+    r = amps("resume", parts["c"], "--live", *again, *port, "--record", parts["b"])
+    assert r.returncode == 2 and "is a recording of the chain it continues" in r.stderr, r.stderr
+    r = amps("resume", parts["c"], "--live", *again, *port, "--parent", parts["b"])
+    assert r.returncode == 2 and "--parent goes with a resume in simulation" in r.stderr, r.stderr
+    whole = parts["a"].read_bytes()
+    parts["a"].write_bytes(whole[: len(whole) // 4])  # A cut short before episode 10, where B took over
+    r = amps("resume", parts["c"], *again, "--runs", 1)
+    assert r.returncode == 2 and f"{parts['a']}: holds no end of episode" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    parts["a"].unlink()
+    for live in ([], ["--live", *port, "--record", tmp_path / "d.mcap"]):
+        r = amps("resume", parts["c"], *again, *live)
+        assert r.returncode == 2 and f"its parent recording {parts['a']} is missing" in r.stderr, r.stderr
+        assert "every recording of the chain" in r.stderr and "amps.environment" not in r.stderr, r.stderr
