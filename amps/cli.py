@@ -611,8 +611,9 @@ def cmd_resume(args) -> int:
         cfg = live_config(rec, args.from_episode, args.episodes, args.schedule, args.seed, args.new_session, args.session)
         record = args.record or Path("recordings") / f"{cfg.session}.mcap"
         chain = lineage(rec, args.session)
-        if record.resolve() in chain:
-            which = "the recording it resumes" if record.resolve() == chain[0] else "a recording of the chain it continues"
+        same = [p for p in chain if record.exists() and os.path.samefile(record, p)]  # a link to one counts
+        if same:
+            which = "the recording it resumes" if same[0] == chain[0] else "a recording of the chain it continues"
             raise ConfigError(f"--record {record} is {which}: give the new session another file")
         rec.true_attention(args.from_episode, args.session)  # the sensor's history is whole, before any service starts
         record.parent.mkdir(parents=True, exist_ok=True)

@@ -186,8 +186,8 @@ class Recording:
             if cfg.first_episode == 0 or cfg.attention != "noisy":  # a scheduled tracker has no state to carry
                 return out
             seen.add(rec.path.resolve())
-            hint = ("point at it with --parent PATH" if rec is self else
-                    f"a noisy sensor's history runs through every recording of the chain: put it back there or beside {rec.path}")
+            # --parent names only the first parent, which the caller has read already: further up, no flag can.
+            hint = f"a noisy sensor's history runs through every recording of the chain: put it back there or beside {rec.path}"
             up = parent if parent is not None else read(parent_of(rec, rec.session(sid), hint=hint))
             if up.path.resolve() in seen:
                 raise RecordingError(f"{rec.path}: its chain of parent recordings comes back to {up.path}")

@@ -42,6 +42,10 @@ class LaneSteps:
     truth: np.ndarray
     x: np.ndarray
     y: np.ndarray
+    """The cup's cell each push started from (the transitions')."""
+    obs_x: np.ndarray
+    obs_y: np.ndarray
+    """The cell each observation said the cup was in (the observations' own values)."""
     reward: np.ndarray
     next_x: np.ndarray
     next_y: np.ndarray
@@ -77,7 +81,7 @@ def lane_steps(rec: Recording, session: str | None = None) -> LaneSteps:
     n, e, t = lane_count(cfg), cfg.episodes, cfg.max_pushes
     full = {k: np.full((n, e, t), v, dtype=d) for k, v, d in (
         ("action", -1, np.int8), ("candidates", 0, np.int8), ("feedback", 0, np.int8), ("perceived", False, bool), ("truth", False, bool),
-        ("x", -1, np.int64), ("y", -1, np.int64), ("reward", np.nan, float), ("next_x", -1, np.int64),
+        ("x", -1, np.int64), ("y", -1, np.int64), ("obs_x", -1, np.int64), ("obs_y", -1, np.int64), ("reward", np.nan, float), ("next_x", -1, np.int64),
         ("next_y", -1, np.int64), ("terminated", False, bool), ("truncated", False, bool), ("fell", False, bool))}
     present = {k: np.zeros((n, e, t), dtype=bool) for k in ("observation", "attention", "true_attention", "action",
                                                               "transition", "feedback")}
@@ -97,7 +101,7 @@ def lane_steps(rec: Recording, session: str | None = None) -> LaneSteps:
         at = (lanes, h.episode, h.step)
         match m:
             case LaneObservation():
-                present["observation"][at] = True
+                full["obs_x"][at], full["obs_y"][at], present["observation"][at] = m.x, m.y, True
             case LaneAttention():
                 full["perceived"][at], present["attention"][at] = m.attending, True
             case LaneTrueAttention():
@@ -214,7 +218,7 @@ def verify_lanes(ls: LaneSteps, parent: Recording | None = None) -> LaneVerdict:
               ("attention", "perceived attention", ls.perceived, res.perceived),
               ("true_attention", "true attention", ls.truth, truth)]
     checks += [("transition", f"transition {k.replace('_', ' ')}", getattr(ls, k), env[k]) for k in env]
-    checks += [("observation", f"observation {k}", getattr(ls, k), env[k]) for k in ("x", "y")]
+    checks += [("observation", f"observation {k}", getattr(ls, f"obs_{k}"), env[k]) for k in ("x", "y")]
     for kind, what, got, want in checks:
         m = ran & ls.present[kind] & (got != want)
         first(m, what, got, want)

@@ -166,6 +166,17 @@ def test_a_lanes_session_over_the_bus_verifies_exports_and_resumes_per_lane(tmp_
     v = amps("replay", "verify", tmp_path / "reward.mcap")
     assert v.returncode == 1 and "diverges at lane 4 (q/two-sessions, run 4), episode 2, step 1: transition reward" in v.stdout
 
+    # The observations' own values are checked (not only that they are there): a cell changed in one.
+    def seen(topic, m):
+        if isinstance(m, LaneObservation) and (m.header.episode, m.header.step) == (2, 2) and 9 in m.lanes:
+            i = m.lanes.index(9)
+            return msgspec.structs.replace(m, x=[*m.x[:i], m.x[i] + 1, *m.x[i + 1:]])
+        return m
+
+    rewrite(rec, tmp_path / "seen.mcap", seen)
+    v = amps("replay", "verify", tmp_path / "seen.mcap")
+    assert v.returncode == 1 and "diverges at lane 9 (ps/two-sessions, run 4), episode 2, step 2: observation x" in v.stdout, v.stdout
+
     # A feedback whose values disagree with its lanes is never placed: its lane-steps are missing, not a traceback.
     def short(topic, m):
         if isinstance(m, LaneFeedback) and (m.header.episode, m.header.step) == (1, 0):
@@ -280,6 +291,9 @@ def test_a_killed_service_of_a_lanes_session_continues_from_the_last_lane_checkp
     assert summary["lane_auc"] == clean.returns.sum(axis=1).tolist()
     child = read(restart["recording"])
     assert child.session().config.first_episode == restart["continued_from_episode"]
+    # The broken part (its last observation has no push) is identical for what it holds.
+    v = amps("replay", "verify", tmp_path / "lk.mcap")
+    assert v.returncode == 0 and "cut or killed: identical for what it holds" in v.stdout, v.stdout + v.stderr
     v = amps("replay", "verify", restart["recording"])
     assert v.returncode == 0 and "identical" in v.stdout, v.stdout + v.stderr
 

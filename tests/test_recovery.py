@@ -101,8 +101,10 @@ def test_a_noisy_session_continued_twice_warms_its_sensor_over_the_whole_chain(t
     # Bad chains are one line each, before any service starts.
     port = ["--router", f"tcp/127.0.0.1:{free_port()}"]
     again = ["--from-episode", 15, "--episodes", 20]
-    r = amps("resume", parts["c"], "--live", *again, *port, "--record", parts["b"])
-    assert r.returncode == 2 and "is a recording of the chain it continues" in r.stderr, r.stderr
+    (tmp_path / "hard.mcap").hardlink_to(parts["a"])  # another name of A is A
+    for record in (parts["b"], tmp_path / "hard.mcap"):
+        r = amps("resume", parts["c"], "--live", *again, *port, "--record", record)
+        assert r.returncode == 2 and "is a recording of the chain it continues" in r.stderr, r.stderr
     r = amps("resume", parts["c"], "--live", *again, *port, "--parent", parts["b"])
     assert r.returncode == 2 and "--parent goes with a resume in simulation" in r.stderr, r.stderr
     whole = parts["a"].read_bytes()
