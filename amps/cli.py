@@ -418,14 +418,17 @@ def _read(path: Path):
 
 def _parent(rec, session: str | None, override: Path | None):
     """The parent recording of a resumed session (None for a session that starts at episode 0)."""
-    from amps.storage import parent_of  # lazy: start-up
+    from amps.storage import read_parent  # lazy: start-up
 
     start = rec.session(session)
     if start.config.first_episode == 0:
         if override is not None:
             raise ConfigError(f"--parent: session {start.config.session} is not a resumed session")
         return None
-    return _read(parent_of(rec, start, override))
+    parent = read_parent(rec, start, override)
+    for w in parent.warnings:
+        print(f"{_PROG}: warning: {w}", file=sys.stderr)
+    return parent
 
 
 REPLACEABLE = ("algorithm", "schedule", "seed", "alpha", "gamma", "tau", "tau_decay", "confidence", "unseen_prob",

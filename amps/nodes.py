@@ -76,11 +76,13 @@ def lane_of(cfg: SessionConfig) -> Lane:
     return Lane(cfg.algorithm, cfg.schedule, cfg.run, sensor_of(cfg), oracle_of(cfg))
 
 
-def continuation(cfg: SessionConfig, parent: str, from_episode: int, **changes) -> SessionConfig:
-    """The config of a session that continues `cfg`'s recording `parent` at `from_episode` (its
-    learner restored from the checkpoint at the end of the episode before): `amps resume --live`,
-    and `amps up --restart` after a crash. From episode 0 there is nothing to continue: a fresh start."""
-    return msgspec.structs.replace(cfg, first_episode=from_episode, parent_recording=parent if from_episode else "", **changes)
+def continuation(cfg: SessionConfig, parent: str, from_episode: int, parent_started: int = 0, **changes) -> SessionConfig:
+    """The config of a session that continues `cfg`'s recording `parent` (whose session started at
+    `parent_started`, ns) at `from_episode` (its learner restored from the checkpoint at the end of
+    the episode before): `amps resume --live`, and `amps up --restart` after a crash. From episode 0
+    there is nothing to continue: a fresh start."""
+    return msgspec.structs.replace(cfg, first_episode=from_episode, parent_recording=parent if from_episode else "",
+                                   parent_started=parent_started if from_episode else 0, **changes)
 
 
 def lane_count(cfg: SessionConfig) -> int:
@@ -105,6 +107,8 @@ def validate_config(cfg: SessionConfig) -> SessionConfig:
         raise ConfigError("a session that starts after episode 0 needs the parent recording of its checkpoint")
     if cfg.parent_recording and cfg.first_episode == 0:
         raise ConfigError("--parent-recording goes with --first-episode N > 0 (a session resumed at episode N)")
+    if cfg.parent_started and not cfg.parent_recording:
+        raise ConfigError("--parent-started goes with --parent-recording (when the parent session started)")
     if cfg.teacher not in TEACHER_KINDS:
         raise ConfigError(f"unknown teacher {cfg.teacher!r}; choose from {', '.join(TEACHER_KINDS)}")
     lanes, k = lane_count(cfg), len(cfg.conditions or (None,))

@@ -13,6 +13,7 @@ import json
 import os
 import struct
 from dataclasses import dataclass, field
+from datetime import datetime
 from pathlib import Path
 
 import msgspec
@@ -188,7 +189,7 @@ class Recording:
             seen.add(rec.path.resolve())
             # --parent names only the first parent, which the caller has read already: further up, no flag can.
             hint = f"a noisy sensor's history runs through every recording of the chain: put it back there or beside {rec.path}"
-            up = parent if parent is not None else read(parent_of(rec, rec.session(sid), hint=hint))
+            up = parent if parent is not None else read_parent(rec, rec.session(sid), hint=hint)
             if up.path.resolve() in seen:
                 raise RecordingError(f"{rec.path}: its chain of parent recordings comes back to {up.path}")
             rec, upto, sid, parent = up, cfg.first_episode, None, None
@@ -330,7 +331,7 @@ def lineage(rec: Recording, session: str | None = None) -> list[Path]:
     out, start = [rec.path.resolve()], rec.session(session)
     while start.config.first_episode > 0:
         try:
-            rec = read(parent_of(rec, start))
+            rec = read_parent(rec, start)
             start = rec.session()
         except RecordingError:  # missing, or not readable: the chain is known up to here
             break
@@ -374,3 +375,44 @@ def parent_of(child: Recording, start: SessionStart, override: Path | None = Non
         if p is not None and p.is_file():
             return p
     raise RecordingError(f"{child.path}: its parent recording {stored} is missing (also looked beside it); {hint}")
+
+
+def holds_start(rec: Recording, started: int) -> bool:
+    """Whether `rec` holds the session that started at `started` (a SessionStart's publish time,
+    ns; 0: any: a config from before parents were named so)."""
+    return not started or any(s.header.stamp_ns == started for s in rec.sessions.values())
+
+
+def _when(ns: int) -> str:
+    return datetime.fromtimestamp(ns / 1e9).isoformat(sep=" ", timespec="seconds")
+
+
+def read_parent(child: Recording, start: SessionStart, override: Path | None = None,
+                hint: str = "point at it with --parent PATH") -> Recording:
+    """The parent recording of a continued session, read, where parent_of finds it. A file there
+    that holds another session (not the one that started at the child's `parent_started`: a later
+    session recorded to the same path, a copy of the chain elsewhere) is not the parent: the next
+    place is tried, and RecordingError names it if none holds the parent."""
+    started = start.config.parent_started
+    if override is not None:
+        rec = read(parent_of(child, start, override))
+        if not holds_start(rec, started):
+            raise RecordingError(f"--parent {override} is not the parent of {child.path}: it holds session "
+                                 f"{', '.join(rec.sessions) or 'none'}, not the one started {_when(started)}")
+        return rec
+    here = child.path.resolve().parent
+    rel = child.metadata.get("session_start", {}).get("parent_relative", "")
+    stored, tried, other = start.config.parent_recording, set(), None
+    for p in (Path(stored), here / rel if rel else None, here / Path(stored).name):
+        if p is None or not p.is_file() or p.resolve() in tried:
+            continue
+        tried.add(p.resolve())
+        rec = read(p)
+        if holds_start(rec, started):
+            return rec
+        other = other or p
+    if other is not None:
+        raise RecordingError(f"{child.path}: {other} is not its parent recording (it holds another session than the one "
+                             f"started {_when(started)}); {hint}")
+    parent_of(child, start, hint=hint)  # raises: missing
+    raise AssertionError("unreachable")

@@ -67,9 +67,10 @@ def live_config(rec: Recording, from_episode: int, episodes: int, schedule: str 
     """The config of a live session that continues the recording on the bus: the recorded config
     (algorithm, run, sensor, oracle, table, learner) with the new session id, episode range and
     parent; `schedule` and `seed` override."""
-    cfg = rec.session(session).config
+    start = rec.session(session)
+    cfg = start.config
     rec.checkpoint_before(from_episode, cfg.session)  # fail early, with the clear message
-    return continuation(cfg, str(Path(rec.path).resolve()), from_episode,
+    return continuation(cfg, str(Path(rec.path).resolve()), from_episode, start.header.stamp_ns,
                         session=new_session or f"{cfg.session}-from{from_episode}", episodes=episodes,
                         schedule=schedule or cfg.schedule, seed=cfg.seed if seed is None else seed)
 

@@ -36,10 +36,11 @@ MAX_LANES = 1024
 TABLE_ENTRIES = 1 << 20
 """The most (state, action) entries a checkpoint may carry."""
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 """Version of the message definitions below; recorded in every file (amps.storage).
 Raise it when a change would make an older reader misread a message. 2: the web teacher (Feedback's
-reaction time, Click, PageEvent, the session's feedback window)."""
+reaction time, Click, PageEvent, the session's feedback window). 3: lanes (the session's runs,
+conditions and checkpoint period, the Lane messages) and the parent session's start."""
 
 SESSION_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
@@ -123,6 +124,9 @@ class SessionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """A resumed session starts here, with the learner restored from the parent's checkpoint."""
     parent_recording: Text = ""
     """A resumed session's parent recording (the learner reads its checkpoint of first_episode - 1)."""
+    parent_started: Annotated[int, msgspec.Meta(ge=0)] = 0
+    """When the parent session started (its SessionStart's publish time, ns): which file at that
+    path, or beside the child, is the parent, and not another session's recording (0: not checked)."""
 
 
 class Message(msgspec.Struct, frozen=True, forbid_unknown_fields=True, tag=True, tag_field="type"):

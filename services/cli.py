@@ -16,7 +16,7 @@ from amps.nodes import NODES, SERVICES, attention_of, lane_count, teacher_of
 from amps.services.recorder import record
 from amps.services.runtime import die_with_parent, log_for, serve, versions
 from amps.services.session import add_session_flags, session_config
-from amps.storage import read
+from amps.storage import holds_start, read
 
 READY_TIMEOUT = 60.0
 """Seconds the environment waits for the other services of its session (--ready-timeout)."""
@@ -74,6 +74,9 @@ def run_service(name: str, argv: list[str]) -> int:
         k = cfg.first_episode
         if k > 0 and name in ("learner", "attention"):  # resumed or restarted: from the parent's checkpoint
             parent = read(parent_path(cfg.parent_recording, args.parent))
+            if not holds_start(parent, cfg.parent_started):
+                raise AmpsError(f"{parent.path} is not the parent recording of this session: it holds session "
+                                f"{', '.join(parent.sessions) or 'none'}, not the one that started at {cfg.parent_started} ns")
             if name == "learner":
                 node.restore(lane_checkpoint_before(parent, k) if many else parent.checkpoint_before(k))
             elif many:

@@ -284,8 +284,11 @@ def restart_from(part: Part, attempt: int, episodes: int) -> Part | None:
     start = part.cfg.first_episode
     later = [e for e in done if e >= start]
     from_episode = min(max(later) + 1, episodes - 1) if later else start
-    parent = part.cfg.parent_recording if from_episode == start else str(part.record.resolve())
-    cfg = continuation(part.cfg, parent, from_episode)
+    if from_episode == start:  # nothing new in the broken part: continue from where it did
+        parent, started = part.cfg.parent_recording, part.cfg.parent_started
+    else:
+        parent, started = str(part.record.resolve()), rec.session(part.cfg.session).header.stamp_ns
+    cfg = continuation(part.cfg, parent, from_episode, started)
     record = part.record.with_name(f"{_root(part.record.stem)}.restart{attempt}.mcap")
     while record.exists():  # a session continued before (amps study run after a crash): never overwrite a part
         attempt += 1

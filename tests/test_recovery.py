@@ -108,6 +108,13 @@ def test_a_noisy_session_continued_twice_warms_its_sensor_over_the_whole_chain(t
     r = amps("resume", parts["c"], "--live", *again, *port, "--parent", parts["b"])
     assert r.returncode == 2 and "--parent goes with a resume in simulation" in r.stderr, r.stderr
     whole = parts["a"].read_bytes()
+    # Another session "a", recorded later to A's path, is not A: named, whichever way it is reached.
+    _, u, _ = up(tmp_path / "u", "--episodes", 20, "--seed", seed + 1, *map(str, flags), session="a")
+    parts["a"].write_bytes(u.read_bytes())
+    r = amps("resume", parts["c"], *again, "--runs", 1)
+    assert r.returncode == 2 and f"{parts['a']} is not its parent recording" in r.stderr, r.stderr
+    r = amps("resume", parts["c"], *again, "--runs", 1, "--parent", u)
+    assert r.returncode == 2 and f"--parent {u} is not the parent of {parts['c']}" in r.stderr, r.stderr
     parts["a"].write_bytes(whole[: len(whole) // 4])  # A cut short before episode 10, where B took over
     r = amps("resume", parts["c"], *again, "--runs", 1)
     assert r.returncode == 2 and f"{parts['a']}: holds no end of episode" in r.stderr and "Traceback" not in r.stderr, r.stderr
