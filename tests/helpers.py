@@ -240,6 +240,25 @@ class Listener:
         self.close()
 
 
+def killed(tmp_path: Path, session: str, flags: list, victim: str, key: str, waits: list) -> tuple[int, str, Path, dict]:
+    """`amps up` of `session` whose `victim` service is killed (kill -9) each time one of `waits`
+    (predicates over the messages heard on `key`, in turn) is met; (exit code, stderr, recording,
+    summary)."""
+    port, rec, js = free_port(), tmp_path / f"{session}.mcap", tmp_path / f"{session}.json"
+    p = amps_popen("up", "--session", session, "--router", f"tcp/127.0.0.1:{port}", *flags, "--record", rec, "--json", js,
+                   "--timeout", 150)
+    err = Lines(p.stderr)
+    try:
+        with observer(err, port, key) as bus:
+            for met in waits:
+                bus.wait_for(met)
+                os.kill(children(p.pid)[victim], signal.SIGKILL)
+        p.wait(150)
+    finally:
+        stop_all({"up": p})
+    return p.returncode, err.text(), rec, json.loads(js.read_text()) if js.exists() else {}
+
+
 def teach(page, judge=lambda state: 1, windows: int | None = None) -> dict[tuple[int, int], int]:
     """Be the person at a web teacher's page (Playwright): for every feedback window it opens,
     `judge(state)` says +1 (Good, clicked) or -1 (Bad, key B), or None (no click: the caller does

@@ -143,39 +143,25 @@ def test_a_lanes_session_over_the_bus_verifies_exports_and_resumes_per_lane(tmp_
     assert json.loads(js.read_text())["returns"][0] == res.returns[7, 10:].tolist()
     assert amps("resume", rec, "--from-episode", 10, "--episodes", 25).returncode == 2
 
-    # One lane's push changed in the file: verify names the lane, its condition and run, the episode and step.
-    def change(topic, m):
-        if isinstance(m, LaneAction) and m.header.episode == 3 and m.header.step == 2 and 11 in m.lanes:
-            i = m.lanes.index(11)
-            return LaneAction(header=m.header, lanes=m.lanes, action=[*m.action[:i], (m.action[i] + 1) % 5, *m.action[i + 1:]],
-                              candidates=m.candidates)
-        return m
+    # One lane's value changed in the file (its push, the table's reward, the cell the environment
+    # saw): verify names the lane, its condition and run, the episode and step, and the value.
+    def one_changed(kind, at, lane, field, how):
+        def transform(topic, m):
+            if isinstance(m, kind) and (m.header.episode, m.header.step) == at and lane in m.lanes:
+                i, values = m.lanes.index(lane), getattr(m, field)
+                return msgspec.structs.replace(m, **{field: [*values[:i], how(values[i]), *values[i + 1:]]})
+            return m
+        return transform
 
-    rewrite(rec, tmp_path / "changed.mcap", change)
-    v = amps("replay", "verify", tmp_path / "changed.mcap")
-    assert v.returncode == 1 and "diverges at lane 11 (amps/two-sessions, run 1), episode 3, step 2: action" in v.stdout
-
-    # The table's values are checked too: a reward changed in one transition.
-    def reward(topic, m):
-        if isinstance(m, LaneTransition) and (m.header.episode, m.header.step) == (2, 1) and 4 in m.lanes:
-            i = m.lanes.index(4)
-            return msgspec.structs.replace(m, reward=[*m.reward[:i], m.reward[i] + 5.0, *m.reward[i + 1:]])
-        return m
-
-    rewrite(rec, tmp_path / "reward.mcap", reward)
-    v = amps("replay", "verify", tmp_path / "reward.mcap")
-    assert v.returncode == 1 and "diverges at lane 4 (q/two-sessions, run 4), episode 2, step 1: transition reward" in v.stdout
-
-    # The observations' own values are checked (not only that they are there): a cell changed in one.
-    def seen(topic, m):
-        if isinstance(m, LaneObservation) and (m.header.episode, m.header.step) == (2, 2) and 9 in m.lanes:
-            i = m.lanes.index(9)
-            return msgspec.structs.replace(m, x=[*m.x[:i], m.x[i] + 1, *m.x[i + 1:]])
-        return m
-
-    rewrite(rec, tmp_path / "seen.mcap", seen)
-    v = amps("replay", "verify", tmp_path / "seen.mcap")
-    assert v.returncode == 1 and "diverges at lane 9 (ps/two-sessions, run 4), episode 2, step 2: observation x" in v.stdout, v.stdout
+    for name, kind, at, lane, field, how, said in (
+        ("action", LaneAction, (3, 2), 11, "action", lambda a: (a + 1) % 5, "lane 11 (amps/two-sessions, run 1), episode 3, step 2: action"),
+        ("reward", LaneTransition, (2, 1), 4, "reward", lambda r: r + 5.0,
+         "lane 4 (q/two-sessions, run 4), episode 2, step 1: transition reward"),
+        ("seen", LaneObservation, (2, 2), 9, "x", lambda x: x + 1, "lane 9 (ps/two-sessions, run 4), episode 2, step 2: observation x"),
+    ):
+        rewrite(rec, tmp_path / f"{name}.mcap", one_changed(kind, at, lane, field, how))
+        v = amps("replay", "verify", tmp_path / f"{name}.mcap")
+        assert v.returncode == 1 and f"diverges at {said}" in v.stdout, (name, v.stdout)
 
     # A feedback whose values disagree with its lanes is never placed: its lane-steps are missing, not a traceback.
     def short(topic, m):
@@ -249,29 +235,15 @@ def test_lane_counts_the_config_cannot_give_are_one_line(args, why):
     assert r.returncode == 2 and why in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
-def killed(tmp_path, session: str, flags: list, victim: str, after: tuple[int, ...]) -> dict:
-    """`amps up` of a lanes session whose `victim` service is killed (kill -9) once the learner's
-    lane checkpoint of each episode in `after` (or a later one) is on the bus; its summary."""
-    import os
-    import signal
+def killed_after(tmp_path, session: str, flags: list, victim: str, after: tuple[int, ...]) -> dict:
+    """A lanes session whose `victim` is killed once the learner's lane checkpoint of each episode
+    in `after` (or a later one) is on the bus; its summary, after it ended well."""
+    from helpers import killed
 
-    from helpers import Lines, amps_popen, children, free_port, observer, stop_all
-
-    port, rec, js = free_port(), tmp_path / f"{session}.mcap", tmp_path / f"{session}.json"
-    p = amps_popen("up", "--session", session, "--router", f"tcp/127.0.0.1:{port}", *flags, "--record", rec, "--json", js,
-                   "--timeout", 150)
-    err = Lines(p.stderr)
-    try:
-        with observer(err, port, f"amps/{session}/learner/lane_checkpoint") as bus:
-            for at in after:
-                bus.wait_for(lambda m, at=at: isinstance(m, LaneCheckpoint) and m.header.episode >= at)
-                os.kill(children(p.pid)[victim], signal.SIGKILL)
-        p.wait(150)
-    finally:
-        stop_all({"up": p})
-    text = err.text()
-    assert p.returncode == 0, text[-3000:]
-    return json.loads(js.read_text())
+    waits = [lambda m, at=at: isinstance(m, LaneCheckpoint) and m.header.episode >= at for at in after]
+    code, text, _, summary = killed(tmp_path, session, flags, victim, f"amps/{session}/learner/lane_checkpoint", waits)
+    assert code == 0, text[-3000:]
+    return summary
 
 
 @pytest.mark.parametrize("victim", ["learner", "attention"])
@@ -282,7 +254,7 @@ def test_a_killed_service_of_a_lanes_session_continues_from_the_last_lane_checkp
 
     flags = ["--conditions", "ps/two-sessions,amps/two-sessions", "--runs", 6, "--episodes", 60, "--seed", 8,
              "--checkpoint-every", 5, "--attention", "noisy", "--false-negative", 0.2, "--latency", 1, "--flicker", 2.0]
-    summary = killed(tmp_path, "lk", flags, victim, after=(14,))
+    summary = killed_after(tmp_path, "lk", flags, victim, after=(14,))
     (restart,) = summary["restarts"]
     assert restart["continued_from_episode"] >= 15 and restart["continued_from_episode"] % 5 == 0, restart
     cfg = SessionConfig(session="lk", conditions=("ps/two-sessions", "amps/two-sessions"), runs=6, episodes=60, seed=8,
@@ -306,7 +278,7 @@ def test_a_noisy_lanes_session_killed_twice_warms_its_sensors_over_the_whole_cha
     flags = ["--runs", 8, "--episodes", 50, "--seed", 3, "--checkpoint-every", 5, "--attention", "noisy",
              "--false-negative", 0.45, "--false-positive", 0.45, "--latency", 1, "--flicker", 100.0]
     # The second kill at the first continuation's first checkpoint: a short middle part.
-    summary = killed(tmp_path, "k2", flags, "attention", after=(9, 14))
+    summary = killed_after(tmp_path, "k2", flags, "attention", after=(9, 14))
     assert len(summary["restarts"]) == 2, summary["restarts"]
     assert (summary["algorithm"], summary["schedule"], summary["auc"]) == ("amps", "two-sessions", None)  # one condition
     cfg = SessionConfig(session="k2", runs=8, episodes=50, seed=3, attention="noisy", false_negative=0.45,

@@ -15,7 +15,7 @@ from amps.nodes import checkpoint_state
 from amps.schemas.messages import EpisodeEnd, TrueAttention
 from amps.simulation import Condition, SimConfig, simulate
 from amps.storage import read
-from helpers import Lines, amps, amps_popen, children, free_port, observer, stop_all
+from helpers import Lines, amps, amps_popen, children, free_port, killed, observer, stop_all
 
 EPISODES, SEED = 60, 4
 
@@ -23,21 +23,11 @@ EPISODES, SEED = 60, 4
 @pytest.mark.parametrize("victim", ["environment", "attention", "teacher", "learner", "recorder"])
 def test_a_killed_service_is_recovered_and_the_session_ends_as_if_it_had_not_died(tmp_path, victim):
     at = random.Random(victim).randrange(2, 40)  # the episode after whose end it dies
-    port, rec, js = free_port(), tmp_path / "k.mcap", tmp_path / "k.json"
-    p = amps_popen("up", "--session", "kill", "--router", f"tcp/127.0.0.1:{port}", "--episodes", EPISODES, "--seed", SEED,
-                   "--record", rec, "--json", js, "--timeout", 150)
-    err = Lines(p.stderr)
-    try:
-        with observer(err, port, "amps/kill/environment/episode_end") as bus:
-            bus.wait_for(lambda m: isinstance(m, EpisodeEnd) and m.header.episode >= at)
-            os.kill(children(p.pid)[victim], signal.SIGKILL)
-        p.wait(150)
-    finally:
-        stop_all({"up": p})
-    text = err.text()
-    assert p.returncode == 0, text[-3000:]
+    code, text, rec, summary = killed(tmp_path, "kill", ["--episodes", EPISODES, "--seed", SEED], victim,
+                                      "amps/kill/environment/episode_end",
+                                      [lambda m: isinstance(m, EpisodeEnd) and m.header.episode >= at])
+    assert code == 0, text[-3000:]
     assert f"service {victim} exited with code -9" in text and "amps up: restart 1: continuing the session" in text
-    summary = json.loads(js.read_text())
     clean = simulate([Condition("amps", "two-sessions")], [0], SimConfig(seed=SEED, episodes=EPISODES))
     assert summary["returns"] == clean.returns[0].tolist()
     (restart,) = summary["restarts"]
