@@ -18,7 +18,7 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
-from amps.schemas.messages import decode
+from amps.schemas.messages import SessionStart, decode
 
 
 def free_port() -> int:
@@ -223,10 +223,17 @@ class Listener:
 
     def wait_for(self, predicate, timeout: float = 60.0):
         """The first message heard for which `predicate` holds; AssertionError after `timeout`."""
+        return self.heard[self.wait_index(predicate, timeout)]
+
+    def wait_index(self, predicate, timeout: float = 60.0, since: int = 0) -> int:
+        """Where in `heard` the first message from `since` on for which `predicate` holds is."""
+        def found() -> int | None:
+            return next((i for i in range(since, len(self.heard)) if predicate(self.heard[i])), None)
+
         with self.cond:
-            ok = self.cond.wait_for(lambda: any(predicate(m) for m in self.heard), timeout)
+            ok = self.cond.wait_for(lambda: found() is not None, timeout)
             assert ok, f"nothing matching heard within {timeout} s ({len(self.heard)} messages heard)"
-            return next(m for m in self.heard if predicate(m))
+            return found()
 
     def close(self) -> None:
         for sub in self.subs:
@@ -249,10 +256,14 @@ def killed(tmp_path: Path, session: str, flags: list, victim: str, key: str, wai
                    "--timeout", 150)
     err = Lines(p.stderr)
     try:
-        with observer(err, port, key) as bus:
-            for met in waits:
-                bus.wait_for(met)
+        with observer(err, port, [key, f"amps/{session}/environment/session_start"]) as bus:
+            since = 0
+            for i, met in enumerate(waits):
+                if i:  # after a kill: only what the restarted part says (not a message still on its way from the broken one)
+                    since = bus.wait_index(lambda m: isinstance(m, SessionStart) and m.config.first_episode > 0, since=since)
+                since = bus.wait_index(met, since=since)
                 os.kill(children(p.pid)[victim], signal.SIGKILL)
+                since += 1
         p.wait(150)
     finally:
         stop_all({"up": p})
