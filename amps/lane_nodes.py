@@ -24,7 +24,7 @@ from amps.schemas.messages import (
     LaneTrueAttention, Message, SessionConfig, SessionEnd, SessionStart,
 )
 from amps.simulation import Condition, SimConfig, lanes_of
-from amps.storage import RecordingError
+from amps.storage import RecordingError, no_checkpoint
 
 
 def conditions_of(cfg: SessionConfig) -> list[Condition]:
@@ -61,8 +61,8 @@ def lane_checkpoint_before(rec, episode: int) -> LaneCheckpoint:
     """The lane checkpoint taken at the end of episode `episode - 1` of a recording (amps.storage.Recording)."""
     cps = {m.header.episode: m for m in rec.of(LaneCheckpoint)}
     if episode - 1 not in cps:
-        raise RecordingError(f"{rec.path}: no lane checkpoint at the end of episode {episode - 1} "
-                             f"(checkpoints: {', '.join(map(str, sorted(cps))) or 'none'})")
+        raise RecordingError(no_checkpoint(rec.path, episode, sorted(cps), rec.session().config).replace(
+            "no checkpoint", "no lane checkpoint", 1))
     return cps[episode - 1]
 
 

@@ -154,12 +154,10 @@ class Recording:
 
     def checkpoint_before(self, episode: int, session: str | None = None) -> Checkpoint:
         """The learner checkpoint taken at the end of episode `episode - 1` of a session."""
-        sid = self.session(session).config.session
-        cps = {m.header.episode: m for m in self.of(Checkpoint) if m.header.session == sid}
+        start = self.session(session)
+        cps = {m.header.episode: m for m in self.of(Checkpoint) if m.header.session == start.config.session}
         if episode - 1 not in cps:
-            have = ("none" if not cps else f"episodes {min(cps)}..{max(cps)}" if len(cps) == max(cps) - min(cps) + 1
-                    else "episodes " + ", ".join(map(str, sorted(cps))))
-            raise RecordingError(f"{self.path}: no checkpoint at the end of episode {episode - 1} (checkpoints: {have})")
+            raise RecordingError(no_checkpoint(self.path, episode, sorted(cps), start.config))
         return cps[episode - 1]
 
     def true_attention(self, before_episode: int, session: str | None = None,
@@ -375,6 +373,23 @@ def parent_of(child: Recording, start: SessionStart, override: Path | None = Non
         if p is not None and p.is_file():
             return p
     raise RecordingError(f"{child.path}: its parent recording {stored} is missing (also looked beside it); {hint}")
+
+
+def no_checkpoint(path: Path, episode: int, have: list[int], cfg) -> str:
+    """Why a recording cannot continue at `episode`: the checkpoints it has (a range, a period, or
+    a list), and for a part that took over from a parent after that episode, where earlier ones are."""
+    if not have:
+        listed = "none"
+    elif len(have) > 2 and len({b - a for a, b in zip(have, have[1:])}) == 1:
+        step = have[1] - have[0]
+        listed = f"episodes {have[0]}..{have[-1]}" + (f" every {step}" if step > 1 else "")
+    else:
+        listed = "episodes " + ", ".join(map(str, have))
+    line = f"{path}: no checkpoint at the end of episode {episode - 1} (checkpoints: {listed})"
+    if cfg.first_episode and episode <= cfg.first_episode:
+        line += (f"; this part starts at episode {cfg.first_episode}: an earlier episode is continued from its parent, "
+                 f"{cfg.parent_recording}")
+    return line
 
 
 def holds_start(rec: Recording, started: int) -> bool:

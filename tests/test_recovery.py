@@ -88,6 +88,11 @@ def test_a_noisy_session_continued_twice_warms_its_sensor_over_the_whole_chain(t
     v = amps("replay", "verify", parts["c"])
     assert v.returncode == 0 and "identical" in v.stdout, v.stdout + v.stderr
 
+    # Before a part's first episode: its checkpoints, and where earlier ones are.
+    r = amps("resume", parts["c"], "--from-episode", 12, "--episodes", 20, "--runs", 1)
+    assert r.returncode == 2 and "no checkpoint at the end of episode 11 (checkpoints: episodes 12..19)" in r.stderr, r.stderr
+    assert f"this part starts at episode 12: an earlier episode is continued from its parent, {parts['b'].resolve()}" in r.stderr
+
     # Bad chains are one line each, before any service starts.
     port = ["--router", f"tcp/127.0.0.1:{free_port()}"]
     again = ["--from-episode", 15, "--episodes", 20]
