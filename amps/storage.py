@@ -362,17 +362,31 @@ def parent_of(child: Recording, start: SessionStart, override: Path | None = Non
     """The parent recording of a resumed session: `override` (--parent), else the path the session
     recorded, else the same file relative to the child's folder (where the recorder noted it);
     RecordingError saying that it is the parent that is missing, and `hint`."""
-    stored = start.config.parent_recording
     if override is not None:
         if not override.is_file():
             raise RecordingError(f"--parent {override}: no such file")
         return override
+    for p in _places(child, start):
+        return p
+    raise _missing(child, start, hint)
+
+
+def _places(child: Recording, start: SessionStart):
+    """The files where a child's parent may be, in order, each once: the path the session recorded,
+    the same file relative to the child's folder (where the recorder noted it), beside the child."""
+    stored = start.config.parent_recording
     here = child.path.resolve().parent
     rel = child.metadata.get("session_start", {}).get("parent_relative", "")
+    seen = set()
     for p in (Path(stored), here / rel if rel else None, here / Path(stored).name):
-        if p is not None and p.is_file():
-            return p
-    raise RecordingError(f"{child.path}: its parent recording {stored} is missing (also looked beside it); {hint}")
+        if p is not None and p.is_file() and p.resolve() not in seen:
+            seen.add(p.resolve())
+            yield p
+
+
+def _missing(child: Recording, start: SessionStart, hint: str) -> RecordingError:
+    return RecordingError(f"{child.path}: its parent recording {start.config.parent_recording} is missing "
+                          f"(also looked beside it); {hint}")
 
 
 def no_checkpoint(path: Path, episode: int, have: list[int], cfg) -> str:
@@ -415,13 +429,8 @@ def read_parent(child: Recording, start: SessionStart, override: Path | None = N
             raise RecordingError(f"--parent {override} is not the parent of {child.path}: it holds session "
                                  f"{', '.join(rec.sessions) or 'none'}, not the one started {_when(started)}")
         return rec
-    here = child.path.resolve().parent
-    rel = child.metadata.get("session_start", {}).get("parent_relative", "")
-    stored, tried, other = start.config.parent_recording, set(), None
-    for p in (Path(stored), here / rel if rel else None, here / Path(stored).name):
-        if p is None or not p.is_file() or p.resolve() in tried:
-            continue
-        tried.add(p.resolve())
+    other = None
+    for p in _places(child, start):
         rec = read(p)
         if holds_start(rec, started):
             return rec
@@ -429,5 +438,4 @@ def read_parent(child: Recording, start: SessionStart, override: Path | None = N
     if other is not None:
         raise RecordingError(f"{child.path}: {other} is not its parent recording (it holds another session than the one "
                              f"started {_when(started)}); {hint}")
-    parent_of(child, start, hint=hint)  # raises: missing
-    raise AssertionError("unreachable")
+    raise _missing(child, start, hint)
