@@ -811,7 +811,7 @@ def main(argv: list[str] | None = None) -> int:
     run = {"experiment": cmd_experiment, "up": cmd_up, "info": cmd_info, "export": cmd_export, "resume": cmd_resume,
            "verify": cmd_verify, "play": cmd_play, "router": cmd_router, "keys": cmd_keys, "watch": cmd_watch}.get(command, cmd_study)
     try:
-        return run(args)
+        code = run(args)
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
@@ -821,6 +821,11 @@ def main(argv: list[str] | None = None) -> int:
     except AmpsError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
+    if process and command == "up":  # its services have exited, its Zenoh session is closed, its files are
+        from amps.services.cli import leave  # written: it leaves without the interpreter's teardown (40 ms)
+
+        leave(code)
+    return code
 
 
 if __name__ == "__main__":

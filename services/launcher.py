@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import ctypes
+import gc
 import json
 import os
 import queue
+import select
 import shutil
 import signal
 import subprocess
@@ -22,13 +25,16 @@ import zenoh
 from amps.lane_nodes import conditions_of
 from amps.nodes import OWNED, continuation, lane_count
 from amps.schemas.messages import (
-    Checkpoint, EpisodeEnd, LaneCheckpoint, LaneEpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart, decode, key_expr,
+    Checkpoint, EpisodeEnd, LaneCheckpoint, LaneEpisodeEnd, SessionConfig, SessionEnd, SessionStart, decode, key_expr,
 )
 from amps.bus import bus_config, clients_only, open_session, stop_on_signals
 from amps.flags import DEFAULT_ROUTER
 from amps.progress import progress_bar
 from amps.services.access import MONITOR, Credentials, write_keys
-from amps.services.runtime import EXIT_CANNOT_WRITE, EXIT_PEER_LEFT, EXIT_STALLED, LAUNCHER_PID, restartable
+from amps.services.cli import leave, run_service
+from amps.services.runtime import (
+    EXIT_CANNOT_WRITE, EXIT_PEER_LEFT, EXIT_STALLED, LAUNCHER_PID, die_with_parent, restartable,
+)
 from amps.services.session import session_argv
 from amps.storage import RecordingError, read
 
@@ -69,6 +75,7 @@ class Summary:
     start_ns: int = 0
     end_ns: int = 0
     recorded: int = -1
+    """How many messages the recording holds (its recorder says so in the file, read back at the end)."""
     episodes: range = range(0)
     """The episodes the session plays."""
     by_episode: dict[int, tuple[float, int]] = field(default_factory=dict)
@@ -77,13 +84,11 @@ class Summary:
     """A progress bar over episodes (tqdm; silent when stderr is not a terminal)."""
     lane_returns: dict[int, list[float]] = field(default_factory=dict)
     """A many-lane session: every lane's return per episode."""
-    heard: threading.Condition = field(default_factory=threading.Condition)
-    """Notified when the recorder's report arrives."""
     read_back: threading.Thread | None = None
     """Reading the part's recording back, begun when the recorder exited (its file finished) while
-    the other services may still be leaving. Not at its report: on an open bus anyone can send one,
-    and a read then could find the file of an earlier session at the same path."""
-    problem: list[str | None] = field(default_factory=list)
+    the other services may still be leaving. Not at the recorder's report on the bus: on an open bus
+    anyone can send one, and a read then could find the file of an earlier session at the same path."""
+    found: list[tuple[str | None, int]] = field(default_factory=list)
     """What it found (read_back's answer), once done."""
 
     def on_sample(self, sample: zenoh.Sample) -> None:
@@ -106,10 +111,6 @@ class Summary:
                                          refresh=False)
             case SessionEnd():
                 self.steps, self.end_ns = msg.steps, msg.header.stamp_ns
-            case ServiceReport(service="recorder"):
-                with self.heard:
-                    self.recorded = msg.recorded
-                    self.heard.notify_all()
 
 
 def router(listen: list[str], config_file: Path | None = None) -> int:
@@ -128,6 +129,125 @@ def router(listen: list[str], config_file: Path | None = None) -> int:
         while not done.wait(0.2):
             pass
     return 0
+
+
+class Forked:
+    """A service forked from the launcher: the part of subprocess.Popen's interface that the
+    launcher uses (pid, poll, wait with a timeout from any thread, send_signal, kill)."""
+
+    def __init__(self, pid: int):
+        self.pid, self.returncode = pid, None
+        self._exited = os.pidfd_open(pid)  # readable once the child has exited
+        self._lock = threading.Lock()
+
+    def poll(self) -> int | None:
+        with self._lock:
+            if self.returncode is None:
+                pid, status = os.waitpid(self.pid, os.WNOHANG)
+                if pid:
+                    self.returncode = os.waitstatus_to_exitcode(status)
+                    os.close(self._exited)
+            return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        end = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            left = None if end is None else end - time.monotonic()
+            if left is not None and left <= 0:
+                raise subprocess.TimeoutExpired(f"service pid {self.pid}", timeout)
+            try:
+                select.select([self._exited], [], [], left)
+            except (OSError, ValueError):  # closed by another thread's poll: it has exited
+                pass
+        return self.returncode
+
+    def send_signal(self, sig: int) -> None:
+        if self.poll() is None:
+            os.kill(self.pid, sig)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+
+class Prefork:
+    """The services of a session's first part, forked before the launcher opens its Zenoh session
+    (docs/design.md, "Start-up"): each child has the launcher's imports (numpy, Zenoh, the package)
+    instead of starting an interpreter and importing them itself (0.2 s of CPU each, five at once on
+    two cores), and waits until `go()` (the router listens) to run `amps service NAME ...`.
+
+    Forking is safe only before this process starts Zenoh's runtime threads; a restart (when the
+    router runs) starts its services as new processes. A child's name (/proc/PID/comm, `ps -e`) is
+    `process_name(NAME)`; its command line stays the launcher's."""
+
+    def __init__(self, commands: dict[str, list[str]]):
+        gc.freeze()  # the imports' objects stay put: a child's collections do not copy the pages they are on
+        for stream in (sys.stdout, sys.stderr):
+            stream.flush()  # else a child would write the launcher's buffered output again
+        go, self._go = os.pipe()
+        self.procs: dict[str, Forked] = {}
+        try:
+            for name, cmd in commands.items():
+                pid = os.fork()
+                if pid == 0:
+                    _service_child(name, cmd, go, self._go)
+                self.procs[name] = Forked(pid)
+        finally:
+            os.close(go)
+
+    def go(self) -> dict[str, Forked]:
+        """Let every child start its service; the children, by name."""
+        os.write(self._go, b"g" * len(self.procs))
+        os.close(self._go)
+        self._go = None
+        return self.procs
+
+    def close(self) -> None:
+        """Children never let go (the router could not open): they exit quietly, and are reaped."""
+        if self._go is not None:
+            os.close(self._go)
+            self._go = None
+            for p in self.procs.values():
+                p.wait()
+
+
+def _service_child(name: str, cmd: list[str], go: int, go_write: int) -> None:
+    """In a forked child: wait for the go, run the service, and exit with its code, never
+    returning into the launcher's stack (nor running its clean-ups: os._exit)."""
+    code = 1
+    try:
+        os.close(go_write)
+        os.environ[LAUNCHER_PID] = str(os.getppid())
+        die_with_parent()
+        os.dup2(os.open(os.devnull, os.O_RDONLY), 0)
+        _name_process(process_name(name))
+        gc.enable()
+        if os.read(go, 1) != b"g":  # the launcher let go of its children: nothing to run
+            code = 0
+            return
+        os.close(go)
+        code = run_service(name, cmd[3:])
+    except SystemExit as e:  # argparse
+        code = e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
+    except KeyboardInterrupt:
+        code = 130
+    except BaseException:
+        import traceback
+
+        traceback.print_exc()
+    finally:
+        leave(code)
+
+
+def process_name(service: str) -> str:
+    """A forked service's process name (/proc/PID/comm: at most 15 bytes): amps-learner, amps-environmen."""
+    return f"amps-{service}"[:15]
+
+
+def _name_process(name: str) -> None:
+    try:
+        ctypes.CDLL(None).prctl(15, name.encode(), 0, 0, 0)  # PR_SET_NAME
+    except (OSError, AttributeError):  # not Linux
+        pass
 
 
 def watch_children(procs: dict[str, subprocess.Popen], timeout: float | None,
@@ -179,20 +299,17 @@ def watch_children(procs: dict[str, subprocess.Popen], timeout: float | None,
     return failed, died
 
 
-REPORT_WAIT = 2.0
-"""Seconds the launcher waits, after the recorder exited, for its report to arrive."""
-
-
-def read_back(record: Path) -> str | None:
-    """What is wrong with a finished session's recording, read back as `amps info` would; None if
-    it is whole (finished, and the recorder saw every message each service reported sending)."""
+def read_back(record: Path) -> tuple[str | None, int]:
+    """(What is wrong with a finished session's recording, read back as `amps info` would, or None
+    if it is whole: finished, and the recorder saw every message each service reported sending;
+    how many messages its recorder wrote, as the file says)."""
     try:
         rec = read(record)
     except RecordingError as e:
-        return f"the recording cannot be read back: {e}"
+        return f"the recording cannot be read back: {e}", -1
     if not rec.complete:
-        return f"the recording {record} is incomplete ({'; '.join(rec.warnings) or 'the recorder says so'})"
-    return None
+        return f"the recording {record} is incomplete ({'; '.join(rec.warnings) or 'the recorder says so'})", -1
+    return None, int(rec.metadata["recorder"]["messages"])
 
 
 def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | None, pin: bool,
@@ -229,14 +346,21 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
             if made:  # every service is an authenticated client
                 clients_only(conf)
         parts: list[Part] = []
-        with open_session(conf) as session:
+        first = Prefork(commands(cfg, record, router, keys, web))  # before this process starts Zenoh
+        try:
+            session = open_session(conf)
+        except BaseException:
+            first.close()
+            raise
+        with session:
             if made:  # the embedded router authenticates, and it listens now
                 print(f"amps up: session {cfg.session} on {router}, each service authenticated, access controlled; "
                       f"observe with --mode client --connect {router} --config {keys.client(MONITOR)}", file=sys.stderr, flush=True)
             part = Part(cfg, record)
             while True:
                 left = None if deadline is None else max(0.0, deadline - time.monotonic())
-                part.failed, part.crashed = run_part(session, part.cfg, part.record, router, keys, pin, left, part.summary, web)
+                part.failed, part.crashed = run_part(session, part.cfg, part.record, router, keys, pin, left, part.summary, web,
+                                                     forked=None if parts else first)
                 parts.append(part)
                 if part.failed is None:
                     break
@@ -326,35 +450,41 @@ def _interrupt(*_) -> None:
     raise KeyboardInterrupt
 
 
-def run_part(session: zenoh.Session, cfg: SessionConfig, record: Path | None, router: str, keys: Credentials | None,
-             pin: bool, timeout: float | None, summary: Summary, web: list[str] = ()) -> tuple[str | None, str | None]:
-    """Start every service of `cfg` and watch them to the end; (what failed or None, the service
-    whose death ended it, if one died in a way worth a restart)."""
+def commands(cfg: SessionConfig, record: Path | None, router: str, keys: Credentials | None,
+             web: list[str] = ()) -> dict[str, list[str]]:
+    """Every service's whole command line (`amps service NAME ...`), the recorder's first."""
     names = list(cfg.services)
-    procs: dict[str, subprocess.Popen] = {}
+    order = (["recorder"] if "recorder" in names else []) + [n for n in names if n != "recorder"]
+    return {name: service_command(name, cfg, record) + bus_flags(router, keys, name) + (list(web) if name == "teacher" else [])
+            for name in order}
+
+
+def run_part(session: zenoh.Session, cfg: SessionConfig, record: Path | None, router: str, keys: Credentials | None,
+             pin: bool, timeout: float | None, summary: Summary, web: list[str] = (),
+             forked: Prefork | None = None) -> tuple[str | None, str | None]:
+    """Start every service of `cfg` (let the `forked` ones go, else start each as a new process) and
+    watch them to the end; (what failed or None, the service whose death ended it, if one died in
+    a way worth a restart)."""
     cpus = sorted(os.sched_getaffinity(0))
     subs = [session.declare_subscriber(key_expr(cfg.session, t), summary.on_sample)
             for t in (SessionStart, EpisodeEnd, LaneEpisodeEnd, SessionEnd)]
-    subs.append(session.declare_subscriber(key_expr(cfg.session, ServiceReport, "recorder"), summary.on_sample))
-    order = (["recorder"] if "recorder" in names else []) + [n for n in names if n != "recorder"]
-    for name in order:
-        cmd = service_command(name, cfg, record) + bus_flags(router, keys, name) + (list(web) if name == "teacher" else [])
-        procs[name] = subprocess.Popen([sys.executable, "-m", "amps.cli", *cmd[1:]], stdin=subprocess.DEVNULL,
-                                       env={**os.environ, LAUNCHER_PID: str(os.getpid())})
-        if pin and len(cpus) >= 2:
-            os.sched_setaffinity(procs[name].pid, {cpus[0]} if name in CRITICAL_PATH else set(cpus[1:]))
+    if forked is not None:
+        procs: dict[str, subprocess.Popen | Forked] = dict(forked.go())
+    else:
+        procs = {name: subprocess.Popen([sys.executable, "-m", "amps.cli", *cmd[1:]], stdin=subprocess.DEVNULL,
+                                        env={**os.environ, LAUNCHER_PID: str(os.getpid())})
+                 for name, cmd in commands(cfg, record, router, keys, web).items()}
     if pin and len(cpus) >= 2:
+        for name, proc in procs.items():
+            os.sched_setaffinity(proc.pid, {cpus[0]} if name in CRITICAL_PATH else set(cpus[1:]))
         os.sched_setaffinity(0, set(cpus[1:]))
     def on_exit(name: str, code: int) -> None:
         if name == "recorder" and code == 0 and record is not None:  # its file is finished: read it back meanwhile
-            summary.read_back = threading.Thread(target=lambda: summary.problem.append(read_back(record)), name="read-back",
+            summary.read_back = threading.Thread(target=lambda: summary.found.append(read_back(record)), name="read-back",
                                                  daemon=True)
             summary.read_back.start()
 
     failed, died = watch_children(procs, timeout, on_exit)
-    if summary.read_back is not None:  # the recorder finished: its report (how many it recorded) may still be on its way
-        with summary.heard:
-            summary.heard.wait_for(lambda: summary.recorded >= 0, REPORT_WAIT)
     for sub in subs:
         sub.undeclare()
     summary.bar.close()
@@ -371,7 +501,7 @@ def finish(parts: list[Part], json_path: Path | None) -> int:
         early = last.summary.read_back  # begun when the recorder exited
         if early is not None:
             early.join()
-        problem = last.summary.problem[0] if last.summary.problem else read_back(last.record)
+        problem, last.summary.recorded = last.summary.found[0] if last.summary.found else read_back(last.record)
         if problem:
             print(f"amps up: error: {problem}", file=sys.stderr)
             return 1

@@ -198,8 +198,7 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
         rec.finish()
         log.info("wrote %d messages to %s (%s), %.2f s of CPU", rec.count, path, "complete" if complete else "INCOMPLETE",
                  cpu_seconds())
-        out.report(inbox.dropped, recorded=rec.count)
-        time.sleep(0.1)
+        out.report(inbox.dropped, recorded=rec.count)  # for whoever watches the bus: closing the session sends it
         del sub, token, ready
     # Stopped by a signal: the file is finished cleanly and says it is incomplete; that is not a failure.
     return 0 if complete or not ended.is_set() else 1

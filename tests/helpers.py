@@ -18,7 +18,9 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
+from amps.nodes import SERVICES
 from amps.schemas.messages import SessionStart, decode
+from amps.services.launcher import process_name
 
 
 def free_port() -> int:
@@ -120,10 +122,13 @@ def children(pid: int) -> dict[str, int]:
         for k in kids:
             try:
                 argv = Path(f"/proc/{k}/cmdline").read_bytes().split(b"\0")
+                comm = Path(f"/proc/{k}/comm").read_text().strip()
             except OSError:
                 continue
-            if b"service" in argv:
+            if b"service" in argv:  # started as a new process (a restart)
                 out[argv[argv.index(b"service") + 1].decode()] = int(k)
+            else:  # forked by the launcher (services.launcher.Prefork)
+                out.update({n: int(k) for n in SERVICES if process_name(n) == comm})
     return out
 
 
