@@ -70,9 +70,20 @@ def _zenoh_log() -> None:
     zenoh.init_log_from_env_or("error")
 
 
+_STARTED: list[bool] = []
+"""Non-empty once this process has opened a Zenoh session: Zenoh's runtime threads run from then on."""
+
+
+def zenoh_started() -> bool:
+    """Whether this process has opened a Zenoh session (then it must not fork a child that uses Zenoh:
+    the child would have Zenoh's state without its threads)."""
+    return bool(_STARTED)
+
+
 def open_session(conf: zenoh.Config) -> zenoh.Session:
     """zenoh.open, with a failure (endpoint in use, bad config) as a BusError of one short line."""
     _zenoh_log()
+    _STARTED.append(True)
     try:
         return zenoh.open(conf)
     except zenoh.ZError as e:

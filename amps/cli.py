@@ -822,7 +822,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
     if process and command == "up":  # its services have exited, its Zenoh session is closed, its files are
-        from amps.services.cli import leave  # written: it leaves without the interpreter's teardown (40 ms)
+        # written: it leaves without the interpreter's teardown (40 ms)
+        from amps.services.cli import leave  # lazy: Zenoh, only for bus commands
 
         leave(code)
     return code

@@ -15,6 +15,7 @@ import sys
 import tempfile
 import threading
 import time
+import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,7 +28,7 @@ from amps.nodes import OWNED, continuation, lane_count
 from amps.schemas.messages import (
     Checkpoint, EpisodeEnd, LaneCheckpoint, LaneEpisodeEnd, SessionConfig, SessionEnd, SessionStart, decode, key_expr,
 )
-from amps.bus import bus_config, clients_only, open_session, stop_on_signals
+from amps.bus import bus_config, clients_only, open_session, stop_on_signals, zenoh_started
 from amps.flags import DEFAULT_ROUTER
 from amps.progress import progress_bar
 from amps.services.access import MONITOR, Credentials, write_keys
@@ -194,6 +195,15 @@ class Prefork:
         finally:
             os.close(go)
 
+    @classmethod
+    def before_zenoh(cls, commands: dict[str, list[str]]) -> Prefork | None:
+        """The services forked, if this process may still fork them: it has not opened a Zenoh
+        session (`amps study simulate` runs one session after another in one process) and runs no
+        other thread; else None (each will start as a new process)."""
+        if zenoh_started() or threading.active_count() > 1 or not hasattr(os, "pidfd_open"):
+            return None
+        return cls(commands)
+
     def go(self) -> dict[str, Forked]:
         """Let every child start its service; the children, by name."""
         os.write(self._go, b"g" * len(self.procs))
@@ -231,8 +241,6 @@ def _service_child(name: str, cmd: list[str], go: int, go_write: int) -> None:
     except KeyboardInterrupt:
         code = 130
     except BaseException:
-        import traceback
-
         traceback.print_exc()
     finally:
         leave(code)
@@ -346,11 +354,12 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
             if made:  # every service is an authenticated client
                 clients_only(conf)
         parts: list[Part] = []
-        first = Prefork(commands(cfg, record, router, keys, web))  # before this process starts Zenoh
+        first = Prefork.before_zenoh(commands(cfg, record, router, keys, web))
         try:
             session = open_session(conf)
         except BaseException:
-            first.close()
+            if first is not None:
+                first.close()
             raise
         with session:
             if made:  # the embedded router authenticates, and it listens now
