@@ -153,19 +153,33 @@ def wait_for_services(session: zenoh.Session, sid: str, names: list[str], timeou
     next_note = time.monotonic() + every
     want = {token.format(session=sid, service=n) for n in names}
     stop = stop or threading.Event()
-    pattern = token.format(session=sid, service="*")
-    while True:
-        have = {str(r.ok.key_expr) for r in session.liveliness().get(pattern, timeout=1.0) if r.ok}
-        missing = sorted(k.split("/")[2] for k in want - have)
-        if not missing:
-            return
-        now = time.monotonic()
-        if stop.is_set():
-            raise BusError(f"stopped while waiting for {', '.join(missing)} of session {sid}")
-        if now > deadline:
-            raise BusError(f"services of session {sid} did not come up within {timeout:g} s: {', '.join(missing)}")
-        if now >= next_note:
-            left = f" ({deadline - now:.0f} s left)" if timeout != float("inf") else ""
-            log.info("waiting for %s of session %s%s", ", ".join(missing), sid, left)
-            next_note = now + every
-        stop.wait(0.05)
+    have: set[str] = set()
+    changed = threading.Event()
+    lock = threading.Lock()
+
+    def on_token(sample: zenoh.Sample) -> None:  # the tokens up now (history), then each one declared or gone
+        with lock:
+            (have.add if sample.kind == zenoh.SampleKind.PUT else have.discard)(str(sample.key_expr))
+        changed.set()
+
+    # Woken by each token as it comes (a poll of 50 ms made every session start up to 0.1 s later).
+    sub = session.liveliness().declare_subscriber(token.format(session=sid, service="*"), on_token, history=True)
+    try:
+        while True:
+            changed.clear()
+            with lock:
+                missing = sorted(k.split("/")[2] for k in want - have)
+            if not missing:
+                return
+            now = time.monotonic()
+            if stop.is_set():
+                raise BusError(f"stopped while waiting for {', '.join(missing)} of session {sid}")
+            if now > deadline:
+                raise BusError(f"services of session {sid} did not come up within {timeout:g} s: {', '.join(missing)}")
+            if now >= next_note:
+                left = f" ({deadline - now:.0f} s left)" if timeout != float("inf") else ""
+                log.info("waiting for %s of session %s%s", ", ".join(missing), sid, left)
+                next_note = now + every
+            changed.wait(0.05)  # or a signal (stop), looked at as often
+    finally:
+        sub.undeclare()
