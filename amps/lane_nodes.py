@@ -213,7 +213,12 @@ class LaneEnvironmentNode(LaneNode):
 
 class LaneAttentionNode(LaneNode):
     """The attention tracker of every lane: true attention from each lane's schedule, perceived as
-    it is or through each lane's noisy sensor, step by step in order (a sensor has state)."""
+    it is or through each lane's noisy sensor, step by step in order (a sensor has state).
+
+    It perceives each step one step ahead, for the lanes of the step before (docs/design.md,
+    "Lanes"): the learner has a step's perceived attention before the step comes, so a step waits
+    for two hops, not three. A lane's sensor advances only when the step's observation shows the
+    lane runs; the perception of a lane whose episode ended is never used."""
 
     name = "attention"
     inputs = (LaneObservation,)
@@ -222,6 +227,8 @@ class LaneAttentionNode(LaneNode):
         super().__init__(cfg)
         self.tracker = Tracker(cfg.seed, cfg.episodes, cfg.max_pushes, self.lanes)
         self.cursor = (cfg.first_episode, 0)
+        self.ahead: tuple[np.ndarray, object] | None = None
+        """(lanes, their sensors' state after the step at the cursor): perceived ahead, not advanced yet."""
 
     def waiting_for(self) -> str:
         return f"the environment's observation of episode {self.cursor[0]}, step {self.cursor[1]}"
@@ -235,57 +242,94 @@ class LaneAttentionNode(LaneNode):
         e, t = key
         lanes = np.asarray(msg.lanes, dtype=np.int64)
         truth = self.tracker.truth(e)[lanes]
-        perceived = self.tracker.perceive(e, t, truth, lanes)
+        out: list[Message] = []
+        if t == 0:  # every lane runs: perceived now
+            perceived = self.tracker.perceive(e, t, truth, lanes)
+            out.append(LaneAttention(header=self.header(e, t), lanes=msg.lanes, attending=perceived.tolist()))
+        else:  # perceived ahead for the lanes of the step before: the ones still running advance
+            ahead, state = self.ahead
+            at = np.minimum(np.searchsorted(ahead, lanes), len(ahead) - 1)
+            if not np.array_equal(ahead[at], lanes):  # a lane that did not run at the step before
+                self.mismatched += 1
+                self.dropped += 1
+                return []
+            self.tracker.advance(lanes, None if state is None else tuple(a[at] for a in state))
         self.cursor = (e, t + 1)
-        h = self.header(e, t)
+        out.append(LaneTrueAttention(header=self.header(e, t), lanes=msg.lanes, attending=truth.tolist()))
+        if t + 1 < self.cfg.max_pushes:
+            perceived, state = self.tracker.peek(e, t + 1, truth, lanes)
+            self.ahead = (lanes, state)
+            out.append(LaneAttention(header=self.header(e, t + 1), lanes=msg.lanes, attending=perceived.tolist()))
         if e == self.cfg.episodes - 1:
             self.episode_done(e)  # its last observation may end it; the end is judged by the session's end
-        return [LaneAttention(header=h, lanes=msg.lanes, attending=perceived.tolist()),
-                LaneTrueAttention(header=h, lanes=msg.lanes, attending=truth.tolist())]
+        return out
 
 
 class LaneTeacherNode(LaneNode):
-    """The oracle of every lane: feedback on each running lane's push, from its true attention."""
+    """The oracle of every lane: feedback on each running lane's push as the learner makes it, beside
+    the environment's answer to it, from the lane's true attention and the cell the environment
+    observed. A step's action, observation and true attention must list the same lanes."""
 
     name = "teacher"
-    inputs = (LaneTrueAttention, LaneTransition)
+    inputs = (LaneObservation, LaneTrueAttention, LaneAction)
 
     def __init__(self, cfg: SessionConfig):
         super().__init__(cfg)
         self.oracle = Oracle(cfg.seed, self.table, self.lanes)
-        self.cursor, self.live = (cfg.first_episode, 0), np.arange(self.n)
-        self.truth: dict[tuple[int, int], list[LaneTrueAttention]] = {}
-        self.transitions: dict[tuple[int, int], list[LaneTransition]] = {}
+        self.cursor = (cfg.first_episode, 0)
+        self.stores: dict[type, dict[tuple[int, int], list[Message]]] = {t: {} for t in self.inputs}
 
     def waiting_for(self) -> str:
-        return f"the true attention and the transition of episode {self.cursor[0]}, step {self.cursor[1]}"
+        e, t = self.cursor
+        lacks = [k.__name__ for k in self.inputs if self.cursor not in self.stores[k]]
+        return f"{' and '.join(lacks) or 'agreeing lanes'} of episode {e}, step {t}"
 
     def on(self, msg: Message) -> list[Message]:
         key = (msg.header.episode, msg.header.step)
-        store = self.truth if isinstance(msg, LaneTrueAttention) else self.transitions
-        if key not in window(self.cursor):
+        # At a step after an episode's last (which it cannot tell from the actions), the next episode's
+        # second step may come too: the environment answers its first action beside this teacher.
+        if key not in window(self.cursor) and key != (self.cursor[0] + 1, 1):
             self.dropped += 1
             return []
-        self.keep(store, key, msg)
+        self.keep(self.stores[type(msg)], key, msg)
         out: list[Message] = []
-        while self.cursor in self.truth and self.cursor in self.transitions:
-            key = self.cursor
-            truth, t = self.take(self.truth, key, self.live), self.take(self.transitions, key, self.live)
-            if truth is None or t is None:  # put back the one that fits; wait for the other
-                for store, m in ((self.truth, truth), (self.transitions, t)):
-                    if m is not None:
-                        store[key] = [m]
+        while self.cursor[0] < self.cfg.episodes:
+            e, t = self.cursor
+            found = self.agreeing((e, t))
+            if found is None and t > 0:  # every lane's episode ended at the step before: the next one's start
+                found = self.agreeing((e + 1, 0))
+                if found is not None:
+                    self.episode_done(e)
+                    for store in self.stores.values():  # what was kept for steps this episode never reached
+                        for k in [k for k in store if k[0] <= e]:
+                            del store[k]
+                    e, t = self.cursor = (e + 1, 0)
+            if found is None:
                 return out
-            states = self.table.state(np.asarray(t.x), np.asarray(t.y))
-            fb = self.oracle.answer(*key, states, np.asarray(t.action, dtype=np.int64), np.asarray(truth.attending), self.live)
-            out.append(LaneFeedback(header=self.header(*key), lanes=t.lanes, value=fb.tolist()))
-            going = ~(np.asarray(t.terminated) | np.asarray(t.truncated))
-            if going.any():
-                self.cursor, self.live = (key[0], key[1] + 1), self.live[going]
-            else:
-                self.episode_done(key[0])
-                self.cursor, self.live = (key[0] + 1, 0), np.arange(self.n)
+            act, obs, truth = found
+            lanes = np.asarray(act.lanes, dtype=np.int64)
+            states = self.table.state(np.asarray(obs.x), np.asarray(obs.y))
+            fb = self.oracle.answer(e, t, states, np.asarray(act.action, dtype=np.int64), np.asarray(truth.attending), lanes)
+            out.append(LaneFeedback(header=self.header(e, t), lanes=act.lanes, value=fb.tolist()))
+            if e == self.cfg.episodes - 1:
+                self.episode_done(e)  # the end is judged by the session's end
+            self.cursor = (e, t + 1)
         return out
+
+    def agreeing(self, slot: tuple[int, int]) -> tuple[LaneAction, LaneObservation, LaneTrueAttention] | None:
+        """For `slot`, the first kept action with an observation and a true attention that list the
+        same lanes (the others kept for the slot are dropped and counted), or None: wait for them."""
+        actions, observations, truths = (self.stores[k].get(slot, []) for k in (LaneAction, LaneObservation, LaneTrueAttention))
+        for a in actions:
+            o = next((m for m in observations if m.lanes == a.lanes), None)
+            t = next((m for m in truths if m.lanes == a.lanes), None)
+            if o is not None and t is not None:
+                for store in self.stores.values():
+                    others = len(store.pop(slot)) - 1
+                    self.mismatched += others
+                    self.dropped += others
+                return a, o, t
+        return None
 
 
 class LaneLearnerNode(LaneNode):
@@ -300,6 +344,9 @@ class LaneLearnerNode(LaneNode):
         self.agent = Agent(cfg.seed, self.table, learner_config_of(cfg), self.lanes)
         self.agent.learner.episode[:] = cfg.first_episode
         self.cursor, self.live = (cfg.first_episode, 0), np.arange(self.n)
+        self.before: np.ndarray | None = None
+        """The lanes of the step before in this episode (None at its start): a step's perceived
+        attention lists them (LaneAttentionNode perceives one step ahead)."""
         self.outstanding: LaneAction | None = None
         self.states: np.ndarray | None = None
         self.inbox: dict[tuple[type, tuple[int, int]], list[Message]] = {}
@@ -312,7 +359,9 @@ class LaneLearnerNode(LaneNode):
 
     def on(self, msg: Message) -> list[Message]:
         key = (msg.header.episode, msg.header.step)
-        if key not in window(self.cursor):
+        e, t = self.cursor
+        ahead = ((e, t + 2), (e + 1, 1)) if isinstance(msg, LaneAttention) else ()  # perceived a step ahead
+        if key not in window(self.cursor) and key not in ahead:
             self.dropped += 1
             return []
         self.keep(self.inbox, (type(msg), key), msg)
@@ -326,7 +375,8 @@ class LaneLearnerNode(LaneNode):
             first, second = (LaneObservation, LaneAttention) if self.outstanding is None else (LaneTransition, LaneFeedback)
             if (first, key) not in self.inbox or (second, key) not in self.inbox:
                 return
-            a, b = self.take(self.inbox, (first, key), self.live), self.take(self.inbox, (second, key), self.live)
+            listed = self.live if self.outstanding is not None or self.before is None else self.before
+            a, b = self.take(self.inbox, (first, key), self.live), self.take(self.inbox, (second, key), listed)
             if a is None or b is None:
                 for m in (a, b):
                     if m is not None:
@@ -345,7 +395,10 @@ class LaneLearnerNode(LaneNode):
     def _act(self, key: tuple[int, int], obs: LaneObservation, att: LaneAttention) -> LaneAction:
         lanes = np.asarray(obs.lanes, dtype=np.int64)
         self.states = self.table.state(np.asarray(obs.x), np.asarray(obs.y))
-        d = self.agent.decide(*key, self.states, np.asarray(att.attending), lanes)
+        perceived = np.asarray(att.attending)
+        if self.before is not None:  # perceived for the lanes of the step before: the running ones' rows
+            perceived = perceived[np.searchsorted(self.before, lanes)]
+        d = self.agent.decide(*key, self.states, perceived, lanes)
         self.outstanding = LaneAction(header=self.header(*key), lanes=obs.lanes, action=d.actions.tolist(),
                                       candidates=candidate_bits(d.candidates).tolist())
         return self.outstanding
@@ -363,11 +416,13 @@ class LaneLearnerNode(LaneNode):
         if not going.any():
             self.agent.end_episode()
             self.episode_done(e)
-            self.cursor, self.live = (e + 1, 0), np.arange(self.n)
+            self.cursor, self.live, self.before = (e + 1, 0), np.arange(self.n), None
+            for k in [k for k in self.inbox if k[1][0] <= e]:  # perceived ahead for a step the episode never reached
+                del self.inbox[k]
             if checkpointed(self.cfg, e):
                 yield self.checkpoint(e)
         else:
-            self.cursor, self.live = (e, step + 1), self.live[going]
+            self.cursor, self.live, self.before = (e, step + 1), self.live[going], self.live
 
     def restore(self, cp: LaneCheckpoint) -> None:
         """Continue from a checkpoint of every lane (a restart after a crash)."""

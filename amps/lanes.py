@@ -100,6 +100,17 @@ class Tracker:
             return truth
         return self.sensor.perceive(truth, self.uniforms.at(episode, step, lanes)[:, NOISE], lanes)
 
+    def peek(self, episode: int, step: int, truth: np.ndarray, lanes: np.ndarray):
+        """(What `perceive` would give, the sensor's state after it, rows aligned with `lanes`, or
+        None without a sensor), advancing nothing: `advance(lanes, state)` does, for the lanes that run."""
+        if self.sensor is None:
+            return truth, None
+        return self.sensor.peek(truth, self.uniforms.at(episode, step, lanes)[:, NOISE], lanes)
+
+    def advance(self, lanes: np.ndarray, state) -> None:
+        if self.sensor is not None:
+            self.sensor.advance(lanes, state)
+
     def warm(self, episodes: Sequence[int], steps: Sequence[int], truth: Sequence[bool]) -> None:
         """Bring a sensor to its state after the recorded steps (episode, step, true attention), in
         step order: a resumed session perceives as the uninterrupted one would have."""

@@ -68,14 +68,23 @@ class NoisySensor:
     def perceive(self, truth: np.ndarray, u: np.ndarray, lanes=None) -> np.ndarray:
         """Perceived attention of this step for the given lanes (None: all); only they advance."""
         sel = slice(None) if lanes is None else lanes
-        old = self.line[sel]
+        perceived, after = self.peek(truth, u, sel)
+        self.advance(sel, after)
+        return perceived
+
+    def peek(self, truth: np.ndarray, u: np.ndarray, lanes) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+        """What `perceive` would give for the given lanes, and the state they would have after it
+        (rows aligned with `lanes`), without advancing them: `advance` does, for those that run."""
+        old = self.line[lanes]
         line = np.empty_like(old)
         line[:, 1:] = old[:, :-1]
         line[:, 0] = truth
-        latency = self.latency[sel]
+        latency = self.latency[lanes]
         delayed = line[np.arange(len(line)), latency]
-        enter, stay = enter_stay(np.where(delayed, self.fn[sel], self.fp[sel]), self.flicker[sel])
-        error = np.asarray(u) < np.where(self.error[sel], stay, enter)
-        self.line[sel] = line
-        self.error[sel] = error
-        return delayed ^ error
+        enter, stay = enter_stay(np.where(delayed, self.fn[lanes], self.fp[lanes]), self.flicker[lanes])
+        error = np.asarray(u) < np.where(self.error[lanes], stay, enter)
+        return delayed ^ error, (line, error)
+
+    def advance(self, lanes, after: tuple[np.ndarray, np.ndarray]) -> None:
+        """Give the lanes the state `peek` computed for them (rows aligned with `lanes`)."""
+        self.line[lanes], self.error[lanes] = after

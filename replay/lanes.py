@@ -123,6 +123,9 @@ def lane_steps(rec: Recording, session: str | None = None) -> LaneSteps:
                     bad += 1
             case LaneCheckpoint():
                 checkpoints[h.episode] = m
+    # The tracker perceives a step ahead, for the lanes of the step before (amps.lane_nodes.LaneAttentionNode):
+    # a lane's perception counts where the step's observation shows the lane runs.
+    present["attention"] &= present["observation"]
     return LaneSteps(start=start, returns=returns, ends=ends, checkpoints=checkpoints, present=present, bad=bad,
                      truncated_file=rec.truncated or not rec.complete, **full)
 

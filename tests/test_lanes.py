@@ -15,7 +15,7 @@ import pytest
 from amps.lane_nodes import LANE_NODES, conditions_of
 from amps.nodes import routes
 from amps.schemas.messages import (
-    LaneAction, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition, SessionConfig, SessionEnd,
+    LaneAction, LaneAttention, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition, SessionConfig, SessionEnd,
     decode, encode,
 )
 from amps.simulation import SimConfig, simulate
@@ -90,6 +90,8 @@ def test_lane_messages_that_disagree_with_the_step_are_dropped_and_counted():
             out = [LaneTransition(header=h, lanes=m.lanes[1:], **{f: getattr(m, f)[1:] for f in fields})]
         elif isinstance(m, LaneObservation) and h.step == 2:  # lanes not in order
             out = [LaneObservation(header=h, lanes=m.lanes[::-1], x=m.x[::-1], y=m.y[::-1])]
+        elif isinstance(m, LaneAttention) and h.step == 2 and len(m.lanes) > 1:  # perceived ahead, but not for
+            out = [LaneAttention(header=h, lanes=m.lanes[:-1], attending=m.attending[:-1])]  # every lane of step 1
         forged[type(m).__name__] += len(out)
         fakes.update(id(f) for f in out)
         return [*out, m]
@@ -101,9 +103,10 @@ def test_lane_messages_that_disagree_with_the_step_are_dropped_and_counted():
     assert np.array_equal(returns, res.returns) and np.array_equal(actions, res.actions)  # no lane took a forged value
     env, att, teacher, learner = nodes
     assert env.mismatched == forged["LaneAction"] > 0  # each forged action: a disagreeing mask or length, counted
-    assert teacher.mismatched == forged["LaneTransition"] > 0
+    assert teacher.mismatched == forged["LaneAction"] + forged["LaneObservation"]  # it judges the actions, in the cells observed
     assert att.mismatched == forged["LaneObservation"] > 0
-    assert learner.mismatched == forged["LaneTransition"] + forged["LaneObservation"]
+    assert learner.mismatched == forged["LaneTransition"] + forged["LaneObservation"] + forged["LaneAttention"]
+    assert forged["LaneAttention"] > 0
     assert all(n.dropped >= n.mismatched for n in nodes)
 
 
