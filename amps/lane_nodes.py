@@ -286,9 +286,7 @@ class LaneTeacherNode(LaneNode):
 
     def on(self, msg: Message) -> list[Message]:
         key = (msg.header.episode, msg.header.step)
-        # At a step after an episode's last (which it cannot tell from the actions), the next episode's
-        # second step may come too: the environment answers its first action beside this teacher.
-        if key not in window(self.cursor) and key != (self.cursor[0] + 1, 1):
+        if key not in self.expected():
             self.dropped += 1
             return []
         self.keep(self.stores[type(msg)], key, msg)
@@ -315,6 +313,15 @@ class LaneTeacherNode(LaneNode):
                 self.episode_done(e)  # the end is judged by the session's end
             self.cursor = (e, t + 1)
         return out
+
+    def expected(self) -> tuple[tuple[int, int], ...]:
+        """The steps whose messages can come now. The learner acts only once this teacher has judged its
+        action before, so the next action is of the cursor's step or, if the episode ended at the step
+        before (which a teacher that hears no transitions cannot tell), of the next episode's first;
+        observations and true attention come up to one step after either (two one-push episodes in a
+        row: the one after next's first)."""
+        e, t = self.cursor
+        return (*window(self.cursor), (e + 1, 1), (e + 2, 0))
 
     def agreeing(self, slot: tuple[int, int]) -> tuple[LaneAction, LaneObservation, LaneTrueAttention] | None:
         """For `slot`, the first kept action with an observation and a true attention that list the
@@ -347,6 +354,8 @@ class LaneLearnerNode(LaneNode):
         self.before: np.ndarray | None = None
         """The lanes of the step before in this episode (None at its start): a step's perceived
         attention lists them (LaneAttentionNode perceives one step ahead)."""
+        self.unplayed: tuple[int, int] | None = None
+        """The step after the last episode's last: the tracker perceived it ahead, and it never came."""
         self.outstanding: LaneAction | None = None
         self.states: np.ndarray | None = None
         self.inbox: dict[tuple[type, tuple[int, int]], list[Message]] = {}
@@ -362,7 +371,8 @@ class LaneLearnerNode(LaneNode):
         e, t = self.cursor
         ahead = ((e, t + 2), (e + 1, 1)) if isinstance(msg, LaneAttention) else ()  # perceived a step ahead
         if key not in window(self.cursor) and key not in ahead:
-            self.dropped += 1
+            if key != self.unplayed or not isinstance(msg, LaneAttention):  # else expected, and of no use: not a drop
+                self.dropped += 1
             return []
         self.keep(self.inbox, (type(msg), key), msg)
         return list(self.advance())
@@ -416,8 +426,8 @@ class LaneLearnerNode(LaneNode):
         if not going.any():
             self.agent.end_episode()
             self.episode_done(e)
-            self.cursor, self.live, self.before = (e + 1, 0), np.arange(self.n), None
-            for k in [k for k in self.inbox if k[1][0] <= e]:  # perceived ahead for a step the episode never reached
+            self.cursor, self.live, self.before, self.unplayed = (e + 1, 0), np.arange(self.n), None, (e, step + 1)
+            for k in [k for k in self.inbox if k[1][0] <= e]:  # perceived ahead for the step the episode never reached
                 del self.inbox[k]
             if checkpointed(self.cfg, e):
                 yield self.checkpoint(e)

@@ -138,7 +138,8 @@ class Forked:
 
     def __init__(self, pid: int):
         self.pid, self.returncode = pid, None
-        self._exited = os.pidfd_open(pid)  # readable once the child has exited
+        self.exited = os.pidfd_open(pid)
+        """Readable once the child has exited; open as long as this object (never reused under a waiter)."""
         self._lock = threading.Lock()
 
     def poll(self) -> int | None:
@@ -147,19 +148,17 @@ class Forked:
                 pid, status = os.waitpid(self.pid, os.WNOHANG)
                 if pid:
                     self.returncode = os.waitstatus_to_exitcode(status)
-                    os.close(self._exited)
             return self.returncode
 
     def wait(self, timeout: float | None = None) -> int:
         end = None if timeout is None else time.monotonic() + timeout
+        exited = select.poll()
+        exited.register(self.exited, select.POLLIN)
         while self.poll() is None:
             left = None if end is None else end - time.monotonic()
             if left is not None and left <= 0:
                 raise subprocess.TimeoutExpired(f"service pid {self.pid}", timeout)
-            try:
-                select.select([self._exited], [], [], left)
-            except (OSError, ValueError):  # closed by another thread's poll: it has exited
-                pass
+            exited.poll(None if left is None else max(1, int(left * 1000)))
         return self.returncode
 
     def send_signal(self, sig: int) -> None:
@@ -168,6 +167,13 @@ class Forked:
 
     def kill(self) -> None:
         self.send_signal(signal.SIGKILL)
+
+    def __del__(self):
+        os.close(self.exited)
+
+
+STOPS = {signal.SIGINT, signal.SIGTERM}
+"""Blocked around each fork: a child must not run the launcher's handlers (they raise into its stack)."""
 
 
 class Prefork:
@@ -181,18 +187,21 @@ class Prefork:
     `process_name(NAME)`; its command line stays the launcher's."""
 
     def __init__(self, commands: dict[str, list[str]]):
-        gc.freeze()  # the imports' objects stay put: a child's collections do not copy the pages they are on
         for stream in (sys.stdout, sys.stderr):
             stream.flush()  # else a child would write the launcher's buffered output again
         go, self._go = os.pipe()
         self.procs: dict[str, Forked] = {}
+        gc.freeze()  # the imports' objects stay put: a child's collections do not copy the pages they are on
+        signal.pthread_sigmask(signal.SIG_BLOCK, STOPS)
         try:
             for name, cmd in commands.items():
                 pid = os.fork()
                 if pid == 0:
-                    _service_child(name, cmd, go, self._go)
+                    _service_child(name, cmd, go, [self._go, *(p.exited for p in self.procs.values())])
                 self.procs[name] = Forked(pid)
         finally:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, STOPS)  # a signal that came meanwhile is the launcher's now
+            gc.unfreeze()
             os.close(go)
 
     @classmethod
@@ -220,17 +229,24 @@ class Prefork:
                 p.wait()
 
 
-def _service_child(name: str, cmd: list[str], go: int, go_write: int) -> None:
-    """In a forked child: wait for the go, run the service, and exit with its code, never
-    returning into the launcher's stack (nor running its clean-ups: os._exit)."""
+def _service_child(name: str, cmd: list[str], go: int, launchers: list[int]) -> None:
+    """In a forked child (SIGINT and SIGTERM blocked): wait for the go, run the service, and exit
+    with its code, never returning into the launcher's stack (nor running its clean-ups: os._exit).
+    `launchers`: the launcher's descriptors the child must not hold (the go pipe's end, the other
+    children's pidfds)."""
     code = 1
     try:
-        os.close(go_write)
+        for sig in STOPS:  # until the service sets its own: a signal stops the child, as it would a new process
+            signal.signal(sig, signal.SIG_DFL)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, STOPS)
+        for fd in launchers:
+            os.close(fd)
         os.environ[LAUNCHER_PID] = str(os.getppid())
         die_with_parent()
-        os.dup2(os.open(os.devnull, os.O_RDONLY), 0)
+        null = os.open(os.devnull, os.O_RDONLY)
+        os.dup2(null, 0)
+        os.close(null)
         _name_process(process_name(name))
-        gc.enable()
         if os.read(go, 1) != b"g":  # the launcher let go of its children: nothing to run
             code = 0
             return
@@ -238,8 +254,6 @@ def _service_child(name: str, cmd: list[str], go: int, go_write: int) -> None:
         code = run_service(name, cmd[3:])
     except SystemExit as e:  # argparse
         code = e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
-    except KeyboardInterrupt:
-        code = 130
     except BaseException:
         traceback.print_exc()
     finally:

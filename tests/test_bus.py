@@ -6,6 +6,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 from collections import Counter
 
 import numpy as np
@@ -189,6 +190,45 @@ def test_a_dead_service_stops_the_session_and_is_named(tmp_path):
     with open(tmp_path / "dies.mcap", "rb") as f:  # the recorder was stopped cleanly: a finished file
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     assert meta["recorder"]["session_ended"] == "false"
+
+
+def test_ctrl_c_while_the_services_start_stops_them_all_and_runs_no_launcher_code_in_them(tmp_path):
+    """Ctrl-C in a terminal reaches the whole process group: the launcher and the services it forked
+    while they start. Each child stops as a new process would; none runs the launcher's handlers or
+    clean-ups (a child that did once raised into the launcher's stack: tracebacks, and the session's
+    credentials removed under the launcher)."""
+    port = free_port()
+    p = amps_popen("up", "--session", "cc", "--router", f"tcp/127.0.0.1:{port}", "--runs", 5, "--episodes", 100000,
+                   "--record", tmp_path / "cc.mcap", "--timeout", 100, start_new_session=True)
+    lines = Lines(p.stderr)
+    lines.wait_for("amps up: session cc")  # the router listens: the forked services are starting now
+    services = children(p.pid)
+    os.killpg(p.pid, signal.SIGINT)
+    p.wait(120)
+    err = lines.text()
+    assert p.returncode != 0 and "interrupted" in err, err[-2000:]
+    assert "Traceback" not in err, err[-3000:]
+    assert len(services) == 5 and wait_exit(services.values()) == []
+
+
+def test_a_forked_service_does_not_inherit_the_launchers_signal_handlers():
+    """The launcher's SIGTERM handler raises KeyboardInterrupt into its own stack; a child forked
+    with it would run the launcher's clean-ups. A child stops on SIGTERM as a new process would,
+    however early it comes (the signals are blocked from the fork until the child resets them)."""
+    script = (
+        "import signal, sys\n"
+        "from amps.services.launcher import Prefork, _interrupt\n"
+        "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+        "signal.signal(signal.SIGTERM, _interrupt)\n"  # as amps up has them when it forks
+        "pre = Prefork({'learner': ['amps', 'service', 'learner']})\n"
+        "child = pre.procs['learner']\n"
+        "child.send_signal(signal.SIGTERM)\n"  # while it waits for the router
+        "print(child.wait(60), flush=True)\n"
+        "pre.close()\n"
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.split() == [str(-signal.SIGTERM)], out.stdout + out.stderr
+    assert "Traceback" not in out.stderr, out.stderr
 
 
 def test_interrupting_amps_up_finishes_the_recording(tmp_path):

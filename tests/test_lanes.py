@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import collections
 import json
+import random
 
 import msgspec
 import numpy as np
@@ -13,7 +14,7 @@ import pandas as pd
 import pytest
 
 from amps.lane_nodes import LANE_NODES, conditions_of
-from amps.nodes import routes
+from amps.nodes import routes, table_of
 from amps.schemas.messages import (
     LaneAction, LaneAttention, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition, SessionConfig, SessionEnd,
     decode, encode,
@@ -42,7 +43,8 @@ def in_process(cfg: SessionConfig, tamper=lambda m: [m]):
 
 
 def expected(cfg: SessionConfig):
-    return simulate(conditions_of(cfg), range(cfg.run, cfg.run + cfg.runs), SimConfig(seed=cfg.seed, episodes=cfg.episodes))
+    return simulate(conditions_of(cfg), range(cfg.run, cfg.run + cfg.runs), SimConfig(seed=cfg.seed, episodes=cfg.episodes,
+                                                                                       table=table_of(cfg)))
 
 
 def recorded(log, cfg: SessionConfig):
@@ -72,6 +74,56 @@ def test_every_lane_is_its_run_of_the_in_process_runner(extra):
     assert np.array_equal(actions, res.actions) and np.array_equal(feedback, res.feedback)
     assert [n.dropped for n in nodes] == [0, 0, 0, 0]
     assert sorted(m.header.episode for m in log if isinstance(m, LaneCheckpoint)) == [9, 19, 29]
+
+
+def shuffled(cfg: SessionConfig, seed: int):
+    """The four lane cores in one process, each message delivered at a random moment: only the
+    order of what one core sends another is kept (as a Zenoh link keeps it); (nodes, messages sent)."""
+    rng = random.Random(seed)
+    nodes = [LANE_NODES[n](cfg) for n in ("environment", "attention", "teacher", "learner")]
+    to, by_name = routes(nodes), {n.name: n for n in nodes}
+    links: dict[tuple[str, str], collections.deque] = collections.defaultdict(collections.deque)
+    log = []
+
+    def send(sender: str, msgs) -> bool:
+        for m in msgs:
+            m = decode(encode(m))
+            log.append(m)
+            if isinstance(m, SessionEnd):
+                return True
+            for n in to.get(type(m), []):
+                links[(sender, n.name)].append(m)
+        return False
+
+    ended = send("environment", nodes[0].start())
+    while not ended:
+        busy = [k for k, q in links.items() if q]
+        assert busy, "stalled: " + "; ".join(f"{n.name} waits for {n.waiting_for()}" for n in nodes)
+        sender, receiver = rng.choice(busy)
+        ended = send(receiver, by_name[receiver].handle(links[(sender, receiver)].popleft()))
+    return nodes, log
+
+
+def test_lane_cores_finish_whole_in_any_delivery_order():
+    """The teacher judges actions beside the environment and the tracker perceives a step ahead, so
+    messages of several steps are in flight at once: in any order the links allow, every session
+    ends, drops nothing and equals the in-process runner (two one-push episodes in a row, q with
+    few lanes, once stalled the teacher; perceptions made ahead for a step that never came were
+    counted as drops)."""
+    rng = random.Random(7)
+    cases = [SessionConfig(session="lanes", algorithm="q", runs=3, episodes=150, seed=s) for s in range(3)]
+    for i in range(24):
+        conditions = ("q/two-sessions", "ps/half", "amps/two-sessions", "amps/always")[:rng.randint(1, 4)]
+        cases.append(SessionConfig(session="lanes", conditions=conditions, runs=rng.randint(2, 6), run=rng.randint(0, 5),
+                                   episodes=rng.randint(1, 20), seed=rng.randint(0, 99), checkpoint_every=rng.randint(1, 10),
+                                   max_pushes=rng.choice([1, 2, 20]), **(NOISY if i % 2 else {})))
+    for i, cfg in enumerate(cases):
+        nodes, log = shuffled(cfg, seed=i)
+        res = expected(cfg)
+        actions, feedback, returns = recorded(log, cfg)
+        assert np.array_equal(returns, res.returns) and np.array_equal(actions, res.actions), cfg
+        assert np.array_equal(feedback, res.feedback), cfg
+        assert [n.dropped for n in nodes] == [0, 0, 0, 0], (cfg, [n.dropped for n in nodes])
 
 
 def test_lane_messages_that_disagree_with_the_step_are_dropped_and_counted():
