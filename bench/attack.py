@@ -87,8 +87,8 @@ def forged_in(rec: Path) -> int:
     with open(rec, "rb") as f:
         msgs = [(ch.topic, decode(m.data)) for _, ch, m in make_reader(f).iter_messages(log_time_order=False)]
     sent = next(m for _, m in msgs if isinstance(m, ServiceReport) and m.service == "teacher").sent
-    key = next(k for k in sent if k.endswith("/teacher/feedback"))
-    return sum(1 for t, _ in msgs if t == key) - sent[key]
+    keys = {t for t, _ in msgs if t.endswith("/teacher/feedback")}  # the teacher may have sent none (stopped early)
+    return sum(1 for t, _ in msgs if t in keys) - sum(sent.get(k, 0) for k in keys)
 
 
 def free_port() -> int:

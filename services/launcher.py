@@ -387,6 +387,10 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
                 parts.append(part)
                 if part.failed is None:
                     break
+                if part.crashed is not None and len(parts) <= restarts and ended(part):
+                    print(f"amps up: {part.failed} after the session's last checkpoint was recorded: nothing to restart",
+                          file=sys.stderr, flush=True)
+                    break
                 print(f"amps up: error: {part.failed}; stopped the other services", file=sys.stderr, flush=True)
                 if part.crashed is None or len(parts) > restarts:
                     if part.crashed is not None and restarts:
@@ -417,20 +421,37 @@ class Part:
                                    episodes=range(self.cfg.first_episode, self.cfg.episodes))
 
 
+def checkpointed(part: Part) -> tuple[object, list[int]]:
+    """(The part's recording, read up to its last good chunk, or None; the episodes it holds a
+    checkpoint of)."""
+    if part.record is None:
+        return None, []
+    try:
+        rec = read(part.record)
+        sid = rec.session(part.cfg.session).config.session
+        return rec, [m.header.episode for m in rec.of(Checkpoint, LaneCheckpoint) if m.header.session == sid]
+    except RecordingError:
+        return None, []  # nothing readable: start again from the beginning
+
+
+def ended(part: Part) -> bool:
+    """Whether the part's recording is whole and holds the session's last checkpoint: a service that
+    died after that leaves nothing to continue."""
+    rec, done = checkpointed(part)
+    return rec is not None and rec.complete and part.cfg.episodes - 1 in done
+
+
 def restart_from(part: Part, attempt: int, episodes: int) -> Part | None:
     """The part that continues `part` after a crash: from the last checkpoint its recording holds
     (a killed recorder's file is read up to its last good chunk), into a new recording."""
     if part.record is None:
         return None
-    try:
-        rec = read(part.record)
-        sid = rec.session(part.cfg.session).config.session
-        done = [m.header.episode for m in rec.of(Checkpoint, LaneCheckpoint) if m.header.session == sid]
-    except RecordingError:
-        done = []  # nothing readable: start again from the beginning
+    rec, done = checkpointed(part)
     start = part.cfg.first_episode
-    later = [e for e in done if e >= start]
-    from_episode = min(max(later) + 1, episodes - 1) if later else start
+    # The last episode's checkpoint ends the session: continue from the one before it (a many-lane
+    # session checkpoints every few episodes: there may be none of the episode just before).
+    later = [e for e in done if start <= e < episodes - 1]
+    from_episode = max(later) + 1 if later else start
     if from_episode == start:  # nothing new in the broken part: continue from where it did
         parent, started = part.cfg.parent_recording, part.cfg.parent_started
     else:

@@ -12,7 +12,7 @@ import signal
 import pytest
 
 from amps.nodes import checkpoint_state
-from amps.schemas.messages import EpisodeEnd, TrueAttention
+from amps.schemas.messages import EpisodeEnd, ServiceReport, TrueAttention
 from amps.simulation import Condition, SimConfig, simulate
 from amps.storage import read
 from helpers import Lines, amps, amps_popen, children, free_port, killed, observer, stop_all
@@ -118,3 +118,53 @@ def test_a_noisy_session_continued_twice_warms_its_sensor_over_the_whole_chain(t
         r = amps("resume", parts["c"], *again, *live)
         assert r.returncode == 2 and f"its parent recording {parts['a']} is missing" in r.stderr, r.stderr
         assert "every recording of the chain" in r.stderr and "amps.environment" not in r.stderr, r.stderr
+
+
+def test_a_service_that_dies_after_the_last_checkpoint_leaves_nothing_to_restart(tmp_path):
+    """A many-lane session checkpoints every few episodes: one whose attention service died after the
+    last checkpoint was 'restarted' from the episode before the last, which has no checkpoint, and
+    failed. Now a whole recording that holds the last checkpoint is the session's end (and a part
+    cut after it continues from the checkpoint before: the next test)."""
+    port, rec, js = free_port(), tmp_path / "end.mcap", tmp_path / "end.json"
+    p = amps_popen("up", "--session", "end", "--router", f"tcp/127.0.0.1:{port}", "--runs", 4, "--episodes", 12,
+                   "--checkpoint-every", 5, "--seed", 2, "--record", rec, "--json", js, "--timeout", 100, "--restart", 1)
+    err = Lines(p.stderr)
+    try:
+        with observer(err, port, ["amps/end/learner/lane_checkpoint", "amps/end/attention/report"]) as bus:
+            bus.wait_for(lambda m: m.header.episode == 11 and not isinstance(m, ServiceReport))  # the last checkpoint
+            services = children(p.pid)
+            os.kill(services["recorder"], signal.SIGSTOP)  # it cannot finish meanwhile: every service waits for it
+            try:
+                bus.wait_for(lambda m: isinstance(m, ServiceReport))  # the attention service has ended its session
+                os.kill(services["attention"], signal.SIGKILL)
+            finally:
+                os.kill(services["recorder"], signal.SIGCONT)
+        p.wait(120)
+    finally:
+        stop_all({"up": p})
+    text = err.text()
+    assert p.returncode == 0, text[-3000:]
+    assert "service attention exited with code -9 after the session's last checkpoint was recorded: nothing to restart" in text
+    assert "amps up: restart" not in text and read(rec).complete
+    want = simulate([Condition("amps", "two-sessions")], range(4), SimConfig(seed=2, episodes=12)).returns.sum(axis=1)
+    assert json.loads(js.read_text())["lane_auc"] == want.tolist()
+
+
+def test_a_restart_after_the_last_checkpoint_continues_from_the_one_before(tmp_path):
+    """restart_from: a part whose recording holds the session's last checkpoint but is not whole (its
+    recorder died) continues from the checkpoint before it, not from the last episode (a many-lane
+    session has no checkpoint of the episode before the last)."""
+    from amps.services.launcher import Part, restart_from
+
+    rec = tmp_path / "lanes.mcap"
+    out = amps("up", "--session", "lanes", "--router", f"tcp/127.0.0.1:{free_port()}", "--runs", 3, "--episodes", 12,
+               "--checkpoint-every", 5, "--record", rec)
+    assert out.returncode == 0, out.stderr
+    cfg = read(rec).session("lanes").config
+    nxt = restart_from(Part(cfg, rec), 1, cfg.episodes)
+    assert nxt.cfg.first_episode == 10 and nxt.cfg.parent_recording == str(rec.resolve())  # from checkpoint 9
+    one = tmp_path / "one.mcap"
+    out = amps("up", "--session", "one", "--router", f"tcp/127.0.0.1:{free_port()}", "--episodes", 6, "--record", one)
+    assert out.returncode == 0, out.stderr
+    cfg = read(one).session("one").config
+    assert restart_from(Part(cfg, one), 1, cfg.episodes).cfg.first_episode == 5  # one lane: every episode, as before

@@ -9,6 +9,7 @@ recording; the control runs the same attack on an open bus and sees it get in.""
 from __future__ import annotations
 
 import os
+import signal
 import stat
 import threading
 from pathlib import Path
@@ -17,12 +18,12 @@ import pytest
 import zenoh
 
 from amps.bus import bus_config
-from amps.schemas.messages import Header, encode
+from amps.schemas.messages import EpisodeEnd, Feedback, Header, encode
 from amps.services.access import IDENTITIES, publishes, subscribes
 from amps.simulation import Condition, SimConfig, simulate
 from amps.storage import read
 from bench.attack import Intruder, forged_in
-from helpers import Lines, amps, amps_popen, children, free_port, stop_all, wait_exit
+from helpers import Listener, Lines, amps, amps_popen, children, free_port, stop_all, wait_exit
 
 EPISODES, SEED = 40, 3
 
@@ -92,11 +93,20 @@ def test_on_an_open_bus_the_same_attack_gets_in(tmp_path):
     taken for the teacher's (nothing on an open bus tells them apart), so the session goes wrong."""
     port, rec, sid = free_port(), tmp_path / "o.mcap", "open"
     endpoint = f"tcp/127.0.0.1:{port}"
-    p = amps_popen("up", "--session", sid, "--router", endpoint, "--open-bus", "--episodes", EPISODES, "--seed", SEED,
+    # A session that lasts until the forged feedback is on the bus (one of 40 episodes could end
+    # before the intruder's round: nothing forged to find), and a few episodes more (the recorder
+    # hears the round too, on its own link), then is stopped.
+    p = amps_popen("up", "--session", sid, "--router", endpoint, "--open-bus", "--episodes", 100000, "--seed", SEED,
                    "--record", rec, "--timeout", 100)
     err = Lines(p.stderr)
     try:
-        intruder = Intruder(bus_config([endpoint], ["tcp/127.0.0.1:0"], "peer"), sid, EPISODES, (f"amps/{sid}/**",), once=True)
+        err.wait_for("amps.recorder INFO recording session open")  # the router listens (services start after it)
+        with Listener(endpoint, [f"amps/{sid}/teacher/feedback", f"amps/{sid}/environment/episode_end"]) as bus:
+            intruder = Intruder(bus_config([endpoint], ["tcp/127.0.0.1:0"], "peer"), sid, EPISODES, (f"amps/{sid}/**",), once=True)
+            at = bus.wait_index(lambda m: isinstance(m, Feedback) and m.header.stamp_ns == 0)  # forged: no publisher stamped it
+            later = max((m.header.episode for m in bus.heard[:at] if isinstance(m, EpisodeEnd)), default=0) + 3
+            bus.wait_for(lambda m: isinstance(m, EpisodeEnd) and m.header.episode >= later)
+        p.send_signal(signal.SIGINT)
         _finish(p, err, intruder, ok=False)
     finally:
         stop_all({"up": p})
