@@ -193,11 +193,12 @@ class Prefork:
         self.procs: dict[str, Forked] = {}
         gc.freeze()  # the imports' objects stay put: a child's collections do not copy the pages they are on
         signal.pthread_sigmask(signal.SIG_BLOCK, STOPS)
+        launcher = os.getpid()
         try:
             for name, cmd in commands.items():
                 pid = os.fork()
                 if pid == 0:
-                    _service_child(name, cmd, go, [self._go, *(p.exited for p in self.procs.values())])
+                    _service_child(name, cmd, launcher, go, [self._go, *(p.exited for p in self.procs.values())])
                 self.procs[name] = Forked(pid)
         finally:
             signal.pthread_sigmask(signal.SIG_UNBLOCK, STOPS)  # a signal that came meanwhile is the launcher's now
@@ -229,11 +230,11 @@ class Prefork:
                 p.wait()
 
 
-def _service_child(name: str, cmd: list[str], go: int, launchers: list[int]) -> None:
-    """In a forked child (SIGINT and SIGTERM blocked): wait for the go, run the service, and exit
-    with its code, never returning into the launcher's stack (nor running its clean-ups: os._exit).
-    `launchers`: the launcher's descriptors the child must not hold (the go pipe's end, the other
-    children's pidfds)."""
+def _service_child(name: str, cmd: list[str], launcher: int, go: int, launchers: list[int]) -> None:
+    """In a forked child (SIGINT and SIGTERM blocked) of process `launcher`: wait for the go, run the
+    service, and exit with its code, never returning into the launcher's stack (nor running its
+    clean-ups: os._exit). `launchers`: the launcher's descriptors the child must not hold (the go
+    pipe's end, the other children's pidfds)."""
     code = 1
     try:
         for sig in STOPS:  # until the service sets its own: a signal stops the child, as it would a new process
@@ -241,8 +242,8 @@ def _service_child(name: str, cmd: list[str], go: int, launchers: list[int]) -> 
         signal.pthread_sigmask(signal.SIG_UNBLOCK, STOPS)
         for fd in launchers:
             os.close(fd)
-        os.environ[LAUNCHER_PID] = str(os.getppid())
-        die_with_parent()
+        os.environ[LAUNCHER_PID] = str(launcher)
+        die_with_parent()  # a launcher gone already is no longer the parent: the child stops
         null = os.open(os.devnull, os.O_RDONLY)
         os.dup2(null, 0)
         os.close(null)
