@@ -388,7 +388,8 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
                 parts.append(part)
                 if part.failed is None:
                     break
-                if part.crashed is not None and len(parts) <= restarts and ended(part):
+                held = checkpointed(part) if part.crashed is not None and len(parts) <= restarts else None
+                if held is not None and ended(part, held):
                     print(f"amps up: {part.failed} after the session's last checkpoint was recorded: nothing to restart",
                           file=sys.stderr, flush=True)
                     break
@@ -397,7 +398,7 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
                     if part.crashed is not None and restarts:
                         print(f"amps up: error: gave up after {restarts} restarts (--restart)", file=sys.stderr)
                     return 1
-                part = restart_from(part, len(parts), cfg.episodes)
+                part = restart_from(part, len(parts), cfg.episodes, held)
                 if part is None:
                     print("amps up: error: no recording to restart from (--no-record)", file=sys.stderr)
                     return 1
@@ -435,19 +436,20 @@ def checkpointed(part: Part) -> tuple[object, list[int]]:
         return None, []  # nothing readable: start again from the beginning
 
 
-def ended(part: Part) -> bool:
-    """Whether the part's recording is whole and holds the session's last checkpoint: a service that
-    died after that leaves nothing to continue."""
-    rec, done = checkpointed(part)
+def ended(part: Part, held: tuple[object, list[int]]) -> bool:
+    """Whether the part's recording (`held`: checkpointed(part)) is whole and holds the session's
+    last checkpoint: a service that died after that leaves nothing to continue."""
+    rec, done = held
     return rec is not None and rec.complete and part.cfg.episodes - 1 in done
 
 
-def restart_from(part: Part, attempt: int, episodes: int) -> Part | None:
+def restart_from(part: Part, attempt: int, episodes: int, held: tuple[object, list[int]] | None = None) -> Part | None:
     """The part that continues `part` after a crash: from the last checkpoint its recording holds
-    (a killed recorder's file is read up to its last good chunk), into a new recording."""
+    (a killed recorder's file is read up to its last good chunk), into a new recording. `held`:
+    checkpointed(part), if read already."""
     if part.record is None:
         return None
-    rec, done = checkpointed(part)
+    rec, done = held or checkpointed(part)
     start = part.cfg.first_episode
     # The last episode's checkpoint ends the session: continue from the one before it (a many-lane
     # session checkpoints every few episodes: there may be none of the episode just before).
