@@ -1,9 +1,7 @@
-"""The bus nodes: each service's core, speaking messages (docs/design.md, "The lockstep protocol").
-
-A node takes decoded messages and returns the messages to publish; no Zenoh, no clock, no files.
-Its work is done by its part of the one step loop (amps.lanes), for the lane it carries; the node
-only keys what it waits for by (episode, step) and says what it did. The services wrap the nodes;
-replay re-drives them from a recording.
+"""What every service core shares (docs/design.md, "The lockstep protocol"): the session's config
+and its rules, the Node base (a core takes decoded messages and returns the messages to publish; no
+Zenoh, no clock, no files), the checks of a lane message and the one checkpoint form. The cores
+themselves are amps.cores; the services wrap them, and replay re-drives them from a recording.
 """
 
 from __future__ import annotations
@@ -11,20 +9,19 @@ from __future__ import annotations
 import operator
 import re
 from types import SimpleNamespace
-from typing import Iterable
 
 import msgspec
 import numpy as np
 
 from amps.attention import check_schedule_fits, validate_schedule
-from amps.cup import N_ACTIONS, Push, Table, push
+from amps.cup import N_ACTIONS, Table
 from amps.errors import ConfigError
-from amps.lanes import Agent, Lane, Oracle, Tracker, candidate_bits
+from amps.lanes import Lane
 from amps.learner import LearnerConfig, check_tau_floor
 from amps.schemas.messages import (
     MAX_LANES, TABLE_ENTRIES,
-    Header, LaneAction, LaneAttention, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition,
-    LaneTrueAttention, Message, PageSignal, SessionConfig, SessionEnd, SessionStart, validate_session_id,
+    Header, LaneAction, LaneAttention, LaneCheckpoint, LaneFeedback, LaneObservation, LaneTransition,
+    LaneTrueAttention, Message, SessionConfig, SessionEnd, validate_session_id,
 )
 from amps.sensor import SensorConfig
 from amps.shaping import ALGORITHMS
@@ -198,13 +195,6 @@ def config_differences(mine: SessionConfig, theirs: SessionConfig) -> list[str]:
             if f.name not in owned and getattr(mine, f.name) != getattr(theirs, f.name)]
 
 
-def push_of(t: SimpleNamespace, table: Table) -> Push:
-    """A transition of one lane (lane_view of a LaneTransition) as the environment's Push of one lane."""
-    x, y = np.array([t.next_x]), np.array([t.next_y])
-    return Push(x=x, y=y, reward=np.array([t.reward]), terminated=np.array([t.terminated]), fell=np.array([t.fell]),
-                truncated=np.array([t.truncated]), state=table.state(x, y))
-
-
 _ARRAYS = {LaneObservation: ("x", "y"), LaneAttention: ("attending",), LaneTrueAttention: ("attending",),
            LaneAction: ("action", "candidates"), LaneFeedback: ("value",),
            LaneTransition: ("x", "y", "action", "reward", "next_x", "next_y", "terminated", "truncated", "fell")}
@@ -236,17 +226,6 @@ def lane_view(msg: Message, lane: int = 0) -> SimpleNamespace:
         if f != "lanes" and isinstance(v, list):
             out[f] = v[i] if v else None
     return SimpleNamespace(**out)
-
-
-def attention(h: Header, perceived: bool, truth: bool) -> list[Message]:
-    """The perceived and true attention of one lane at step `h` (perceived first: the learner's
-    next action waits for it, the teacher needs the truth only when the next transition comes)."""
-    return [LaneAttention(header=h, lanes=[0], attending=[perceived]), LaneTrueAttention(header=h, lanes=[0], attending=[truth])]
-
-
-def feedback(h: Header, value: int, source: str, reaction_ms: int = -1) -> LaneFeedback:
-    """One lane's feedback at step `h`."""
-    return LaneFeedback(header=h, lanes=[0], value=[value], source=source, reaction_ms=[reaction_ms])
 
 
 class Node:
@@ -327,348 +306,6 @@ def window(cursor: tuple[int, int]) -> tuple[tuple[int, int], ...]:
     step's, and the next episode's first (their senders answer the same transition in parallel)."""
     e, t = cursor
     return (cursor, (e, t + 1), (e + 1, 0))
-
-
-class EnvironmentNode(Node):
-    """Owns the table and the episode loop; ends the session after the learner's last checkpoint."""
-
-    name = "environment"
-    inputs = (LaneAction, LaneCheckpoint)
-
-    def __init__(self, cfg: SessionConfig, versions: dict[str, str] | None = None):
-        super().__init__(cfg)
-        self.table = table_of(cfg)
-        self.versions = dict(versions or {})
-        self.episode, self.step = cfg.first_episode, 0
-        self.x, self.y = self.table.start
-        self.ret, self.total_steps = 0.0, 0
-
-    def adopt(self, service: str, cfg: SessionConfig) -> None:
-        """Take the settings `service` owns (see OWNED) from its own config, so the session
-        start records what really ran."""
-        fields = OWNED[service]
-        self.cfg = validate_config(msgspec.structs.replace(self.cfg, **{f: getattr(cfg, f) for f in fields}))
-
-    def start(self) -> list[Message]:
-        return [
-            SessionStart(header=self.header(self.episode, 0), config=self.cfg, versions=self.versions,
-                         parent_recording=self.cfg.parent_recording,
-                         parent_episode=self.cfg.first_episode if self.cfg.parent_recording else -1),
-            self._observation(),
-        ]
-
-    def _observation(self) -> LaneObservation:
-        return LaneObservation(header=self.header(self.episode, 0), lanes=[0], x=[self.x], y=[self.y])
-
-    def on(self, msg: Message) -> list[Message]:
-        match msg:
-            case LaneAction(header=h) if (h.episode, h.step) == (self.episode, self.step):
-                return self._act(msg.action[0])
-            case LaneCheckpoint(header=h) if h.episode == self.cfg.episodes - 1 and self.episode == self.cfg.episodes:
-                self.finished = True
-                return [SessionEnd(header=self.header(self.cfg.episodes, 0), episodes=self.cfg.episodes, steps=self.total_steps)]
-            case LaneCheckpoint(header=h) if h.episode < self.episode:
-                return []
-        self.dropped += 1
-        return []
-
-    def waiting_for(self) -> str:
-        if self.episode >= self.cfg.episodes:
-            return f"the learner's last checkpoint (episode {self.cfg.episodes - 1})"
-        return f"the learner's action for episode {self.episode}, step {self.step}"
-
-    def _act(self, action: int) -> list[Message]:
-        p = push(self.table, np.array([self.x]), np.array([self.y]), np.array([action]), self.step)
-        nx, ny, r = int(p.x[0]), int(p.y[0]), float(p.reward[0])
-        terminated, truncated = bool(p.terminated[0]), bool(p.truncated[0])
-        h = self.header(self.episode, self.step)
-        out: list[Message] = [LaneTransition(header=h, lanes=[0], x=[self.x], y=[self.y], action=[action], reward=[r], next_x=[nx],
-                                             next_y=[ny], terminated=[terminated], truncated=[truncated], fell=[bool(p.fell[0])])]
-        self.ret += r
-        self.total_steps += 1
-        if terminated or truncated:
-            out.append(LaneEpisodeEnd(header=h, lanes=[0], ret=[self.ret], steps=[self.step + 1], dropped=[bool(p.fell[0])],
-                                      truncated=[truncated]))
-            self.episode, self.step, self.ret = self.episode + 1, 0, 0.0
-            self.x, self.y = self.table.start
-            if self.episode < self.cfg.episodes:
-                out.append(self._observation())
-        else:
-            self.step += 1
-            self.x, self.y = nx, ny
-        return out
-
-
-class AttentionNode(Node):
-    """The attention tracker: true attention per episode from the schedule; perceived attention is
-    the truth (scheduled) or the truth through the noisy sensor (noisy)."""
-
-    name = "attention"
-    inputs = (LaneObservation, LaneTransition)
-
-    def __init__(self, cfg: SessionConfig, recorded_truth: dict[tuple[int, int], bool] | None = None):
-        super().__init__(cfg)
-        self.tracker = Tracker(cfg.seed, cfg.episodes, cfg.max_pushes, [lane_of(cfg)])
-        self.recorded_truth = recorded_truth or {}
-        """Replay: the true attention a recording holds per (episode, step), used where it has one."""
-        self.last_key = (cfg.first_episode, -1)
-
-    def waiting_for(self) -> str:
-        return f"the environment's next transition (it answered up to episode {self.last_key[0]}, step {self.last_key[1]})"
-
-    def perceive(self, episode: int, step: int, truth: bool) -> bool:
-        return bool(self.tracker.perceive(episode, step, np.array([truth]), LANE0)[0])
-
-    def _publish(self, episode: int, step: int) -> list[Message]:
-        self.last_key = (episode, step)
-        truth = self.recorded_truth.get((episode, step), bool(self.tracker.truth(episode)[0]))
-        return attention(self.header(episode, step), self.perceive(episode, step, truth), truth)
-
-    def on(self, msg: Message) -> list[Message]:
-        match msg:
-            case LaneObservation(header=h) if h.step == 0:
-                return self._publish(h.episode, 0)
-            case LaneTransition(header=h, terminated=[False], truncated=[False]) if self.possible(self.header(h.episode, h.step + 1)):
-                return self._publish(h.episode, h.step + 1)
-            case LaneTransition(header=h):
-                self.episode_done(h.episode)
-                return []
-        self.dropped += 1
-        return []
-
-
-class PageAttentionNode(AttentionNode):
-    """The attention tracker of a person at the web teacher's page: the truth is their own toggle;
-    perceived attention is what the page shows of them: visible, focused, and an input within
-    `idle_after` seconds, as of the latest signal it had when the step began. (Which signal that is
-    depends on live timing, so replay takes this attention as recorded.)"""
-
-    inputs = (LaneObservation, LaneTransition, PageSignal)
-
-    def __init__(self, cfg: SessionConfig, recorded_truth: dict[tuple[int, int], bool] | None = None):
-        super().__init__(cfg, recorded_truth)
-        self.signal: PageSignal | None = None
-
-    def on(self, msg: Message) -> list[Message]:
-        if isinstance(msg, PageSignal):
-            self.signal = msg
-            return []
-        return super().on(msg)
-
-    def _publish(self, episode: int, step: int) -> list[Message]:
-        self.last_key = (episode, step)
-        s, h = self.signal, self.header(episode, step)
-        truth = s.watching if s else True  # the session starts when they open the page
-        seen = bool(s and s.visible and s.focused and s.idle_ms <= self.cfg.idle_after * 1000)
-        return attention(h, seen, truth)
-
-
-class TeacherNode(Node):
-    """The simulated teacher: answers each transition with feedback (0 when none)."""
-
-    name = "teacher"
-    inputs = (LaneTrueAttention, LaneTransition)
-
-    def __init__(self, cfg: SessionConfig):
-        super().__init__(cfg)
-        self.table = table_of(cfg)
-        self.oracle = Oracle(cfg.seed, self.table, [lane_of(cfg)])
-        self.cursor = (cfg.first_episode, 0)
-        """The transition it answers next: it answers them in order, each once."""
-        self.truth: dict[tuple[int, int], bool] = {}
-        self.transitions: dict[tuple[int, int], SimpleNamespace] = {}
-
-    def on(self, msg: Message) -> list[Message]:
-        key = (msg.header.episode, msg.header.step)
-        if key not in window(self.cursor) or not isinstance(msg, (LaneTrueAttention, LaneTransition)):
-            self.dropped += 1  # already answered, or too far ahead to be the protocol's
-            return []
-        if isinstance(msg, LaneTrueAttention):
-            self.truth[key] = msg.attending[0]
-        else:
-            self.transitions[key] = lane_view(msg)
-        key = self.cursor
-        if key not in self.truth or key not in self.transitions:
-            return []
-        truth, t = self.truth.pop(key), self.transitions.pop(key)
-        fb = self.judge(key, truth, t)
-        return [] if fb is None else [self.answered(t, fb)]
-
-    def judge(self, key: tuple[int, int], truth: bool, t: SimpleNamespace) -> LaneFeedback | None:
-        """The feedback on transition `t` (None: it is given later, see WebTeacherNode)."""
-        state = self.table.state(np.array([t.x]), np.array([t.y]))
-        fb = int(self.oracle.answer(*key, state, np.array([t.action]), np.array([truth]), LANE0)[0])
-        return feedback(t.header, fb, "oracle", int(self.oracle.reaction(*key, LANE0)[0]) if fb else -1)
-
-    def answered(self, t: SimpleNamespace, fb: LaneFeedback) -> LaneFeedback:
-        """Move on past transition `t`, which `fb` answers."""
-        e, step = t.header.episode, t.header.step
-        if t.terminated or t.truncated:
-            self.episode_done(e)
-            self.cursor = (e + 1, 0)
-        else:
-            self.cursor = (e, step + 1)
-        return fb
-
-    def waiting_for(self) -> str:
-        e, t = self.cursor
-        lacks = [what for what, have in (("the environment's transition", self.transitions),
-                                         ("the attention service's true attention", self.truth)) if self.cursor not in have]
-        return f"{' and '.join(lacks) or 'nothing'} of episode {e}, step {t}"
-
-
-class WebTeacherNode(TeacherNode):
-    """A person as the teacher: each transition the person was watching opens a feedback window;
-    `answer()` closes it with their click (or 0 when the window ran out). While the person is away
-    (true attention false) the answer is 0 at once, unless the session keeps the window
-    (`away_wait`). The timing lives in the service (amps.services.web); this core only orders
-    answers: exactly one per transition, in order."""
-
-    inputs = (LaneTrueAttention, LaneTransition, LaneAction, SessionStart)
-    """Actions too: the page announces each push before it happens; and the session's start, whose
-    config (the attention service's kind among it) the page shows."""
-
-    def __init__(self, cfg: SessionConfig):
-        super().__init__(cfg)
-        self.pending: SimpleNamespace | None = None
-        """The transition whose feedback window is open."""
-        self.action: LaneAction | None = None
-        """The learner's last action (its announcement)."""
-        self.present = False
-        """Whether a page is open (the service sets it): with none, there is nobody to give feedback."""
-
-    def on(self, msg: Message) -> list[Message]:
-        if isinstance(msg, SessionStart):
-            return []
-        if isinstance(msg, LaneAction):
-            if (msg.header.episode, msg.header.step) in window(self.cursor):
-                self.action = msg
-            else:
-                self.dropped += 1
-            return []
-        if self.pending is not None and isinstance(msg, LaneTransition):
-            self.dropped += 1  # the learner waits for this window's answer: no new push can be the protocol's
-            return []
-        return super().on(msg)
-
-    def judge(self, key: tuple[int, int], truth: bool, t: SimpleNamespace) -> LaneFeedback | None:
-        if (not truth and not self.cfg.away_wait) or not self.present:
-            return feedback(t.header, 0, "web")
-        self.pending = t
-        return None
-
-    @property
-    def open_key(self) -> tuple[int, int] | None:
-        """(episode, step) of the open window, if one is."""
-        return None if self.pending is None else (self.pending.header.episode, self.pending.header.step)
-
-    def answer(self, value: int, reaction_ms: int = -1) -> list[Message]:
-        """Close the open window with `value` (+1, -1, or 0 for no click); nothing if none is open."""
-        if self.pending is None:
-            return []
-        t, self.pending = self.pending, None
-        return [self.answered(t, feedback(t.header, value, "web", reaction_ms))]
-
-    def waiting_for(self) -> str:
-        if self.pending is not None:
-            h = self.pending.header
-            return f"the person's feedback (web page) of episode {h.episode}, step {h.step}"
-        return super().waiting_for()
-
-
-class LearnerNode(Node):
-    """The learner: acts when it has the observation and perceived attention of a step, and learns
-    from the transition and feedback of its last action before acting again."""
-
-    name = "learner"
-    inputs = (LaneObservation, LaneAttention, LaneTransition, LaneFeedback)
-
-    def __init__(self, cfg: SessionConfig):
-        super().__init__(cfg)
-        self.table = table_of(cfg)
-        self.agent = Agent(cfg.seed, self.table, learner_config_of(cfg), [lane_of(cfg)])
-        self.agent.learner.episode[:] = cfg.first_episode
-        self.cursor = (cfg.first_episode, 0)
-        self.outstanding: SimpleNamespace | None = None
-        """The action it has out (lane 0 of its LaneAction, with the cell it pushed from as x, y)."""
-        self.obs: dict[tuple[int, int], tuple[int, int]] = {}
-        self.perceived: dict[tuple[int, int], bool] = {}
-        self.transitions: dict[tuple[int, int], SimpleNamespace] = {}
-        self.feedback: dict[tuple[int, int], int] = {}
-
-    def on(self, msg: Message) -> list[Message]:
-        key = (msg.header.episode, msg.header.step)
-        a = self.outstanding
-        match msg:
-            case LaneObservation() if key[1] == 0 and key in window(self.cursor):
-                self.obs[key] = (msg.x[0], msg.y[0])
-            case LaneAttention() if key in window(self.cursor) and one_lane(msg):
-                self.perceived[key] = msg.attending[0]
-            # A transition or feedback answers the action it has out, and no other: one for a step it
-            # has not acted on yet cannot be the protocol's.
-            case LaneTransition() if a is not None and key == self.cursor and (msg.x, msg.y, msg.action) == ([a.x], [a.y], [a.action]):
-                self.transitions[key] = lane_view(msg)
-            case LaneFeedback() if a is not None and key == self.cursor:
-                self.feedback[key] = msg.value[0]
-            case _:
-                self.dropped += 1
-                return []
-        return list(self.advance())
-
-    def advance(self) -> Iterable[Message]:
-        """Learn and act as far as the inputs received so far allow."""
-        while True:
-            key = self.cursor
-            if self.outstanding is not None:
-                if key not in self.transitions or key not in self.feedback:
-                    return
-                yield from self._learn(self.transitions.pop(key), self.feedback.pop(key))
-            else:
-                if key[0] >= self.cfg.episodes or key not in self.obs or key not in self.perceived:
-                    return
-                yield self._act(key, self.obs.pop(key), self.perceived.pop(key))
-
-    def waiting_for(self) -> str:
-        e, t = self.cursor
-        if self.outstanding is not None:
-            lacks = [what for what, have in (("the environment's transition", self.transitions),
-                                             ("the teacher's feedback", self.feedback)) if self.cursor not in have]
-        else:
-            lacks = [what for what, have in (("the environment's observation", self.obs),
-                                             ("the attention service's perceived attention", self.perceived)) if self.cursor not in have]
-        return f"{' and '.join(lacks) or 'nothing'} of episode {e}, step {t}"
-
-    def _act(self, key: tuple[int, int], xy: tuple[int, int], attending: bool) -> LaneAction:
-        s = self.table.state(np.array([xy[0]]), np.array([xy[1]]))
-        d = self.agent.decide(*key, s, np.array([attending]), LANE0)
-        act = LaneAction(header=self.header(*key), lanes=[0], action=[int(d.actions[0])],
-                         candidates=candidate_bits(d.candidates).tolist(), probs=[d.probs[0].tolist()],
-                         tau=[float(self.agent.learner.tau[0])])
-        self.outstanding = SimpleNamespace(x=xy[0], y=xy[1], action=act.action[0])
-        return act
-
-    def _learn(self, t: SimpleNamespace, fb: int) -> Iterable[Message]:
-        a = self.outstanding
-        s = self.table.state(np.array([a.x]), np.array([a.y]))
-        self.agent.learn(s, np.array([a.action]), push_of(t, self.table), np.array([fb]), LANE0)
-        self.outstanding = None
-        e, step = self.cursor
-        if t.terminated or t.truncated:
-            self.agent.end_episode()
-            self.episode_done(e)
-            self.cursor = (e + 1, 0)
-            yield self.checkpoint(e)
-        else:
-            self.cursor = (e, step + 1)
-            self.obs[self.cursor] = (t.next_x, t.next_y)
-
-    def checkpoint(self, episode: int) -> LaneCheckpoint:
-        return checkpoint_of(self.header(episode, 0), self.agent.learner.state_dict(), self.table.n_states, self.cfg.seed)
-
-    def restore(self, cp: LaneCheckpoint) -> None:
-        """Continue from a checkpoint: the learner state and the episode it plays next."""
-        self.agent.learner.load_state_dict(learner_state(cp))
-        self.cursor = (cp.next_episode, 0)
 
 
 def checkpoint_of(header: Header, state: dict[str, np.ndarray], n_states: int, seed: int) -> LaneCheckpoint:

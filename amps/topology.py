@@ -12,13 +12,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from amps.lane_nodes import (
-    LaneAttentionNode, LaneEnvironmentNode, LaneLearnerNode, LaneTeacherNode, warm_lanes,
+from amps.cores import (
+    AttentionNode, EnvironmentNode, LearnerNode, PageAttentionNode, TeacherNode, WebTeacherNode, warm_lanes,
 )
-from amps.nodes import (
-    OWNED, SERVICES, AttentionNode, EnvironmentNode, LearnerNode, Node, PageAttentionNode, TeacherNode, WebTeacherNode,
-    lane_count,
-)
+from amps.nodes import OWNED, SERVICES, Node
 from amps.schemas.messages import MESSAGE_TYPES, Message, ServiceReport, SessionConfig, SessionEnd
 
 
@@ -27,33 +24,27 @@ class Service:
     """One service of a session."""
 
     name: str
-    one_run: dict[str, type[Node]]
-    """Its core for a one-run session, by the kind the config names (`kind` of the config); {} for
-    the recorder, which runs no core."""
-    lanes: type[Node] | None = None
-    """Its core for a many-lane session."""
+    cores: dict[str, type[Node]]
+    """Its core by the kind the config names (`kind` of the config): one engine, for one lane and
+    many (a person teaches one lane: the web teacher and the page's tracker are modes); {} for the
+    recorder, which runs no core."""
     kind: str = ""
-    """The config field that picks among `one_run` (attention: scheduled, noisy or page; teacher:
+    """The config field that picks among `cores` (attention: scheduled, noisy or page; teacher:
     oracle or web); "" when there is one core."""
     critical: bool = False
-    """On the step's critical path (learner -> environment -> teacher -> learner): `amps up --pin`
-    puts these on one CPU, the others (attention, recorder, router) on the other. The tracker answers
-    the same transition in parallel, so it is not (measured: ~15% faster than pinning all four)."""
+    """On the step's critical path (learner -> environment and teacher, in parallel -> learner): `amps
+    up --pin` puts these on one CPU, the others (attention, recorder, router) on the other. The
+    tracker perceives a step ahead, so it is not."""
     restores: str = ""
     """What it takes from the parent recording when a session is continued (resumed, restarted):
     "checkpoint" (the learner's state), "sensor" (the attention history that warms the sensor)."""
 
     @property
-    def cores(self) -> tuple[type[Node], ...]:
-        """Every core it may run."""
-        return (*dict.fromkeys(self.one_run.values()), *((self.lanes,) if self.lanes else ()))
-
-    @property
     def inputs(self) -> tuple[type[Message], ...]:
         """What it consumes (any of its cores), and the session's end; the recorder: everything."""
-        if not self.one_run:
+        if not self.cores:
             return MESSAGE_TYPES
-        return tuple(dict.fromkeys(t for core in self.cores for t in (*core.inputs, SessionEnd)))
+        return tuple(dict.fromkeys(t for core in self.cores.values() for t in (*core.inputs, SessionEnd)))
 
     @property
     def outputs(self) -> tuple[type[Message], ...]:
@@ -67,28 +58,23 @@ class Service:
 
     def core(self, cfg: SessionConfig, **kw) -> Node:
         """The core this service runs for `cfg`."""
-        if lane_count(cfg) > 1:
-            return self.lanes(cfg, **kw)
-        cls = self.one_run[getattr(cfg, self.kind)] if self.kind else next(iter(self.one_run.values()))
+        cls = self.cores[getattr(cfg, self.kind)] if self.kind else next(iter(self.cores.values()))
         return cls(cfg, **kw)
 
-    def restore(self, node: Node, parent, first_episode: int, many: bool) -> None:
+    def restore(self, node: Node, parent, first_episode: int) -> None:
         """Continue `node` from `parent` (a Recording) at `first_episode`: what `restores` says."""
         if self.restores == "checkpoint":
             node.restore(parent.checkpoint_before(first_episode))
         elif self.restores == "sensor":
-            if many:
-                warm_lanes(node.tracker, parent.sensor_history(first_episode))
-            else:
-                node.tracker.warm(*parent.true_attention(first_episode))
+            warm_lanes(node.tracker, parent.sensor_history(first_episode))
 
 
 TOPOLOGY: dict[str, Service] = {s.name: s for s in (
-    Service("environment", {"": EnvironmentNode}, LaneEnvironmentNode, critical=True),
-    Service("attention", {"scheduled": AttentionNode, "noisy": AttentionNode, "page": PageAttentionNode}, LaneAttentionNode,
+    Service("environment", {"": EnvironmentNode}, critical=True),
+    Service("attention", {"scheduled": AttentionNode, "noisy": AttentionNode, "page": PageAttentionNode},
             kind="attention", restores="sensor"),
-    Service("teacher", {"oracle": TeacherNode, "web": WebTeacherNode}, LaneTeacherNode, kind="teacher", critical=True),
-    Service("learner", {"": LearnerNode}, LaneLearnerNode, critical=True, restores="checkpoint"),
+    Service("teacher", {"oracle": TeacherNode, "web": WebTeacherNode}, kind="teacher", critical=True),
+    Service("learner", {"": LearnerNode}, critical=True, restores="checkpoint"),
     Service("recorder", {}),
 )}
 """The services, in the order they are named everywhere (SERVICES)."""

@@ -128,7 +128,7 @@ def attack(kind: str, episodes: int, folder: Path) -> dict:
         p = subprocess.Popen([*AMPS, "up", "--connect", endpoint, "--credentials", str(keys / sid), *common],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
         conf = bus_config([endpoint], [], None, keys / sid / "attention.json5")
-        listen = (f"amps/{sid}/environment/lane_transition", f"amps/{sid}/learner/lane_action")
+        listen = (f"amps/{sid}/environment/lane_observation", f"amps/{sid}/learner/lane_action")
     else:
         extra = ["--open-bus"] if kind == "open-bus" else []
         p = subprocess.Popen([*AMPS, "up", "--router", endpoint, *extra, *common], stdout=subprocess.DEVNULL,

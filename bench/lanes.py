@@ -66,7 +66,7 @@ def cores_in_one_process(runs: int, episodes: int, seed: int) -> tuple[float, in
 
     cfg = SessionConfig(session="bench", runs=runs, episodes=episodes, seed=seed)
     t0 = time.perf_counter()
-    nodes = [TOPOLOGY[n].lanes(cfg) for n in ("environment", "attention", "teacher", "learner")]
+    nodes = [TOPOLOGY[n].core(cfg) for n in ("environment", "attention", "teacher", "learner")]
     to, queue, steps = routes(nodes), list(nodes[0].start()), 0
     while queue:
         m = decode(encode(queue.pop(0)))

@@ -12,9 +12,8 @@ from typing import Any
 import msgspec
 
 from amps.errors import ConfigError
-from amps.nodes import (
-    SENSOR_FIELDS, AttentionNode, EnvironmentNode, LearnerNode, TeacherNode, routes, validate_config,
-)
+from amps.cores import AttentionNode, EnvironmentNode, LearnerNode, TeacherNode, warm_lanes
+from amps.nodes import SENSOR_FIELDS, routes, validate_config
 from amps.storage import Recording
 from amps.schemas.messages import (
     LaneAction, LaneAttention, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition, LaneTrueAttention, Message, SessionConfig,
@@ -65,7 +64,9 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
     The four nodes are wired by their declared inputs (amps.nodes.routes). Each recorded message goes
     to its consumers, except those of a source the change replaces: another sensor or schedule
     perceives for the learner itself, another schedule also decides what the teacher truly sees, and
-    a changed oracle (or schedule) gives its own feedback; those sources' own messages stand in."""
+    a changed oracle (or schedule) gives its own feedback; those sources' own messages stand in. The
+    environment steps with each recorded action and its own observations and transitions stand in
+    for the recorded ones (the same, as it is deterministic; an older file has fewer observations)."""
     start = rec.session(session)
     cfg0: SessionConfig = start.config
     cfg = validate_config(msgspec.structs.replace(cfg0, **changes))
@@ -73,7 +74,7 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
     if cfg0.teacher != "oracle" and (new_schedule or any(getattr(cfg, f) != getattr(cfg0, f) for f in ORACLE_FIELDS)):
         raise ConfigError(f"the recorded teacher is {cfg0.teacher!r}: what it would have answered under another "
                           "schedule or oracle is not in the recording")
-    replaced: set[type] = set()
+    replaced: set[type] = {LaneObservation, LaneTransition}  # the environment's own, from the actions taken
     if new_schedule or any(getattr(cfg, f) != getattr(cfg0, f) for f in SENSOR_FIELDS):
         replaced.add(LaneAttention)
     if new_schedule:
@@ -92,7 +93,7 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
         if parent is None:
             raise ValueError("a resumed session's counterfactual starts from its parent recording")
         learner.restore(parent.checkpoint_before(cfg.first_episode))
-        att.tracker.warm(*parent.true_attention(cfg.first_episode))
+        warm_lanes(att.tracker, parent.sensor_history(cfg.first_episode))
     mine.sort(key=lambda m: (m.header.episode, m.header.step, _RANK[type(m)]))
     ends = rec.episode_ends(cfg0.session)
     out.configured_episodes = cfg0.episodes - cfg0.first_episode
@@ -100,17 +101,25 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
     out.recorded_drops = [m.dropped[0] for m in ends]
     to = routes((env, att, teacher, learner))
     pending: list[LaneAction] = []  # the new learner's actions, compared with the recorded ones
+    held: list[Message] = []
+    """What the sources the recording supplies answered, for steps not reached yet: the tracker's
+    perception a step ahead goes on once the session continues in simulation."""
 
     def deliver(msg: Message, consumers) -> None:
         """`msg` to `consumers`; of what they answer, only the new learner's actions and the
-        replaced sources' messages go on (the recording supplies the rest)."""
+        replaced sources' messages go on (the recording supplies the rest, which is held)."""
         for node in consumers:
             for m in node.handle(msg):
                 if isinstance(m, LaneAction):
                     pending.append(m)
                 elif type(m) in replaced:
                     deliver(m, to.get(type(m), ()))
+                else:
+                    held.append(m)
 
+    for msg in env.start():
+        if type(msg) in replaced:
+            deliver(msg, to.get(type(msg), ()))
     for msg in mine:
         if type(msg) in replaced:
             continue
@@ -118,6 +127,7 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
             deliver(msg, to.get(type(msg), ()))
             continue
         key = (msg.header.episode, msg.header.step)
+        held[:] = [m for m in held if (m.header.episode, m.header.step) > key]
         mine_action = next((a for a in pending if (a.header.episode, a.header.step) == key), None)
         pending[:] = [a for a in pending if a is not mine_action]
         if mine_action is None:
@@ -129,9 +139,9 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
             out.diverged_at = key
             out.returns = [m.ret[0] for m in ends if m.header.episode < key[0]]
             out.drops = [m.dropped[0] for m in ends if m.header.episode < key[0]]
-            _simulate_from(mine_action, to, out)
+            _simulate_from([*held, mine_action], to, out)
             return out
-        env.handle(msg)  # the environment steps with the recorded action; the recording has its answers
+        deliver(msg, to[LaneAction])  # the environment and the teacher take the recorded action
     out.returns, out.drops = list(out.recorded_returns), list(out.recorded_drops)
     return out
 
@@ -142,9 +152,10 @@ def _decision(a: LaneAction) -> dict:
             "action": a.action[0]}
 
 
-def _simulate_from(action: LaneAction, to, out: Counterfactual) -> None:
-    """Continue the session in simulation from the new learner's first different action."""
-    queue: deque[Message] = deque([action])
+def _simulate_from(first: list[Message], to, out: Counterfactual) -> None:
+    """Continue the session in simulation from the new learner's first different action (after
+    what was held for the steps after it)."""
+    queue: deque[Message] = deque(first)
     while queue:
         msg = queue.popleft()
         if isinstance(msg, LaneEpisodeEnd):

@@ -8,7 +8,7 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from amps.lane_nodes import conditions_of
+from amps.cores import conditions_of
 from amps.nodes import SENSOR_FIELDS, lane_count
 from amps.ieeemath import describe as describe_machine
 from amps.storage import PLATFORM_RECORD, Recording

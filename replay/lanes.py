@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from amps.cup import ACTIONS, push
-from amps.lane_nodes import conditions_of, warm_lanes
+from amps.cores import conditions_of, warm_lanes
 from amps.nodes import aligned, checkpoint_of, lane_count, learner_config_of, learner_state, oracle_of, table_of
 from amps.schemas.messages import (
     Header, LaneAction, LaneAttention, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition,
@@ -126,7 +126,7 @@ def lane_steps(rec: Recording, session: str | None = None) -> LaneSteps:
                     bad += 1
             case LaneCheckpoint():
                 checkpoints[h.episode] = m
-    # The tracker perceives a step ahead, for the lanes of the step before (amps.lane_nodes.LaneAttentionNode):
+    # The tracker perceives a step ahead, for the lanes of the step before (amps.cores.AttentionNode):
     # a lane's perception counts where the step's observation shows the lane runs.
     present["attention"] &= present["observation"]
     return LaneSteps(start=start, returns=returns, ends=ends, checkpoints=checkpoints, present=present, bad=bad,

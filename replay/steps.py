@@ -81,7 +81,8 @@ def steps_of(rec: Recording, session: str | None = None) -> Steps:
                 old = msgspec.json.decode(e.data, type=Action)
                 decided_at[key] = (old.x, old.y)
             by[t].setdefault(key, m)
-    keys = sorted(set(by[LaneAction]) | set(by[LaneTransition]) | set(by[LaneFeedback]) | set(by[LaneAttention]))
+    # (not the perceived attention: a tracker perceives a step ahead, also one its episode never reaches)
+    keys = sorted(set(by[LaneAction]) | set(by[LaneTransition]) | set(by[LaneFeedback]) | set(by[LaneTrueAttention]))
     observed = {kk[0] for kk in by[LaneObservation]}
 
     def lacks(k: tuple[int, int]) -> list[str]:

@@ -41,7 +41,7 @@ CountTable = Annotated[list[int], msgspec.Meta(max_length=TABLE_ENTRIES)]
 SeenTable = Annotated[list[bool], msgspec.Meta(max_length=TABLE_ENTRIES)]
 """A checkpoint's tables, (state, action) row-major (many lanes: lane-major first)."""
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 """Version of the message definitions below; recorded in every file (amps.storage).
 Raise it when a change would make an older reader misread a message. 2: the web teacher (Feedback's
 reaction time, Click, PageEvent, the session's feedback window). 3: lanes (the session's runs,
@@ -49,7 +49,9 @@ conditions and checkpoint period, the Lane messages) and the parent session's st
 message family: a one-run session's messages are the Lane messages of one lane (LaneFeedback gains
 the source and the reaction times, LaneAction the probabilities and tau; Observation, Action,
 Transition, Attention, TrueAttention, Feedback, EpisodeEnd and Checkpoint are legacy: read from
-older files, converted on read, never on the bus)."""
+older files, converted on read, never on the bus). 5: one engine: a one-run session runs the lane
+cores with one lane, two hops a step (an observation every step, perception a step ahead, feedback
+on the action: an older reader would take the perception ahead for a missing step)."""
 
 
 class Header(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

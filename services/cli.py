@@ -12,7 +12,7 @@ from pathlib import Path
 from amps.bus import BusError, config_from_args, refused
 from amps.errors import AmpsError, ConfigError
 from amps.flags import Parser, add_bus_flags, output_file, port_number, seconds
-from amps.nodes import SERVICES, lane_count
+from amps.nodes import SERVICES
 from amps.services.access import check_identity
 from amps.services.recorder import record
 from amps.services.runtime import die_with_parent, log_for, serve, versions
@@ -71,7 +71,7 @@ def run_service(name: str, argv: list[str]) -> int:
             if not holds_start(parent, cfg.parent_started):
                 raise AmpsError(f"{parent.path} is not the parent recording of this session: it holds session "
                                 f"{', '.join(parent.sessions) or 'none'}, not the one that started at {cfg.parent_started} ns")
-            service.restore(node, parent, k, lane_count(cfg) > 1)
+            service.restore(node, parent, k)
         if name == "teacher" and cfg.teacher == "web":
             from amps.services.web import TOKEN_ENV, WebTeacher  # lazy: aiohttp, only for the web teacher
 

@@ -23,7 +23,7 @@ import msgspec
 import numpy as np
 import zenoh
 
-from amps.lane_nodes import conditions_of
+from amps.cores import conditions_of
 from amps.nodes import SERVICES, continuation, lane_count
 from amps.schemas.messages import (
     LaneEpisodeEnd, SessionConfig, SessionEnd, SessionStart, decode, key_expr,

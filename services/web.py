@@ -24,7 +24,8 @@ import zenoh
 from aiohttp import WSMsgType, web
 
 from amps.cup import ACTIONS
-from amps.nodes import WebTeacherNode, lane_view
+from amps.cores import WebTeacherNode
+from amps.nodes import lane_view
 from amps.services.runtime import Inbox, log_for
 from amps.attention import attended_episodes
 from amps.bus import LIVELINESS, open_session, stop_on_signals
@@ -196,17 +197,22 @@ class PageServer(AppThread):
                 s.update(session=c.session, algorithm=c.algorithm, width=c.width, depth=c.depth, start=list(c.start),
                          goal=list(c.goal), max_pushes=c.max_pushes, episodes=c.episodes, window_s=c.feedback_window)
                 self.asked = attended_episodes(c.schedule, c.episodes)
-            case LaneObservation(header=h) if 0 in msg.lanes:  # lane 0: a one-run session's (the page shows one lane)
+            # Lane 0: a one-run session's (the page shows one lane). The watcher's page follows the
+            # observations; the teacher's follows the pushes it shows, which an observation of the
+            # next step comes ahead of: its step starts with the robot's action.
+            case LaneObservation(header=h) if 0 in msg.lanes and s["watch"]:
                 v = lane_view(msg)
                 s["episode"], s["step"], s["cup"] = h.episode, h.step, [v.x, v.y]
                 s["asked"] = self._asked(h.episode)
                 if h.step == 0:
                     s["pushes"], s["ret"], s["push"] = 0, 0.0, None
-            case LaneAction(header=h) if 0 in msg.lanes:  # the teacher hears no observations: the robot's action starts its step
+            case LaneAction(header=h) if 0 in msg.lanes:
                 s["episode"], s["step"] = h.episode, h.step
                 s["asked"] = self._asked(h.episode)
                 s["announce"] = DIRECTIONS[ACTIONS[lane_view(msg).action]]
                 s["push"] = None
+                if h.step == 0 and not s["watch"]:  # an episode's first push: the cup back at the start, the counts anew
+                    s["pushes"], s["ret"], s["cup"] = 0, 0.0, list(s["start"])
             case LaneTransition() if 0 in msg.lanes:
                 msg = lane_view(msg)
                 s["push"] = {"from": [msg.x, msg.y], "to": [msg.next_x, msg.next_y], "fell": msg.fell,
@@ -354,6 +360,9 @@ class WebTeacher(PageServer):
         """Windows that have closed (a click for one is late)."""
         self.shown: tuple[int, int] | None = None
         """(episode, step) of the last push shown on the page."""
+        self.unshown: dict[tuple[int, int], LaneTransition] = {}
+        """Pushes come before they are shown (the core judges a step once its action, observation and
+        true attention have come too, in any order): kept until their window opens or they are answered."""
 
     # --- the service side (Zenoh threads, under the node's lock) ---------------------------------
 
@@ -440,6 +449,7 @@ class WebTeacher(PageServer):
     def _show(self, t: LaneTransition) -> None:
         """The push on the page, once (a window may open after the push was shown)."""
         key = (t.header.episode, t.header.step)
+        self.unshown.pop(key, None)
         if self.shown != key:
             self.shown = key
             self.apply(t)
@@ -447,10 +457,8 @@ class WebTeacher(PageServer):
     def _update(self, msg: Message | None, answers: list[Message], opened: tuple[int, int] | None,
                 pending) -> None:
         s = self.state
-        if isinstance(msg, LaneTransition):
-            if opened != (msg.header.episode, msg.header.step):
-                self._show(msg)
-                s["phase"], s["window"] = "away", None
+        if isinstance(msg, LaneTransition):  # shown when its window opens, or when it is answered at once
+            self.unshown[(msg.header.episode, msg.header.step)] = msg
         elif msg is not None:
             self.apply(msg)
         # A window opens when the core has both the push and the true attention of its step, in
@@ -462,6 +470,9 @@ class WebTeacher(PageServer):
         for a in answers:
             if isinstance(a, LaneFeedback):
                 key = (a.header.episode, a.header.step)
+                if key in self.unshown and key != self.window:  # answered at once (away, no page): the push now
+                    self._show(self.unshown[key])
+                    s["phase"], s["window"] = "away", None
                 self.closed.add(key)
                 if key == self.window:
                     self.window, s["phase"], s["window"] = None, "closed", None

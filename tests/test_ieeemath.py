@@ -198,6 +198,22 @@ def _content(path: Path) -> list:
     return sorted(out)
 
 
+def _session(path: Path) -> dict:
+    """What a recording says of its session step by step (its decisions, pushes, feedback and
+    attention), its checkpoints and episode ends: the same for a session of today's protocol and
+    of an older one (whose messages came in another pattern: schema 4 and before, three hops)."""
+    from amps.replay.steps import steps_of
+
+    s = steps_of(read(path))
+    cols = {f: getattr(s, f).tolist() for f in ("episode", "step", "x", "y", "action", "perceived", "truth", "reward", "next_x",
+                                                "next_y", "terminated", "truncated", "fell", "feedback", "reaction_ms",
+                                                "probs", "candidates", "tau")}
+    cols["checkpoints"] = {e: msgspec.to_builtins(msgspec.structs.replace(c, header=msgspec.structs.replace(c.header, stamp_ns=0, seq=0)))
+                           for e, c in s.checkpoints.items()}
+    cols["ends"] = {e: (m.ret, m.steps, m.dropped, m.truncated) for e, m in s.episode_ends.items()}
+    return cols
+
+
 @pytest.mark.parametrize("level", LEVEL_PARAMS)
 def test_over_the_bus_the_same_recording_at_every_level(tmp_path, level):
     """The committed samples' session, made over the bus at this level, is the samples' content,
@@ -208,8 +224,8 @@ def test_over_the_bus_the_same_recording_at_every_level(tmp_path, level):
     assert out.returncode == 0, out.stderr[-2000:]
     made = read(rec).metadata[PLATFORM_RECORD]
     assert made["math"] == "ieee-1" and made["npy_disable_cpu_features"] == disable_above(level)
-    for sample in NEW_SAMPLES.values():
-        assert _content(rec) == _content(sample)
+    for sample in NEW_SAMPLES.values():  # (made with schema 3, three hops a step: converted on read)
+        assert _session(rec) == _session(sample)
     for other in LEVELS_HERE:
         v = amps("replay", "verify", rec, env=level_env(other))
         assert v.returncode == 0 and v.stdout.startswith("identical: ") and "bit for bit" in v.stdout, (other, v.stdout, v.stderr)
@@ -277,7 +293,7 @@ def test_a_divergence_names_both_machines_and_whether_decisions_hold(tmp_path):
 # --- nothing on the decision path calls a CPU-dependent transcendental function ---
 
 DECISION_PATH = ["amps/shaping.py", "amps/learner.py", "amps/teacher.py", "amps/sensor.py", "amps/cup.py", "amps/lanes.py",
-                 "amps/simulation.py", "amps/randomness.py", "amps/attention.py", "amps/nodes.py", "amps/lane_nodes.py"]
+                 "amps/simulation.py", "amps/randomness.py", "amps/attention.py", "amps/nodes.py", "amps/cores.py"]
 TRANSCENDENTAL = {"exp", "exp2", "expm1", "log", "log2", "log10", "log1p", "logaddexp", "logaddexp2", "power", "float_power",
                   "sin", "cos", "tan", "tanh", "sinh", "cosh", "arctan", "arctan2", "cbrt", "lgamma", "erf", "pow", "normal",
                   "lognormal", "exponential", "standard_normal", "gamma", "poisson", "NormalDist"}

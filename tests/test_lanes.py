@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from amps.lane_nodes import conditions_of
+from amps.cores import conditions_of
 from amps.topology import TOPOLOGY
 from amps.nodes import routes, table_of
 from amps.schemas.messages import (
@@ -29,7 +29,7 @@ NOISY = dict(attention="noisy", false_negative=0.2, false_positive=0.1, latency=
 def in_process(cfg: SessionConfig, tamper=lambda m: [m]):
     """The four lane cores wired in one process, every message through the codec; `tamper(m)` gives
     what is delivered in place of each message (a forger's additions first)."""
-    nodes = [TOPOLOGY[n].lanes(cfg) for n in ("environment", "attention", "teacher", "learner")]
+    nodes = [TOPOLOGY[n].core(cfg) for n in ("environment", "attention", "teacher", "learner")]
     to = routes(nodes)
     queue, log = collections.deque(nodes[0].start()), []
     while queue:
@@ -81,7 +81,7 @@ def shuffled(cfg: SessionConfig, seed: int):
     """The four lane cores in one process, each message delivered at a random moment: only the
     order of what one core sends another is kept (as a Zenoh link keeps it); (nodes, messages sent)."""
     rng = random.Random(seed)
-    nodes = [TOPOLOGY[n].lanes(cfg) for n in ("environment", "attention", "teacher", "learner")]
+    nodes = [TOPOLOGY[n].core(cfg) for n in ("environment", "attention", "teacher", "learner")]
     to, by_name = routes(nodes), {n.name: n for n in nodes}
     links: dict[tuple[str, str], collections.deque] = collections.defaultdict(collections.deque)
     log = []

@@ -95,24 +95,28 @@ def test_the_sessions_end_heard_before_its_last_transition_ends_the_node_with_th
     last episode's final transition, dropped the end, and waited 10 s for another. Its own end
     heard during its last episode is kept and ends the node with that episode; heard earlier (a
     forged one), it is dropped and ends nothing."""
-    from amps.nodes import AttentionNode
-    from amps.schemas.messages import LaneObservation
+    from amps.cores import LearnerNode
+    from amps.schemas.messages import LaneAttention, LaneObservation
 
     cfg = SessionConfig(session="p", episodes=2, seed=3)
+    node = LearnerNode(cfg)
 
-    def transition(e, t, last):
-        return LaneTransition(header=h(e, t), lanes=[0], x=[2], y=[0], action=[0], reward=[-1.0], next_x=[2], next_y=[1],
-                              terminated=[last], truncated=[False], fell=[False])
+    def play(e):  # one one-push episode: observed, perceived, acted on; returns the answers to give
+        [act] = node.handle(LaneObservation(header=h(e, 0), lanes=[0], x=[2], y=[0])) or node.handle(
+            LaneAttention(header=h(e, 0), lanes=[0], attending=[True]))
+        return [LaneTransition(header=h(e, 0), lanes=[0], x=[2], y=[0], action=act.action, reward=[-1.0], next_x=[2], next_y=[1],
+                               terminated=[True], truncated=[False], fell=[False]), LaneFeedback(header=h(e, 0), lanes=[0], value=[0])]
 
     end = SessionEnd(header=h(2, 0), episodes=2, steps=2)
-    node = AttentionNode(cfg)
-    node.handle(LaneObservation(header=h(0, 0), lanes=[0], x=[2], y=[0]))
+    answers = play(0)
     node.handle(end)  # during episode 0 of 2: not yet possible, dropped
     assert node.dropped == 1 and not node.end_heard
-    node.handle(transition(0, 0, True))
-    node.handle(LaneObservation(header=h(1, 0), lanes=[0], x=[2], y=[0]))
+    for m in answers:
+        node.handle(m)
+    answers = play(1)
     assert not node.finished
     node.handle(end)  # during the last episode: kept
     assert node.dropped == 1 and node.end_heard and not node.finished
-    node.handle(transition(1, 0, True))
+    for m in answers:
+        node.handle(m)
     assert node.finished

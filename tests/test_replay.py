@@ -16,7 +16,9 @@ from amps.nodes import learner_config_of, learner_state, oracle_of, table_of
 from amps.simulation import Condition, SimConfig, simulate
 from amps.storage import read
 
-from amps.schemas.messages import Attention, Feedback, LaneAttention, LaneEpisodeEnd, LaneFeedback, LaneTransition, SessionStart, key_expr
+from amps.schemas.messages import (
+    SCHEMA_VERSION, Attention, Feedback, LaneAttention, LaneEpisodeEnd, LaneFeedback, LaneTransition, SessionStart, key_expr,
+)
 from helpers import amps, amps_popen, free_port, read_messages, rewrite, standalone_router, stop_all
 
 SAMPLE = Path(__file__).parent / "data" / "sample-math1-x86_v3.mcap"  # amps up --episodes 12 --seed 4 --session sample
@@ -305,3 +307,26 @@ def test_a_one_run_files_lane_message_of_another_lane_or_bad_arrays_is_left_out_
             assert "Traceback" not in out.stderr and "left out 1 lane message(s)" in out.stderr, (cmd, out.stderr)
             if cmd[0] == "replay":
                 assert out.returncode == 1 and "Action message: recorded none" in out.stdout, out.stdout
+
+
+SCHEMA4 = Path(__file__).parent / "data" / "sample-schema4-noisy.mcap"
+"""amps up --episodes 12 --seed 4 --session sample --attention noisy --false-negative 0.2 --flicker 2,
+made with schema 4 (a one-run session's own cores, three hops a step: an observation only at an
+episode's start, perception when the step comes)."""
+
+
+def test_a_schema4_recording_verifies_and_continues_on_todays_engine(tmp_path):
+    """A recording of the engine before one engine (schema 4) verifies bit for bit, and continued
+    live from episode 6 on today's engine (the noisy sensor warmed from its recorded history) gives
+    its recorded returns and verifies too."""
+    assert read(SCHEMA4).schema_version == 4
+    v = amps("replay", "verify", SCHEMA4)
+    assert v.returncode == 0 and v.stdout.startswith("identical: session sample, 71 steps") and "bit for bit" in v.stdout, v.stdout
+    rec_path = tmp_path / "live.mcap"
+    out = amps("resume", SCHEMA4, "--from-episode", 6, "--episodes", 12, "--live", "--record", rec_path, "--new-session", "cont",
+               "--router", f"tcp/127.0.0.1:{free_port()}", "--json", tmp_path / "live.json")
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert json.loads((tmp_path / "live.json").read_text())["returns"] == read(SCHEMA4).returns("sample")[6:]
+    assert read(rec_path).schema_version == SCHEMA_VERSION
+    v = amps("replay", "verify", rec_path)
+    assert v.returncode == 0 and "identical" in v.stdout, v.stdout + v.stderr

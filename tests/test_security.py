@@ -76,7 +76,7 @@ def test_a_service_cannot_speak_for_another(tmp_path):
         procs["up"] = p = amps_popen("up", "--connect", endpoint, "--credentials", keys / sid, "--session", sid,
                                      "--episodes", EPISODES, "--seed", SEED, "--record", tmp_path / "s.mcap", "--timeout", 100)
         err = Lines(p.stderr)
-        consumed, action = f"amps/{sid}/environment/lane_transition", f"amps/{sid}/learner/lane_action"
+        consumed, action = f"amps/{sid}/environment/lane_observation", f"amps/{sid}/learner/lane_action"
         intruder = Intruder(bus_config([endpoint], [], None, keys / sid / "attention.json5"), sid, EPISODES, (consumed, action))
         _finish(p, err, intruder)
     finally:

@@ -30,7 +30,7 @@ def test_todays_file_names_its_format_and_schema_version(tmp_path):
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     assert meta[VERSION_RECORD] == {"format_version": str(FORMAT_VERSION), "schema_version": str(SCHEMA_VERSION)}
     rec = read(SAMPLE)  # recorded with schema 1, before the web teacher: still read as such
-    assert (rec.format_version, rec.schema_version) == (FORMAT_VERSION, 1) and SCHEMA_VERSION == 4
+    assert (rec.format_version, rec.schema_version) == (FORMAT_VERSION, 1) and SCHEMA_VERSION == 5
 
 
 @pytest.mark.parametrize("path", [SAMPLE, FORMAT0], ids=["format1", "format0"])

@@ -60,23 +60,25 @@ def test_bad_probabilities_rejected(field):
 
 
 def test_the_web_teacher_core_orders_a_persons_answers():
-    """WebTeacherNode: a watched step opens a window (no answer until `answer()`), an away step is
-    answered 0 at once (or keeps its window with away_wait), no page open answers 0; one answer per
-    transition, in order."""
-    from amps.nodes import WebTeacherNode
-    from amps.schemas.messages import Header, LaneTransition, LaneTrueAttention, SessionConfig
+    """WebTeacherNode: a watched step opens a window once its push has come (no answer until
+    `answer()`), an away step is answered 0 at once (or keeps its window with away_wait), no page
+    open answers 0; one answer per step, in order."""
+    from amps.cores import WebTeacherNode
+    from amps.schemas.messages import Header, LaneAction, LaneObservation, LaneTransition, LaneTrueAttention, SessionConfig
 
     def step(node, e, s, truth):
         h = Header(session="w", run=0, episode=e, step=s)
-        t = LaneTransition(header=h, lanes=[0], x=[2], y=[1], action=[2], reward=[-1.0], next_x=[3], next_y=[1],
+        t = LaneTransition(header=h, lanes=[0], x=[2 + s], y=[1], action=[2], reward=[-1.0], next_x=[3 + s], next_y=[1],
                            terminated=[False], truncated=[False], fell=[False])
-        return node.handle(LaneTrueAttention(header=h, lanes=[0], attending=[truth])) + node.handle(t)
+        return [a for m in (LaneAction(header=h, lanes=[0], action=[2], candidates=[31]),
+                            LaneObservation(header=h, lanes=[0], x=[2 + s], y=[1]),
+                            LaneTrueAttention(header=h, lanes=[0], attending=[truth]), t) for a in node.handle(m)]
 
     cfg = SessionConfig(session="w", teacher="web", episodes=3)
     node = WebTeacherNode(cfg)
     node.present = True
-    assert step(node, 0, 0, True) == [] and node.pending is not None  # a window, for the person
-    assert node.answer(0) and node.answer(1) == []  # one answer per transition
+    assert step(node, 0, 0, True) == [] and node.open_key == (0, 0)  # a window, for the person
+    assert node.answer(0) and node.answer(1) == []  # one answer per step
     [away] = step(node, 0, 1, False)
     assert (away.value, away.source, away.reaction_ms) == ([0], "web", [-1])
     [fb] = (step(node, 0, 2, True), node.answer(-1, 640))[1]

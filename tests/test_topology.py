@@ -38,7 +38,7 @@ def test_access_control_is_the_table():
 @pytest.mark.parametrize("cfg, kinds", [
     (SessionConfig(), {"attention": "AttentionNode", "teacher": "TeacherNode"}),
     (SessionConfig(attention="page", teacher="web"), {"attention": "PageAttentionNode", "teacher": "WebTeacherNode"}),
-    (SessionConfig(runs=3), {"attention": "LaneAttentionNode", "teacher": "LaneTeacherNode", "learner": "LaneLearnerNode"}),
+    (SessionConfig(runs=3), {"attention": "AttentionNode", "teacher": "TeacherNode", "learner": "LearnerNode"}),
 ])
 def test_a_service_runs_the_core_its_kind_and_lanes_say(cfg, kinds):
     for name, cls in kinds.items():

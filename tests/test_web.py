@@ -207,14 +207,15 @@ def test_watch_a_played_recording_in_the_browser(tmp_path, browser):
 @pytest.mark.unit
 @pytest.mark.parametrize("order", ["push first", "true attention first"])
 def test_a_window_opens_whichever_of_the_push_and_its_true_attention_comes_last(order):
-    """The core opens a window once it has both the push and the true attention of its step, which
-    come from two services in either order; the page must show that window either way (it showed it
+    """The core opens a window once it has the push and the true attention of its step (and its
+    action and observation), which come from several services in any order; the page must show that window either way (it showed it
     only when the push came last, and a session taught in containers stalled at episode 20)."""
     import asyncio
     import logging
 
-    from amps.nodes import WebTeacherNode, validate_config
-    from amps.schemas.messages import LaneTrueAttention, SessionConfig
+    from amps.cores import WebTeacherNode
+    from amps.nodes import validate_config
+    from amps.schemas.messages import LaneAction, LaneObservation, LaneTrueAttention, SessionConfig
     from amps.services.web import WebTeacher
 
     cfg = validate_config(SessionConfig(session="w", teacher="web", feedback_window=0.2, step_delay=0.0))
@@ -226,6 +227,7 @@ def test_a_window_opens_whichever_of_the_push_and_its_true_attention_comes_last(
     msgs = [push, LaneTrueAttention(header=h, lanes=[0], attending=[True])]
     if order == "true attention first":
         msgs.reverse()
+    msgs = [LaneAction(header=h, lanes=[0], action=[0], candidates=[31]), LaneObservation(header=h, lanes=[0], x=[2], y=[1]), *msgs]
 
     async def run() -> dict:
         page = WebTeacher(node, "127.0.0.1", 0, None, logging.getLogger("test"))

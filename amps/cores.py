@@ -1,28 +1,35 @@
-"""The service cores of a many-lane session (docs/design.md, "Lanes"): each does its part of a
-step for every running lane at once, with the same vectorised parts of amps.lanes that the
-in-process runner calls, in the same order, so lane (condition, run r) of a session is run r of
-`amps experiment` for that condition, bit for bit.
+"""The service cores (docs/design.md, "The lockstep protocol"): one set, for a session of one lane
+and of many. Each does its part of a step for every running lane at once, with the same vectorised
+parts of amps.lanes that the in-process runner calls, in the same order, so lane (condition, run r)
+of a session is run r of `amps experiment` for that condition, bit for bit; a one-run session is
+this engine with one lane.
 
 A step message carries the lanes whose episode still runs at (episode, step) and their values;
 a lane whose episode ended waits for the slowest. The environment decides which lanes run (from
 the transitions); every other core takes the running set from the step's observation and drops
 (and counts) a message whose lanes or array lengths disagree with it.
+
+A person teaches one lane: the web teacher (WebTeacherNode) and the page's attention tracker
+(PageAttentionNode) are modes of the teacher's and the tracker's core, for one lane.
 """
 
 from __future__ import annotations
 
+from types import SimpleNamespace
 from typing import Iterable
 
+import msgspec
 import numpy as np
 
 from amps.cup import Push, push
 from amps.lanes import Agent, Lane, Oracle, Tracker, candidate_bits
 from amps.nodes import (
-    EnvironmentNode, Node, aligned, checkpoint_of, learner_config_of, learner_state, oracle_of, sensor_of, table_of, window,
+    OWNED, Node, aligned, lane_view, checkpoint_of, lane_count, learner_config_of, learner_state, oracle_of, sensor_of, table_of,
+    validate_config, window,
 )
 from amps.schemas.messages import (
     LANE_CHECKPOINTS, LaneAction, LaneAttention, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition,
-    LaneTrueAttention, Message, SessionConfig, SessionEnd, SessionStart,
+    LaneTrueAttention, Message, PageSignal, SessionConfig, SessionEnd, SessionStart,
 )
 from amps.simulation import Condition, SimConfig, lanes_of
 
@@ -43,12 +50,18 @@ def session_lanes(cfg: SessionConfig) -> list[Lane]:
 
 def checkpointed(cfg: SessionConfig, episode: int) -> bool:
     """Whether the learner checkpoints after `episode`: every `checkpoint_every` episodes (0: every
-    LANE_CHECKPOINTS), and the last."""
-    return (episode + 1) % (cfg.checkpoint_every or LANE_CHECKPOINTS) == 0 or episode == cfg.episodes - 1
+    episode for one lane, whose resume continues from any, every LANE_CHECKPOINTS for many), and the last."""
+    period = cfg.checkpoint_every or (1 if lane_count(cfg) == 1 else LANE_CHECKPOINTS)
+    return (episode + 1) % period == 0 or episode == cfg.episodes - 1
 
 
 KEPT = 4
 """Messages a core keeps for one (kind, episode, step) before it reaches it."""
+
+WHAT = {LaneAction: "the learner's action", LaneObservation: "the environment's observation",
+        LaneTransition: "the environment's transition", LaneAttention: "the attention service's perceived attention",
+        LaneTrueAttention: "the attention service's true attention", LaneFeedback: "the teacher's feedback"}
+"""What a core waits for, for people (the watchdog says it)."""
 
 
 def warm_lanes(tracker: Tracker, truths: Iterable[LaneTrueAttention]) -> None:
@@ -106,7 +119,7 @@ class LaneNode(Node):
         return ok
 
 
-class LaneEnvironmentNode(LaneNode):
+class EnvironmentNode(LaneNode):
     """The table of every lane and the episode loop; ends the session after the last checkpoint."""
 
     name = "environment"
@@ -127,7 +140,11 @@ class LaneEnvironmentNode(LaneNode):
         self.dropped_cup = np.zeros(self.n, dtype=bool)
         self.cut = np.zeros(self.n, dtype=bool)
 
-    adopt = EnvironmentNode.adopt
+    def adopt(self, service: str, cfg: SessionConfig) -> None:
+        """Take the settings `service` owns (see OWNED) from its own config, so the session
+        start records what really ran."""
+        fields = OWNED[service]
+        self.cfg = validate_config(msgspec.structs.replace(self.cfg, **{f: getattr(cfg, f) for f in fields}))
 
     def start(self) -> list[Message]:
         c = self.cfg
@@ -187,7 +204,7 @@ class LaneEnvironmentNode(LaneNode):
         return out
 
 
-class LaneAttentionNode(LaneNode):
+class AttentionNode(LaneNode):
     """The attention tracker of every lane: true attention from each lane's schedule, perceived as
     it is or through each lane's noisy sensor, step by step in order (a sensor has state).
 
@@ -199,15 +216,23 @@ class LaneAttentionNode(LaneNode):
     name = "attention"
     inputs = (LaneObservation,)
 
-    def __init__(self, cfg: SessionConfig):
+    def __init__(self, cfg: SessionConfig, recorded_truth: dict[tuple[int, int], bool] | None = None):
         super().__init__(cfg)
         self.tracker = Tracker(cfg.seed, cfg.episodes, cfg.max_pushes, self.lanes)
+        self.recorded_truth = recorded_truth or {}
+        """Replay of one lane: the true attention a recording holds per (episode, step), used where it has one."""
         self.cursor = (cfg.first_episode, 0)
         self.ahead: tuple[np.ndarray, object] | None = None
         """(lanes, their sensors' state after the step at the cursor): perceived ahead, not advanced yet."""
 
     def waiting_for(self) -> str:
         return f"the environment's observation of episode {self.cursor[0]}, step {self.cursor[1]}"
+
+    def truth(self, e: int, t: int, lanes: np.ndarray) -> np.ndarray:
+        """The true attention of the running `lanes` at step (e, t)."""
+        if (e, t) in self.recorded_truth:
+            return np.array([self.recorded_truth[(e, t)]])
+        return self.tracker.truth(e)[lanes]
 
     def on(self, msg: Message) -> list[Message]:
         key = (msg.header.episode, msg.header.step)
@@ -217,7 +242,7 @@ class LaneAttentionNode(LaneNode):
             return []
         e, t = key
         lanes = np.asarray(msg.lanes, dtype=np.int64)
-        truth = self.tracker.truth(e)[lanes]
+        truth = self.truth(e, t, lanes)
         out: list[Message] = []
         if t == 0:  # every lane runs: perceived now
             perceived = self.tracker.perceive(e, t, truth, lanes)
@@ -241,31 +266,68 @@ class LaneAttentionNode(LaneNode):
         return out
 
 
-class LaneTeacherNode(LaneNode):
+class PageAttentionNode(AttentionNode):
+    """The attention tracker of a person at the web teacher's page (one lane): the truth is their own
+    toggle; perceived attention is what the page shows of them: visible, focused, and an input within
+    `idle_after` seconds, as of the latest signal it had when the step's observation came. It
+    perceives a step when the step comes, not ahead (a person's next signal cannot be known before).
+    Which signal that is depends on live timing, so replay takes this attention as recorded."""
+
+    inputs = (LaneObservation, PageSignal)
+
+    def __init__(self, cfg: SessionConfig, recorded_truth: dict[tuple[int, int], bool] | None = None):
+        super().__init__(cfg, recorded_truth)
+        self.signal: PageSignal | None = None
+
+    def on(self, msg: Message) -> list[Message]:
+        if isinstance(msg, PageSignal):
+            self.signal = msg
+            return []
+        key = (msg.header.episode, msg.header.step)
+        if key not in (self.cursor, (self.cursor[0] + 1, 0)) or not self.fits(msg, None):
+            self.dropped += 1
+            return []
+        e, t = self.cursor = key
+        self.cursor = (e, t + 1)
+        s, h = self.signal, self.header(e, t)
+        truth = s.watching if s else True  # the session starts when they open the page
+        seen = bool(s and s.visible and s.focused and s.idle_ms <= self.cfg.idle_after * 1000)
+        if e == self.cfg.episodes - 1:
+            self.episode_done(e)
+        return [LaneAttention(header=h, lanes=[0], attending=[seen]), LaneTrueAttention(header=h, lanes=[0], attending=[truth])]
+
+
+class TeacherNode(LaneNode):
     """The oracle of every lane: feedback on each running lane's push as the learner makes it, beside
     the environment's answer to it, from the lane's true attention and the cell the environment
     observed. A step's action, observation and true attention must list the same lanes."""
 
     name = "teacher"
-    inputs = (LaneObservation, LaneTrueAttention, LaneAction)
+    inputs: tuple[type[Message], ...] = (LaneObservation, LaneTrueAttention, LaneAction)
+    needs: tuple[type[Message], ...] = (LaneAction, LaneObservation, LaneTrueAttention)
+    """What it judges a step from, the action first: every one for the same lanes."""
 
     def __init__(self, cfg: SessionConfig):
         super().__init__(cfg)
         self.oracle = Oracle(cfg.seed, self.table, self.lanes)
         self.cursor = (cfg.first_episode, 0)
-        self.stores: dict[type, dict[tuple[int, int], list[Message]]] = {t: {} for t in self.inputs}
+        self.stores: dict[type, dict[tuple[int, int], list[Message]]] = {t: {} for t in self.needs}
 
     def waiting_for(self) -> str:
         e, t = self.cursor
-        lacks = [k.__name__ for k in self.inputs if self.cursor not in self.stores[k]]
+        lacks = [WHAT[k] for k in self.needs if self.cursor not in self.stores[k]]
         return f"{' and '.join(lacks) or 'agreeing lanes'} of episode {e}, step {t}"
 
     def on(self, msg: Message) -> list[Message]:
         key = (msg.header.episode, msg.header.step)
-        if key not in self.expected():
+        if key not in self.expected() or type(msg) not in self.stores:
             self.dropped += 1
             return []
         self.keep(self.stores[type(msg)], key, msg)
+        return self.drain()
+
+    def drain(self) -> list[Message]:
+        """Judge every step whose inputs have come, in order, until one lacks some (or waits on a person)."""
         out: list[Message] = []
         while self.cursor[0] < self.cfg.episodes:
             e, t = self.cursor
@@ -280,15 +342,29 @@ class LaneTeacherNode(LaneNode):
                     e, t = self.cursor = (e + 1, 0)
             if found is None:
                 return out
-            act, obs, truth = found
-            lanes = np.asarray(act.lanes, dtype=np.int64)
-            states = self.table.state(np.asarray(obs.x), np.asarray(obs.y))
-            fb = self.oracle.answer(e, t, states, np.asarray(act.action, dtype=np.int64), np.asarray(truth.attending), lanes)
-            out.append(LaneFeedback(header=self.header(e, t), lanes=act.lanes, value=fb.tolist()))
-            if e == self.cfg.episodes - 1:
-                self.episode_done(e)  # the end is judged by the session's end
-            self.cursor = (e, t + 1)
+            fb = self.judge(e, t, found)
+            if fb is None:  # a window opened: a person answers it (WebTeacherNode.answer)
+                return out
+            out.append(self.answered(fb))
         return out
+
+    def judge(self, e: int, t: int, found: dict[type, Message]) -> LaneFeedback | None:
+        """The feedback on step (e, t), from its action, observation and true attention."""
+        act, obs, truth = found[LaneAction], found[LaneObservation], found[LaneTrueAttention]
+        lanes = np.asarray(act.lanes, dtype=np.int64)
+        states = self.table.state(np.asarray(obs.x), np.asarray(obs.y))
+        fb = self.oracle.answer(e, t, states, np.asarray(act.action, dtype=np.int64), np.asarray(truth.attending), lanes)
+        # One lane records the simulated participant's reaction time too (many do not, to keep files small).
+        reaction = np.where(fb != 0, self.oracle.reaction(e, t, lanes), -1).tolist() if self.n == 1 else []
+        return LaneFeedback(header=self.header(e, t), lanes=act.lanes, value=fb.tolist(), reaction_ms=reaction)
+
+    def answered(self, fb: LaneFeedback) -> LaneFeedback:
+        """Move on past the step `fb` answers."""
+        e, t = fb.header.episode, fb.header.step
+        if e == self.cfg.episodes - 1:
+            self.episode_done(e)  # the end is judged by the session's end
+        self.cursor = (e, t + 1)
+        return fb
 
     def expected(self) -> tuple[tuple[int, int], ...]:
         """The steps whose messages can come now. The learner acts only once this teacher has judged its
@@ -299,23 +375,83 @@ class LaneTeacherNode(LaneNode):
         e, t = self.cursor
         return (*window(self.cursor), (e + 1, 1), (e + 2, 0))
 
-    def agreeing(self, slot: tuple[int, int]) -> tuple[LaneAction, LaneObservation, LaneTrueAttention] | None:
-        """For `slot`, the first kept action with an observation and a true attention that list the
-        same lanes (the others kept for the slot are dropped and counted), or None: wait for them."""
-        actions, observations, truths = (self.stores[k].get(slot, []) for k in (LaneAction, LaneObservation, LaneTrueAttention))
+    def agreeing(self, slot: tuple[int, int]) -> dict[type, Message] | None:
+        """For `slot`, the first kept action with one of each other input it needs that lists the same
+        lanes (the others kept for the slot are dropped and counted), or None: wait for them."""
+        actions = self.stores[LaneAction].get(slot, [])
         for a in actions:
-            o = next((m for m in observations if m.lanes == a.lanes), None)
-            t = next((m for m in truths if m.lanes == a.lanes), None)
-            if o is not None and t is not None:
+            found = {LaneAction: a}
+            for k in self.needs[1:]:
+                m = next((m for m in self.stores[k].get(slot, []) if m.lanes == a.lanes), None)
+                if m is None:
+                    break
+                found[k] = m
+            else:
                 for store in self.stores.values():
                     others = len(store.pop(slot)) - 1
                     self.mismatched += others
                     self.dropped += others
-                return a, o, t
+                return found
         return None
 
 
-class LaneLearnerNode(LaneNode):
+class WebTeacherNode(TeacherNode):
+    """A person as the teacher of one lane: each push the person was watching opens a feedback
+    window once its transition has come (the page shows the push, then asks); `answer()` closes it
+    with their click (or 0 when the window ran out). While the person is away (true attention
+    false) the answer is 0 at once, unless the session keeps the window (`away_wait`), and so it is
+    with no page open. The timing lives in the service (amps.services.web); this core owns the open
+    window and orders answers: exactly one per step, in order."""
+
+    inputs = (LaneObservation, LaneTrueAttention, LaneAction, LaneTransition, SessionStart)
+    """The transition too (the page shows the push before it asks), and the session's start, whose
+    config (the attention service's kind among it) the page shows."""
+    needs = (LaneAction, LaneObservation, LaneTrueAttention, LaneTransition)
+
+    def __init__(self, cfg: SessionConfig):
+        super().__init__(cfg)
+        self.pending: SimpleNamespace | None = None
+        """The step whose feedback window is open: lane 0 of its transition (`.msg` the message)."""
+        self.present = False
+        """Whether a page is open (the service sets it): with none, there is nobody to give feedback."""
+
+    def on(self, msg: Message) -> list[Message]:
+        if isinstance(msg, SessionStart):
+            return []
+        return super().on(msg)
+
+    def judge(self, e: int, t: int, found: dict[type, Message]) -> LaneFeedback | None:
+        truth = found[LaneTrueAttention].attending[0]
+        if (not truth and not self.cfg.away_wait) or not self.present:
+            return LaneFeedback(header=self.header(e, t), lanes=[0], value=[0], source="web", reaction_ms=[-1])
+        self.pending = lane_view(found[LaneTransition])
+        return None
+
+    @property
+    def open_key(self) -> tuple[int, int] | None:
+        """(episode, step) of the open window, if one is."""
+        return None if self.pending is None else (self.pending.header.episode, self.pending.header.step)
+
+    def answer(self, value: int, reaction_ms: int = -1) -> list[Message]:
+        """Close the open window with `value` (+1, -1, or 0 for no click), and judge on as far as
+        the inputs allow; nothing if no window is open."""
+        if self.pending is None:
+            return []
+        h, self.pending = self.pending.header, None
+        fb = LaneFeedback(header=self.header(h.episode, h.step), lanes=[0], value=[value], source="web", reaction_ms=[reaction_ms])
+        return [self.answered(fb), *self.drain()]
+
+    def drain(self) -> list[Message]:
+        return [] if self.pending is not None else super().drain()
+
+    def waiting_for(self) -> str:
+        if self.pending is not None:
+            h = self.pending.header
+            return f"the person's feedback (web page) of episode {h.episode}, step {h.step}"
+        return super().waiting_for()
+
+
+class LearnerNode(LaneNode):
     """The learner of every lane: acts on a step's observation and perceived attention, learns from
     its transition and feedback, checkpoints every `checkpoint_every` episodes and the last."""
 
@@ -329,7 +465,7 @@ class LaneLearnerNode(LaneNode):
         self.cursor, self.live = (cfg.first_episode, 0), np.arange(self.n)
         self.before: np.ndarray | None = None
         """The lanes of the step before in this episode (None at its start): a step's perceived
-        attention lists them (LaneAttentionNode perceives one step ahead)."""
+        attention lists them (AttentionNode perceives one step ahead)."""
         self.unplayed: tuple[int, int] | None = None
         """The step after the last episode's last: the tracker perceived it ahead, and it never came."""
         self.outstanding: LaneAction | None = None
@@ -339,13 +475,19 @@ class LaneLearnerNode(LaneNode):
     def waiting_for(self) -> str:
         e, t = self.cursor
         need = (LaneTransition, LaneFeedback) if self.outstanding is not None else (LaneObservation, LaneAttention)
-        lacks = [k.__name__ for k in need if (k, self.cursor) not in self.inbox]
+        lacks = [WHAT[k] for k in need if (k, self.cursor) not in self.inbox]
         return f"{' and '.join(lacks) or 'nothing'} of episode {e}, step {t}"
 
     def on(self, msg: Message) -> list[Message]:
         key = (msg.header.episode, msg.header.step)
         e, t = self.cursor
         ahead = ((e, t + 2), (e + 1, 1)) if isinstance(msg, LaneAttention) else ()  # perceived a step ahead
+        # A transition or feedback answers the action it has out, and no other: one for a step it
+        # has not acted on yet cannot be the protocol's (both are sent only after its action).
+        answers = isinstance(msg, (LaneTransition, LaneFeedback))
+        if answers and (self.outstanding is None or key != self.cursor):
+            self.dropped += 1
+            return []
         if key not in window(self.cursor) and key not in ahead:
             if key != self.unplayed or not isinstance(msg, LaneAttention):  # else expected, and of no use: not a drop
                 self.dropped += 1
@@ -385,8 +527,10 @@ class LaneLearnerNode(LaneNode):
         if self.before is not None:  # perceived for the lanes of the step before: the running ones' rows
             perceived = perceived[np.searchsorted(self.before, lanes)]
         d = self.agent.decide(*key, self.states, perceived, lanes)
+        # One lane records its probabilities and temperature too (many do not, to keep files small).
+        probs, tau = ([d.probs[0].tolist()], [float(self.agent.learner.tau[0])]) if self.n == 1 else ([], [])
         self.outstanding = LaneAction(header=self.header(*key), lanes=obs.lanes, action=d.actions.tolist(),
-                                      candidates=candidate_bits(d.candidates).tolist())
+                                      candidates=candidate_bits(d.candidates).tolist(), probs=probs, tau=tau)
         return self.outstanding
 
     def _learn(self, key: tuple[int, int], t: LaneTransition, fb: LaneFeedback) -> Iterable[Message]:
