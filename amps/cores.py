@@ -101,9 +101,9 @@ class LaneNode(Node):
     def take(self, store: dict, slot, live: np.ndarray):
         """The first message kept for `slot` that lists exactly the running lanes `live` (the others
         are dropped and counted), or None: the core waits on for one that does."""
-        kept = store.pop(slot, [])
+        kept, want = store.pop(slot, []), live.tolist()
         for i, msg in enumerate(kept):
-            if np.array_equal(msg.lanes, live):
+            if msg.lanes == want:
                 self.mismatched += i
                 self.dropped += len(kept) - 1
                 return msg
@@ -113,7 +113,7 @@ class LaneNode(Node):
 
     def fits(self, msg: Message, lanes: np.ndarray | None) -> bool:
         """`msg` is aligned and lists exactly `lanes` (the step's running set; None: not known yet)."""
-        ok = aligned(msg) and msg.lanes[-1] < self.n and (lanes is None or np.array_equal(msg.lanes, lanes))
+        ok = aligned(msg) and msg.lanes[-1] < self.n and (lanes is None or msg.lanes == lanes.tolist())
         if not ok:
             self.mismatched += 1
         return ok
