@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import operator
 import re
+from dataclasses import dataclass
 from types import SimpleNamespace
 
 import msgspec
@@ -57,6 +58,8 @@ ORACLE_FIELDS = ("feedback_prob", "accuracy", "confusion", "reaction_ms")
 """Settings of the simulated teacher (a person at the web page has none)."""
 SENSOR_FIELDS = ("attention", "false_negative", "false_positive", "latency", "flicker")
 """Settings owned by the attention service: only it gets them as flags."""
+SENSOR_SETTINGS = SENSOR_FIELDS[1:]
+"""The noisy sensor's settings (they need --attention noisy: NEEDS)."""
 
 
 OWNED = {"attention": (*SENSOR_FIELDS, "idle_after"), "teacher": WEB_FIELDS}
@@ -152,10 +155,6 @@ def validate_config(cfg: SessionConfig) -> SessionConfig:
     if lanes > 1:
         if cfg.teacher == "web" or cfg.attention == "page":
             raise ConfigError(f"a person teaches one run at a time: --teacher web and --attention page need one lane, not {lanes}")
-    if cfg.teacher == "web":
-        oracle = [f"--{f.replace('_', '-')} {getattr(cfg, f)}" for f in ORACLE_FIELDS if getattr(cfg, f) != getattr(SessionConfig(), f)]
-        if oracle:
-            raise ConfigError(f"{', '.join(oracle)}: settings of the simulated teacher; with --teacher web a person gives the feedback")
     if cfg.attention == "page" and cfg.teacher != "web":
         raise ConfigError("--attention page perceives the person at the web teacher's page: it needs --teacher web")
     if cfg.teacher == "web" and cfg.stall_timeout <= cfg.step_delay + cfg.feedback_window + 1:
@@ -172,18 +171,43 @@ def validate_config(cfg: SessionConfig) -> SessionConfig:
                           f"{', '.join(STEP_SERVICES)} (the recorder is optional)")
     if cfg.attention not in ATTENTION_KINDS:
         raise ConfigError(f"unknown attention service {cfg.attention!r}; choose from {', '.join(ATTENTION_KINDS)}")
-    if cfg.attention == "scheduled" and sensor_settings(cfg):
-        raise ConfigError(f"{', '.join(sensor_settings(cfg))} set for the scheduled tracker, which has no sensor: "
-                          "add --attention noisy")
+    for flags, why in ignored_settings(cfg):
+        raise ConfigError(f"{', '.join(flags)}: {why}")
     table_of(cfg), learner_config_of(cfg), oracle_of(cfg)
     SensorConfig(cfg.false_negative, cfg.false_positive, cfg.latency, cfg.flicker)
     return cfg
 
 
-def sensor_settings(cfg: SessionConfig) -> list[str]:
-    """The noisy-sensor settings of `cfg` that differ from their defaults, as flags."""
-    default = SessionConfig()
-    return [f"--{f.replace('_', '-')} {getattr(cfg, f)}" for f in SENSOR_FIELDS[1:] if getattr(cfg, f) != getattr(default, f)]
+@dataclass(frozen=True)
+class Needs:
+    """Settings that matter only when `field` is one of `values`: given otherwise, they would be
+    ignored, so the config is refused (a flag is never accepted and ignored)."""
+
+    settings: tuple[str, ...]
+    field: str
+    values: tuple[str, ...]
+    why: str
+
+
+NEEDS = (
+    Needs(SENSOR_SETTINGS, "attention", ("noisy",), "noisy-sensor settings need --attention noisy"),
+    Needs(("idle_after",), "attention", ("page",), "the page's idle limit goes with --attention page"),
+    Needs(ORACLE_FIELDS, "teacher", ("oracle",), "settings of the simulated teacher; with --teacher web a person gives the feedback"),
+    Needs(WEB_FIELDS, "teacher", ("web",), "settings of the web teacher's page: they go with --teacher web"),
+)
+"""The rules of settings that need another (validate_config applies them, at every entry)."""
+
+
+def ignored_settings(cfg: SessionConfig) -> list[tuple[list[str], str]]:
+    """Per rule of NEEDS that `cfg` breaks: the settings it gives away from their defaults, as
+    flags, and why they would be ignored."""
+    default, out = SessionConfig(), []
+    for rule in NEEDS:
+        if getattr(cfg, rule.field) not in rule.values:
+            given = [f"--{f.replace('_', '-')} {getattr(cfg, f)}" for f in rule.settings if getattr(cfg, f) != getattr(default, f)]
+            if given:
+                out.append((given, rule.why))
+    return out
 
 
 def config_differences(mine: SessionConfig, theirs: SessionConfig) -> list[str]:

@@ -3,6 +3,7 @@ checked where they are parsed (before any work), and only a user's error is show
 
 from __future__ import annotations
 
+import re
 import signal
 import subprocess
 import sys
@@ -19,7 +20,9 @@ ROOT = Path(__file__).resolve().parent.parent
 @pytest.mark.parametrize("args, needle", [
     (["experiment", "--false-negative", "0.3"], "--false-negative: noisy-sensor settings need --attention noisy"),
     (["experiment", "--sweep", "false-negative=0,0.2"], "noisy-sensor settings need --attention noisy"),
-    (["up", "--false-negative", "0.3"], "--false-negative: noisy-sensor settings need --attention noisy"),
+    (["up", "--false-negative", "0.3"], "--false-negative 0.3: noisy-sensor settings need --attention noisy"),
+    (["up", "--feedback-window", "5"], "--feedback-window 5.0: settings of the web teacher's page: they go with --teacher web"),
+    (["up", "--idle-after", "3"], "--idle-after 3.0: the page's idle limit goes with --attention page"),
     (["experiment", "--paper", "--schedule", "half"], "--schedule: --paper runs its own set"),
     (["experiment", "--paper", "--algorithms", "q"], "--algorithms: --paper runs its own set"),
     (["experiment", "--paper", "--sweep", "accuracy=1,0.9"], "--sweep: --paper runs its own set"),
@@ -38,10 +41,10 @@ ROOT = Path(__file__).resolve().parent.parent
     (["replay", "play", SAMPLE, "--start-episode", "500"], "--start-episode 500: the recording holds episodes 0..11"),
     (["replay", "play", SAMPLE, "--rate", "0"], "expected a positive number"),
     (["replay", "verify", SAMPLE, "--replace", "episodes=50"], "--replace episodes: not a setting a counterfactual can change"),
-    (["replay", "verify", SAMPLE, "--replace", "false_negative=0.3"], "set for the scheduled tracker"),
+    (["replay", "verify", SAMPLE, "--replace", "false_negative=0.3"], "--false-negative 0.3: noisy-sensor settings need --attention noisy"),
     (["replay", "verify", SAMPLE, "--replace", "confidence=high"], "--replace confidence: expected a float"),
     (["export", SAMPLE, "--out", "README.md"], "README.md exists and is not a folder"),
-    (["service", "learner", "--false-negative", "0.2"], "set for the scheduled tracker, which has no sensor: add --attention noisy"),
+    (["service", "learner", "--false-negative", "0.2"], "--false-negative 0.2: noisy-sensor settings need --attention noisy"),
     (["service", "learner", "--parent", "x.mcap"], "--parent goes with a resumed session"),
     (["up", "--teacher", "human"], "unknown teacher 'human'; choose from oracle"),
     (["up", "--services", "environment,attention,teacher,learner", "--record", "x.mcap"], "--services has no recorder"),
@@ -244,3 +247,27 @@ def test_overwrite_replaces_the_old_chain_whole(tmp_path):
     assert "removed recordings/bad.mcap and the parts its restarts wrote (bad.restart1.mcap, bad.restart2.mcap)" in out.stderr
     assert sorted(p.name for p in (tmp_path / "recordings").iterdir()) == ["bad.mcap", "other.restart1.mcap"]
     assert (tmp_path / "recordings" / "bad.mcap").read_bytes()[:8] != b"an older"
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("rule", range(4), ids=["sensor", "idle", "oracle", "web"])
+def test_every_setting_that_needs_another_is_refused_without_it(rule):
+    """The rules of settings that matter only with another (amps.nodes.NEEDS, data): each of its
+    settings given away from its default, without what it needs, is one line at the one
+    constructor (a flag is never accepted and ignored); with what it needs, it is taken."""
+    import msgspec
+
+    from amps.errors import ConfigError
+    from amps.nodes import NEEDS, validate_config
+    from amps.schemas.messages import SessionConfig
+
+    r = NEEDS[rule]
+    companion = {"noisy": {}, "page": {"teacher": "web"}, "oracle": {}, "web": {}}
+    other = {"attention": "scheduled", "teacher": "oracle" if r.values == ("web",) else "web"}[r.field]
+    for name in r.settings:
+        value = {"flicker": 2.0, "latency": 2}.get(name, {bool: True, float: 0.25, int: 300}[type(getattr(SessionConfig(), name))])
+        away = {r.field: other, **({"attention": "scheduled"} if r.field == "teacher" else {})}
+        with pytest.raises(ConfigError, match=re.escape(f"--{name.replace('_', '-')} ") + ".*" + re.escape(r.why)):
+            validate_config(SessionConfig(session="x", **away, **{name: value}))
+        ok = msgspec.structs.replace(SessionConfig(session="x"), **{r.field: r.values[0], **companion[r.values[0]], name: value})
+        assert getattr(validate_config(ok), name) == value

@@ -13,10 +13,6 @@ RESTARTS = 3
 """How often `amps up` and `amps resume --live` recover a session from a dying service (--restart)."""
 
 
-SENSOR_FLAGS = ("false_negative", "false_positive", "latency", "flicker")
-"""The noisy sensor's settings (they need --attention noisy)."""
-
-
 PROG = "amps"
 """The running command's name, for its warnings (`amps replay verify: warning: ...`): main sets it."""
 

@@ -8,7 +8,8 @@ import time
 from pathlib import Path
 
 from amps.attention import check_schedule_fits
-from amps.commands.common import SENSOR_FLAGS, given, refuse, write_json
+from amps.commands.common import given, refuse, write_json
+from amps.nodes import SENSOR_SETTINGS as SENSOR_FLAGS
 from amps.errors import ConfigError
 from amps.experiment import PAPER_ALGORITHMS, PAPER_SCHEDULES, run_schedules, table_markdown
 from amps.plots import learning_curves

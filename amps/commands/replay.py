@@ -7,11 +7,11 @@ import sys
 import time
 from pathlib import Path
 
-from amps.commands.common import SENSOR_FLAGS, given, refuse, write_json
+from amps.commands.common import given, refuse, write_json
 from amps.commands.recordings import parent_of, read_recording
 from amps.errors import ConfigError
 from amps.flags import Parser, add_bus_flags, non_negative_int, output_file, positive_float, seconds, session_id
-from amps.nodes import SERVICES
+from amps.nodes import SENSOR_SETTINGS as SENSOR_FLAGS, SERVICES
 from amps.replay.counterfactual import counterfactual
 from amps.replay.lanes import is_lanes, lane_steps, verify_lanes
 from amps.replay.steps import steps_of

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from amps.commands.common import RESTARTS, SENSOR_FLAGS, given, refuse
+from amps.commands.common import RESTARTS, given, refuse
 from amps.experiment import PAPER_ALGORITHMS, PAPER_SCHEDULES
 from amps.flags import (
     EMBEDDED_ROUTER, algorithms_arg, endpoint, existing_dir, free_router, non_negative_int, output_file, port_number, seconds,
@@ -83,8 +83,6 @@ def check_up(p: argparse.ArgumentParser, args) -> None:
             if not (args.credentials / f"{name}.json5").is_file():
                 p.error(f"--credentials {args.credentials}: no {name}.json5 (make them with `amps keys DIR --session "
                         f"{args.session}` and pass DIR/{args.session})")
-    if args.attention != "noisy":
-        refuse(p, _sensor_flags_given(args), "noisy-sensor settings need --attention noisy")
     if args.teacher != "web":
         refuse(p, given(args, "web_host", "web_port"), "goes with --teacher web")
 
@@ -92,11 +90,6 @@ def check_up(p: argparse.ArgumentParser, args) -> None:
 def record_path(args) -> Path:
     """The session's recording: --record, else recordings/SESSION.mcap."""
     return args.record or Path("recordings") / f"{args.session}.mcap"
-
-
-def _sensor_flags_given(args) -> list[str]:
-    default = SessionConfig()
-    return ["--" + f.replace("_", "-") for f in SENSOR_FLAGS if getattr(args, f) != getattr(default, f)]
 
 
 def cmd_up(args) -> int:
