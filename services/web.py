@@ -18,6 +18,7 @@ import secrets
 import sys
 import threading
 import time
+from enum import Enum
 from importlib import resources
 
 import zenoh
@@ -50,6 +51,34 @@ PACE = 0.05
 """Seconds between two states a page is sent when only the robot's progress changed (KEPT did not)."""
 KEPT = ("phase", "window", "asked", "done", "stopped", "last", "page_attention", "watching", "attending", "session")
 """The page state's keys a person acts on: a change of any is sent at once, never merged with the next."""
+class Phase(str, Enum):
+    """Where the page is in a step, as the person sees it (the page's `phase`, its JSON a string)."""
+
+    WAITING = "waiting"
+    """No step on screen yet (the session has not started)."""
+    SHOWING = "showing"
+    """A window is coming: the announcement, then the push, then `step_delay`."""
+    OPEN = "open"
+    """The buttons take a click until `feedback_window` runs out."""
+    CLOSING = "closing"
+    """A click (or the silence) is on its way to the core: another click is late."""
+    CLOSED = "closed"
+    """The window was answered; the robot goes on."""
+    AWAY = "away"
+    """A push answered at once, without a window: the person is away, or no page was open."""
+
+
+MOVES = {
+    Phase.WAITING: {Phase.SHOWING, Phase.AWAY, Phase.CLOSED},
+    Phase.SHOWING: {Phase.OPEN, Phase.CLOSED},
+    Phase.OPEN: {Phase.CLOSING, Phase.CLOSED},
+    Phase.CLOSING: {Phase.CLOSED},
+    Phase.CLOSED: {Phase.SHOWING, Phase.AWAY, Phase.CLOSED},
+    Phase.AWAY: {Phase.SHOWING, Phase.AWAY, Phase.CLOSED},
+}
+"""The moves a teacher's page makes; any other is a defect, logged (the session goes on). The core
+(amps.cores.WebTeacherNode) owns the open window: the page only shows it."""
+
 MAX_MESSAGE = 4096
 """Bytes a page message may have; a longer one is malformed."""
 
@@ -164,7 +193,7 @@ class PageServer(AppThread):
             "session": t.session, "algorithm": t.algorithm, "width": t.width, "depth": t.depth, "start": list(t.start),
             "goal": list(t.goal), "max_pushes": t.max_pushes, "episodes": t.episodes, "window_s": t.feedback_window,
             "episode": t.first_episode, "step": 0, "cup": list(t.start), "fallen": [], "returns": [], "ret": 0.0,
-            "pushes": 0, "announce": None, "push": None, "phase": "waiting", "closes_in_ms": 0, "window": None,
+            "pushes": 0, "announce": None, "push": None, "phase": Phase.WAITING, "closes_in_ms": 0, "window": None,
             "attending": True, "done": False, "last": None, "watching": True, "asked": True,
             "page_attention": False, "watch": watch, "timeline": [], "stopped": False,
             "survey": "" if watch else os.environ.get(SURVEY_ENV, ""),
@@ -192,7 +221,6 @@ class PageServer(AppThread):
         match msg:
             case SessionStart():
                 c = msg.config  # the session's own settings (a watcher may have started with none)
-                s["phase"] = "waiting"
                 s["page_attention"] = c.attention == "page"  # the attention service's own setting
                 s.update(session=c.session, algorithm=c.algorithm, width=c.width, depth=c.depth, start=list(c.start),
                          goal=list(c.goal), max_pushes=c.max_pushes, episodes=c.episodes, window_s=c.feedback_window)
@@ -254,7 +282,7 @@ class PageServer(AppThread):
     async def closing(self) -> None:
         s = self.state
         s["stopped"] = not s["done"]  # stopped before its end (interrupted, a service gone)
-        s["done"], s["phase"], s["window"] = True, "closed", None
+        s["done"], s["phase"], s["window"] = True, Phase.CLOSED, None
         self._changed()
         await self.outbox.join()
         for ws in list(self.pages):
@@ -302,7 +330,7 @@ class PageServer(AppThread):
 
     def _snapshot(self) -> dict:
         s = dict(self.state)
-        s["closes_in_ms"] = max(0, int((self.closes_at - time.monotonic()) * 1000)) if s["phase"] == "open" else 0
+        s["closes_in_ms"] = max(0, int((self.closes_at - time.monotonic()) * 1000)) if s["phase"] is Phase.OPEN else 0
         return s
 
     def _changed(self) -> None:
@@ -354,8 +382,6 @@ class WebTeacher(PageServer):
         super().__init__(node.cfg, host, port, token, log)
         self.node = node
         self.submit = None
-        self.window: tuple[int, int] | None = None
-        """(episode, step) of the open or showing feedback window."""
         self.closed: set[tuple[int, int]] = set()
         """Windows that have closed (a click for one is late)."""
         self.shown: tuple[int, int] | None = None
@@ -421,7 +447,7 @@ class WebTeacher(PageServer):
             return
         key = (episode, step)
         reaction = int((time.monotonic() - self.shown_at) * 1000)
-        if key == self.window and self.state["phase"] == "open":
+        if key == self.node.open_key and self.state["phase"] is Phase.OPEN:
             def take():
                 if self.node.open_key != key:
                     return [Click(header=self.node.header(*key), value=value, accepted=False, reason="late",
@@ -430,7 +456,9 @@ class WebTeacher(PageServer):
                         *self.node.answer(value, reaction)]
             self._taking(take)
             return
-        reason = "late" if key in self.closed else ("early" if key == self.window else "stale")
+        showing = self.state["window"] == list(key)
+        reason = ("late" if key in self.closed or (showing and self.state["phase"] is Phase.CLOSING) else
+                  "early" if showing and self.state["phase"] is Phase.SHOWING else "stale")
         self.log.info("refused a click for episode %d, step %d (%s)", *key, reason)
         self.state["last"] = {"episode": episode, "step": step, "value": value, "accepted": False, "reason": reason}
         self._publish(Click(header=self._header(*key), value=value, accepted=False, reason=reason,
@@ -438,13 +466,23 @@ class WebTeacher(PageServer):
         self._changed()
 
     def _taking(self, take) -> None:
-        self.state["phase"] = "closing"  # one click per window: the next is refused as late
+        self._move(Phase.CLOSING)  # one click per window: the next is refused as late
 
         for c in (a for a in self.submit(take) if isinstance(a, Click)):
             h = c.header
             self.state["last"] = {"episode": h.episode, "step": h.step, "value": c.value, "accepted": c.accepted,
                                   "reason": c.reason}
         self._changed()
+
+    def _move(self, phase: Phase, window: tuple[int, int] | None = None) -> None:
+        """The page's next phase, with the window it shows (None: none); a move MOVES does not
+        allow is logged, a defect of this server, not of the person's input."""
+        s = self.state
+        if phase not in MOVES[s["phase"]]:
+            self.log.error("the teacher's page moved from %s to %s (window %s): not a move it makes", s["phase"].value,
+                           phase.value, s["window"])
+        keep = phase in (Phase.OPEN, Phase.CLOSING)  # the window on screen stays
+        s["phase"], s["window"] = phase, (list(window) if window is not None else s["window"] if keep else None)
 
     def _show(self, t: LaneTransition) -> None:
         """The push on the page, once (a window may open after the push was shown)."""
@@ -463,19 +501,18 @@ class WebTeacher(PageServer):
             self.apply(msg)
         # A window opens when the core has both the push and the true attention of its step, in
         # whichever order they came: the person watches the announcement, the push, the window.
-        if opened is not None and pending is not None and opened != self.window and opened not in self.closed:
-            self.window = opened
-            s["phase"], s["window"] = "showing", list(opened)
+        if opened is not None and pending is not None and list(opened) != s["window"] and opened not in self.closed:
+            self._move(Phase.SHOWING, opened)
             self._spawn(self._open(opened, lambda t=pending.msg: self._show(t)))
         for a in answers:
             if isinstance(a, LaneFeedback):
                 key = (a.header.episode, a.header.step)
-                if key in self.unshown and key != self.window:  # answered at once (away, no page): the push now
+                if key in self.unshown and s["window"] != list(key):  # answered at once (away, no page): the push now
                     self._show(self.unshown[key])
-                    s["phase"], s["window"] = "away", None
+                    self._move(Phase.AWAY)
                 self.closed.add(key)
-                if key == self.window:
-                    self.window, s["phase"], s["window"] = None, "closed", None
+                if s["window"] == list(key):
+                    self._move(Phase.CLOSED)
         self._changed()
 
     async def _open(self, key: tuple[int, int], show) -> None:
@@ -483,13 +520,13 @@ class WebTeacher(PageServer):
         show()
         self._changed()
         await asyncio.sleep(self.cfg.step_delay)
-        if self.window != key:
+        if self.node.open_key != key:  # answered already (the page closed: silence)
             return
-        self.state["phase"] = "open"
+        self._move(Phase.OPEN, key)
         self.closes_at = time.monotonic() + self.cfg.feedback_window
         self._changed()
         await asyncio.sleep(self.cfg.feedback_window)
-        if self.window != key or self.state["phase"] != "open":
+        if self.node.open_key != key or self.state["phase"] is not Phase.OPEN:
             return
 
         self._taking(lambda: self._silence(key))

@@ -238,7 +238,7 @@ def test_a_window_opens_whichever_of_the_push_and_its_true_attention_comes_last(
             answers = node.on(m)
             assert answers == []  # the person's window: no answer yet
             page._update(m, answers, node.open_key, node.pending)
-        assert page.window == (0, 0) and page.state["window"] == [0, 0] and page.state["phase"] == "showing"
+        assert page.state["window"] == [0, 0] and page.state["phase"] == "showing"
         await asyncio.gather(*page.tasks)  # the announcement, the push shown, the window open, then it runs out
         assert [(type(a).__name__, a.value) for a in answered] == [("LaneFeedback", [0])]  # the window ran out: silence
         return page.state
