@@ -40,3 +40,24 @@ def test_every_bench_script_describes_itself_in_whole_sentences():
         assert out.returncode == 0, out.stderr
         description = " ".join(out.stdout.split("\n\n")[1].split())
         assert description.endswith((".", ")")), f"{script.name}: {description!r}"
+
+
+def test_the_ab_bench_links_another_tree_as_the_package(tmp_path):
+    """bench/ab.py runs another commit's tree (a git worktree) as `amps`, its subpackages linked in,
+    with this interpreter: here a copy of this tree's folders, importable as the package and naming
+    its own files."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from bench.ab import SUBPACKAGES, linked_tree
+
+    root = Path(__file__).resolve().parent.parent
+    tree = tmp_path / "tree"
+    for d in ("amps", *SUBPACKAGES):
+        shutil.copytree(root / d, tree / d, ignore=shutil.ignore_patterns("__pycache__"))
+    pkg = linked_tree(tree, tmp_path / "pkg")
+    out = subprocess.run([sys.executable, "-c", "import amps.cores, amps.schemas.messages; print(amps.cores.__file__)"],
+                         capture_output=True, text=True, env={"PYTHONPATH": str(pkg)}, cwd=tmp_path)
+    assert out.returncode == 0 and out.stdout.strip() == str(pkg / "amps" / "cores.py"), out.stdout + out.stderr
