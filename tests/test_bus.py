@@ -248,7 +248,7 @@ def test_interrupting_amps_up_finishes_the_recording(tmp_path):
     assert ends >= 1
     # a session stopped mid-step is identical for what it recorded, and says where it stops
     v = amps("replay", "verify", rec)
-    assert v.returncode == 0, v.stdout + v.stderr
+    assert v.returncode == 3, v.stdout + v.stderr  # identical for what it holds, not the whole session
     assert v.stdout.startswith("identical for what is recorded:") and "no session end recorded" in v.stdout, v.stdout
 
 

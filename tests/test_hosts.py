@@ -150,7 +150,7 @@ def _identical_or_resumed(h, tmp: Path, sid: str, flags: list[str], codes: dict)
     held = read(rec)
     assert not held.complete
     v = amps("replay", "verify", rec)
-    assert v.returncode == 0 and "identical for what is recorded" in v.stdout, v.stdout + v.stderr
+    assert v.returncode == 3 and "identical for what is recorded" in v.stdout, v.stdout + v.stderr
     # It resumes identical: from the episode after its last checkpoint, the rest of the session.
     episodes = int(flags[flags.index("--episodes") + 1])
     k = max(m.header.episode for m in held.of(LaneCheckpoint)) + 1

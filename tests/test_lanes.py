@@ -246,7 +246,7 @@ def test_a_lanes_session_over_the_bus_verifies_exports_and_resumes_per_lane(tmp_
     data = rec.read_bytes()
     (tmp_path / "cut.mcap").write_bytes(data[: len(data) // 2])
     v = amps("replay", "verify", tmp_path / "cut.mcap")
-    assert v.returncode == 0 and "identical" in v.stdout and "the recording stops at episode" in v.stdout, v.stdout
+    assert v.returncode == 3 and "identical" in v.stdout and "the recording stops at episode" in v.stdout, v.stdout
     r = amps("replay", "verify", rec, "--algorithm", "q")
     assert r.returncode == 2 and "re-drive one lane's learner" in r.stderr
 

@@ -205,7 +205,7 @@ def test_truncated_recording_is_recovered(tmp_path):
     assert doc["truncated"] and not doc["finished_cleanly"] and 0 < doc["messages"] < len(read_messages(SAMPLE))
     assert "truncated or corrupt" in out.stderr and "recovered" in out.stderr
     v = amps("replay", "verify", cut)
-    assert v.returncode == 0 and v.stdout.startswith("identical for what is recorded:"), v.stdout + v.stderr
+    assert v.returncode == 3 and v.stdout.startswith("identical for what is recorded:"), v.stdout + v.stderr
     assert "incomplete from episode" in v.stdout and "truncated or corrupt file" in v.stdout
     full = read(SAMPLE)
     assert f"of {len(full.episode_ends('sample'))} episodes recorded" in v.stdout
@@ -330,3 +330,16 @@ def test_a_schema4_recording_verifies_and_continues_on_todays_engine(tmp_path):
     assert read(rec_path).schema_version == SCHEMA_VERSION
     v = amps("replay", "verify", rec_path)
     assert v.returncode == 0 and "identical" in v.stdout, v.stdout + v.stderr
+
+
+def test_verify_exit_code_says_what_was_checked(tmp_path):
+    """0: the whole session recomputed and matching; 3: identical for what the file holds, which
+    stops short of the end (here a file of the session's start alone: 0 steps checked); 1: diverges."""
+    from amps.schemas.messages import SessionStart as Start
+
+    empty = tmp_path / "empty.mcap"
+    rewrite(SAMPLE, empty, lambda topic, m: m if isinstance(m, Start) else None)
+    v = amps("replay", "verify", empty)
+    assert v.returncode == 3 and v.stdout.startswith("identical for what is recorded: session sample, 0 steps"), v.stdout + v.stderr
+    whole = amps("replay", "verify", SAMPLE)
+    assert whole.returncode == 0 and whole.stdout.startswith("identical: ")

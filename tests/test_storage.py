@@ -120,11 +120,11 @@ def test_flipped_bits_give_one_line_or_a_warning_never_a_traceback(tmp_path, fli
     for args in (["info", bad], ["replay", "verify", bad], ["export", bad, "--out", tmp_path / "x"]):
         out = amps(*args)
         assert "Traceback" not in out.stderr, out.stderr[-3000:]
-        assert out.returncode in (0, 1, 2), out.stderr
+        assert out.returncode in (0, 1, 2, 3), out.stderr
         if out.returncode == 2:
             assert len(out.stderr.strip().splitlines()) == 1, out.stderr
-        if args[0] == "replay" and out.returncode == 0:  # whatever it says, it says how much it held
-            assert "identical for what is recorded" in out.stdout or "truncated" in out.stderr, out.stdout
+        if args[0] == "replay" and out.returncode in (0, 3):  # whatever it says, it says how much it held
+            assert ("identical for what is recorded" in out.stdout) == (out.returncode == 3), out.stdout
 
 
 def test_amps_up_reads_its_recording_back(tmp_path):

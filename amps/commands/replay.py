@@ -126,6 +126,12 @@ def cmd_play(args) -> int:
     return 0
 
 
+INCOMPLETE = 3
+"""`replay verify`'s exit code for a recording identical for what it holds but short of its
+session's end (a cut file, a killed or stopped session, a file of no steps): what it lacks was not
+checked, so it is not 0 (identical, the whole session) nor 1 (a divergence)."""
+
+
 def cmd_verify(args) -> int:
     rec = read_recording(args.recording)
     parent = parent_of(rec, args.session, args.parent)
@@ -149,7 +155,7 @@ def cmd_verify(args) -> int:
             write_json(args.json, {"identical": lv.identical, "lanes": lv.lanes, "steps": lv.steps,
                                    "checkpoints": lv.checkpoints, "seconds": dt, "divergence": lv.divergence})
         print(lv.line + (f" (verified in {dt:.3f} s)" if lv.identical else ""))
-        return 0 if lv.identical else 1
+        return 1 if not lv.identical else INCOMPLETE if lv.incomplete_from is not None else 0
     s = steps_of(rec, args.session)
     v = verify(s, parent)
     dt = time.perf_counter() - t0
@@ -161,7 +167,7 @@ def cmd_verify(args) -> int:
                                          "divergence": v.divergence.__dict__ if v.divergence else None})
     if v.identical:
         print(v.line() + f" (verified in {dt:.3f} s)")
-        return 0
+        return 0 if v.complete else INCOMPLETE
     print(f"session {v.session}: {v.divergence.line()}")
     return 1
 
