@@ -15,6 +15,7 @@ A person teaches one lane: the web teacher (WebTeacherNode) and the page's atten
 
 from __future__ import annotations
 
+import operator
 from types import SimpleNamespace
 from typing import Iterable
 
@@ -98,18 +99,23 @@ class LaneNode(Node):
         kept.append(msg)
         return True
 
-    def take(self, store: dict, slot, live: np.ndarray):
-        """The first message kept for `slot` that lists exactly the running lanes `live` (the others
-        are dropped and counted), or None: the core waits on for one that does."""
+    def take(self, store: dict, slot, live: np.ndarray, ok=None):
+        """The first message kept for `slot` that lists exactly the running lanes `live` (and passes
+        `ok`, where the core can check what it says; the others are dropped and counted), or None:
+        the core waits on for one that does."""
         kept, want = store.pop(slot, []), live.tolist()
         for i, msg in enumerate(kept):
-            if msg.lanes == want:
+            if msg.lanes == want and (ok is None or ok(msg)):
                 self.mismatched += i
                 self.dropped += len(kept) - 1
                 return msg
         self.mismatched += len(kept)
         self.dropped += len(kept)
         return None
+
+    def at_start(self, msg: LaneObservation) -> bool:
+        """An episode's first observation says every lane is at the table's start."""
+        return set(msg.x) == {self.table.start[0]} and set(msg.y) == {self.table.start[1]}
 
     def fits(self, msg: Message, lanes: np.ndarray | None) -> bool:
         """`msg` is aligned and lists exactly `lanes` (the step's running set; None: not known yet)."""
@@ -214,11 +220,20 @@ class AttentionNode(LaneNode):
     lane runs; the perception of a lane whose episode ended is never used."""
 
     name = "attention"
-    inputs = (LaneObservation,)
+    inputs: tuple[type[Message], ...] = (LaneObservation, LaneTransition)
+    """The transitions too: an episode's first observation is taken only after the push that ended
+    the episode before (one for the next episode, forged or stray, sent while this one runs, would
+    otherwise end it here and stall the session)."""
 
     def __init__(self, cfg: SessionConfig, recorded_truth: dict[tuple[int, int], bool] | None = None):
         super().__init__(cfg)
         self.tracker = Tracker(cfg.seed, cfg.episodes, cfg.max_pushes, self.lanes)
+        self.observed: list[int] | None = None
+        """The lanes of the last step observed (at the cursor's step before)."""
+        self.ending: dict[tuple[int, int], LaneTransition] = {}
+        """Transitions of this episode after which no lane runs, by step (come in any order)."""
+        self.held: list[LaneObservation] = []
+        """The next episode's first observation, come before the push that ends this episode."""
         self.recorded_truth = recorded_truth or {}
         """Replay of one lane: the true attention a recording holds per (episode, step), used where it has one."""
         self.cursor = (cfg.first_episode, 0)
@@ -236,11 +251,39 @@ class AttentionNode(LaneNode):
 
     def on(self, msg: Message) -> list[Message]:
         key = (msg.header.episode, msg.header.step)
-        # The environment's observations come in step order: the next step's, or the next episode's first.
-        if key not in (self.cursor, (self.cursor[0] + 1, 0)) or not self.fits(msg, None):
-            self.dropped += 1
+        e, t = self.cursor
+        if isinstance(msg, LaneTransition):
+            if key[0] == e and key[1] < t + 1 and self.fits(msg, None) and all(map(operator.or_, msg.terminated, msg.truncated)):
+                self.ending[key] = msg
+                if self.held and self._ended():
+                    held, self.held = self.held[0], []
+                    return self.observe(held)
+            elif key[0] != e or not self.fits(msg, None):
+                self.dropped += 1
             return []
-        e, t = key
+        # The environment's observations come in step order: the next step's, or the next episode's
+        # first once this one ended (every lane's episode every lane starts at the table's start).
+        if key == self.cursor and self.fits(msg, None):
+            return self.observe(msg)
+        if key == (e + 1, 0) and self.fits(msg, np.arange(self.n)) and self.at_start(msg):
+            if self._ended():
+                return self.observe(msg)
+            if len(self.held) < KEPT:
+                self.held.append(msg)
+                return []
+        self.dropped += 1
+        return []
+
+    def _ended(self) -> bool:
+        """Whether the episode at the cursor ended at the step last observed (its push ended every
+        running lane's episode)."""
+        e, t = self.cursor
+        m = self.ending.get((e, t - 1))
+        return m is not None and m.lanes == self.observed
+
+    def observe(self, msg: LaneObservation) -> list[Message]:
+        """The perception and true attention of an observed step (taken in order)."""
+        e, t = msg.header.episode, msg.header.step
         lanes = np.asarray(msg.lanes, dtype=np.int64)
         truth = self.truth(e, t, lanes)
         out: list[Message] = []
@@ -255,7 +298,9 @@ class AttentionNode(LaneNode):
                 self.dropped += 1
                 return []
             self.tracker.advance(lanes, None if state is None else tuple(a[at] for a in state))
-        self.cursor = (e, t + 1)
+        if t == 0:
+            self.ending, self.held = {}, []
+        self.observed, self.cursor = msg.lanes, (e, t + 1)
         out.append(LaneTrueAttention(header=self.header(e, t), lanes=msg.lanes, attending=truth.tolist()))
         if t + 1 < self.cfg.max_pushes:
             perceived, state = self.tracker.peek(e, t + 1, truth, lanes)
@@ -273,7 +318,7 @@ class PageAttentionNode(AttentionNode):
     perceives a step when the step comes, not ahead (a person's next signal cannot be known before).
     Which signal that is depends on live timing, so replay takes this attention as recorded."""
 
-    inputs = (LaneObservation, PageSignal)
+    inputs = (LaneObservation, LaneTransition, PageSignal)
 
     def __init__(self, cfg: SessionConfig, recorded_truth: dict[tuple[int, int], bool] | None = None):
         super().__init__(cfg, recorded_truth)
@@ -283,12 +328,13 @@ class PageAttentionNode(AttentionNode):
         if isinstance(msg, PageSignal):
             self.signal = msg
             return []
-        key = (msg.header.episode, msg.header.step)
-        if key not in (self.cursor, (self.cursor[0] + 1, 0)) or not self.fits(msg, None):
-            self.dropped += 1
-            return []
-        e, t = self.cursor = key
-        self.cursor = (e, t + 1)
+        return super().on(msg)
+
+    def observe(self, msg: LaneObservation) -> list[Message]:
+        e, t = msg.header.episode, msg.header.step
+        if t == 0:
+            self.ending, self.held = {}, []
+        self.observed, self.cursor = msg.lanes, (e, t + 1)
         s, h = self.signal, self.header(e, t)
         truth = s.watching if s else True  # the session starts when they open the page
         seen = bool(s and s.visible and s.focused and s.idle_ms <= self.cfg.idle_after * 1000)
@@ -382,7 +428,8 @@ class TeacherNode(LaneNode):
         for a in actions:
             found = {LaneAction: a}
             for k in self.needs[1:]:
-                m = next((m for m in self.stores[k].get(slot, []) if m.lanes == a.lanes), None)
+                m = next((m for m in self.stores[k].get(slot, []) if m.lanes == a.lanes
+                          and (k is not LaneObservation or slot[1] > 0 or self.at_start(m))), None)
                 if m is None:
                     break
                 found[k] = m
@@ -469,6 +516,8 @@ class LearnerNode(LaneNode):
         self.unplayed: tuple[int, int] | None = None
         """The step after the last episode's last: the tracker perceived it ahead, and it never came."""
         self.outstanding: LaneAction | None = None
+        self.next_cells: tuple[list[int], list[int]] = ([], [])
+        """Where the last transition left the lanes still running: the next observation's cells."""
         self.states: np.ndarray | None = None
         self.inbox: dict[tuple[type, tuple[int, int]], list[Message]] = {}
 
@@ -504,7 +553,8 @@ class LearnerNode(LaneNode):
             if (first, key) not in self.inbox or (second, key) not in self.inbox:
                 return
             listed = self.live if self.outstanding is not None or self.before is None else self.before
-            a, b = self.take(self.inbox, (first, key), self.live), self.take(self.inbox, (second, key), listed)
+            a = self.take(self.inbox, (first, key), self.live, self.observed_as_expected if first is LaneObservation else None)
+            b = self.take(self.inbox, (second, key), listed)
             if a is None or b is None:
                 for m in (a, b):
                     if m is not None:
@@ -519,6 +569,13 @@ class LearnerNode(LaneNode):
                 return
             else:
                 yield from self._learn(key, a, b)
+
+    def observed_as_expected(self, obs: LaneObservation) -> bool:
+        """A step's observation says the cells its transition before left the running lanes in (an
+        episode's first: the table's start), which the learner knows: another is not the protocol's."""
+        if self.cursor[1] == 0:
+            return self.at_start(obs)
+        return (obs.x, obs.y) == self.next_cells
 
     def _act(self, key: tuple[int, int], obs: LaneObservation, att: LaneAttention) -> LaneAction:
         lanes = np.asarray(obs.lanes, dtype=np.int64)
@@ -553,6 +610,7 @@ class LearnerNode(LaneNode):
                 yield self.checkpoint(e)
         else:
             self.cursor, self.live, self.before = (e, step + 1), self.live[going], self.live
+            self.next_cells = (nx[going].tolist(), ny[going].tolist())
 
     def restore(self, cp: LaneCheckpoint) -> None:
         """Continue from a checkpoint of every lane (a restart after a crash)."""

@@ -51,7 +51,8 @@ the source and the reaction times, LaneAction the probabilities and tau; Observa
 Transition, Attention, TrueAttention, Feedback, EpisodeEnd and Checkpoint are legacy: read from
 older files, converted on read, never on the bus). 5: one engine: a one-run session runs the lane
 cores with one lane, two hops a step (an observation every step, perception a step ahead, feedback
-on the action: an older reader would take the perception ahead for a missing step)."""
+on the action: an older reader would take the perception ahead for a missing step); PageEvent's
+count (refusals summed)."""
 
 
 class Header(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -196,6 +197,10 @@ class PageEvent(Message, frozen=True):
     pages: Count = 0
     """Pages connected after the event."""
     detail: Name = ""
+    count: Count = 1
+    """How many it stands for: refused requests and dropped page messages are summed, one event of
+    each kind a second at most (`detail` says their kinds: token, host, origin, sockets; malformed,
+    binary)."""
 
 
 class SessionEnd(Message, frozen=True):

@@ -18,7 +18,9 @@ import secrets
 import sys
 import threading
 import time
+from collections import Counter
 from enum import Enum
+from urllib.parse import urlsplit
 from importlib import resources
 
 import zenoh
@@ -81,6 +83,39 @@ MOVES = {
 
 MAX_MESSAGE = 4096
 """Bytes a page message may have; a longer one is malformed."""
+LOCAL_NAMES = ("127.0.0.1", "localhost", "::1")
+NAMES_ENV = "AMPS_WEB_NAMES"
+"""More host names the pages answer to (comma-separated), besides LOCAL_NAMES and the address they
+are bound to: a request whose Host or Origin names another is refused (DNS rebinding, another
+site's page calling this one)."""
+REPORT_EVERY = 1.0
+"""Seconds between two reports of refused requests or dropped page messages: they are counted, and
+logged and recorded as one summary a second at most, never one event per request."""
+MAX_PAGES = {"teacher": 2, "watch": 8}
+"""WebSockets a page server holds at once: the teacher's page (and the same page reconnecting
+before the old socket is gone), a few watchers; more are refused and counted."""
+
+
+def _named(value: str, names: set[str], origin: bool) -> bool:
+    """Whether a Host header (`host[:port]`) or an Origin (`http[s]://host[:port]`) names one of `names`."""
+    try:
+        parts = urlsplit(value if origin else f"//{value}")
+        parts.port  # noqa: B018 - raises ValueError for a port that is not one
+    except ValueError:
+        return False
+    return (not origin or parts.scheme in ("http", "https")) and (parts.hostname or "") in names
+
+
+DROPS = ("malformed", "binary")
+"""Kinds of refusal that are a page message dropped (the others are requests refused)."""
+
+
+def _counts(counts: dict[str, int]) -> str:
+    return ", ".join(f"{n} {k}" for k, n in sorted(counts.items()))
+
+
+async def _no_icon(request: web.Request) -> web.Response:
+    return web.Response(status=204)
 
 
 def page_html() -> str:
@@ -99,6 +134,16 @@ class AppThread:
         self.started = threading.Event()
         self.tasks: set[asyncio.Task] = set()
         self.error: OSError | None = None
+        self.names = {*LOCAL_NAMES, *(n.strip().lower() for n in os.environ.get(NAMES_ENV, "").split(",") if n.strip())}
+        if host not in ("0.0.0.0", "::", ""):  # bound to one address: the page is reached by it
+            self.names.add(host.strip("[]").lower())
+        self.refusals: Counter[str] = Counter()
+        """Refused requests and dropped page messages since the last report, by kind (token, host,
+        origin, sockets; malformed, binary: DROPS)."""
+        self.first: dict[str, str] = {}
+        """The first detail of each kind since the last report (a dropped message's why)."""
+        self.reported_at = 0.0
+        self.report_timer: asyncio.TimerHandle | None = None
 
     def routes(self, app: web.Application) -> None:
         """Add the application's routes."""
@@ -133,7 +178,7 @@ class AppThread:
         asyncio.set_event_loop(self.loop)
         app = web.Application(client_max_size=MAX_MESSAGE)
         self.routes(app)
-        app.router.add_get("/favicon.ico", lambda request: web.Response(status=204))  # a browser asks; nothing to refuse
+        app.router.add_get("/favicon.ico", _no_icon)  # a browser asks; nothing to refuse
         self.runner = web.AppRunner(app, access_log=None)
         try:
             self.loop.run_until_complete(self.runner.setup())
@@ -150,6 +195,7 @@ class AppThread:
         self.loop.close()
 
     async def _close(self) -> None:
+        self._report()  # what was refused since the last report
         await self.closing()
         await self.runner.cleanup()
         others = [t for t in self.tasks if t is not asyncio.current_task()]
@@ -158,16 +204,51 @@ class AppThread:
         await asyncio.gather(*others, return_exceptions=True)
 
     def allowed(self, request: web.Request) -> bool:
-        """Whether the request carries the token; a refusal is counted, logged and told (refused)."""
-        if secrets.compare_digest(request.query.get("token", "").encode(), self.token.encode()):  # bytes: any text
+        """Whether the request names a Host (and an Origin, if any) this server answers to and carries
+        the token; a refusal is counted and reported (refuse)."""
+        why = None if _named(request.headers.get("Host", ""), self.names, origin=False) else "host"
+        origin = request.headers.get("Origin")
+        if why is None and origin is not None and not _named(origin, self.names, origin=True):
+            why = "origin"
+        if why is None and not secrets.compare_digest(request.query.get("token", "").encode(), self.token.encode()):
+            why = "token"  # (compared as bytes: any text)
+        if why is None:
             return True
         self.forbidden += 1
-        self.log.warning("refused a request without the page's token from %s (%d so far)", request.remote, self.forbidden)
-        self.refused(request)
+        self.refuse(why, str(request.remote or ""))
         return False
 
-    def refused(self, request: web.Request) -> None:
-        """A request without the token was refused."""
+    def refuse(self, why: str, detail: str = "") -> None:
+        """Count a refused request or a dropped page message (`why` its kind); report the counts at
+        most every REPORT_EVERY seconds."""
+        self.refusals[why] += 1
+        self.first.setdefault(why, detail)
+        now = time.monotonic()
+        if now >= self.reported_at + REPORT_EVERY:
+            self._report()
+        elif self.report_timer is None and self.loop is not None:
+            self.report_timer = self.loop.call_later(self.reported_at + REPORT_EVERY - now, self._report)
+
+    def _report(self) -> None:
+        """The refusals since the last report, as one log line and one summary (refused)."""
+        if self.report_timer is not None:
+            self.report_timer.cancel()
+            self.report_timer = None
+        self.reported_at = time.monotonic()
+        counts, first, self.refusals, self.first = self.refusals, self.first, Counter(), {}
+        refused = {k: n for k, n in counts.items() if k not in DROPS}
+        dropped = {k: n for k, n in counts.items() if k in DROPS}
+        if refused:
+            self.log.warning("refused %d request(s) since the last report (%s), the first from %s; %d so far",
+                             sum(refused.values()), _counts(refused), first[next(iter(refused))] or "?", self.forbidden)
+        if dropped:
+            self.log.warning("dropped %d malformed page message(s) since the last report (%s), the first: %s",
+                             sum(dropped.values()), _counts(dropped), first[next(iter(dropped))])
+        if counts:
+            self.refused(refused, dropped, first)
+
+    def refused(self, refused: dict[str, int], dropped: dict[str, int], first: dict[str, str]) -> None:
+        """What was refused and dropped since the last report, by kind: a subclass records it."""
 
     def _spawn(self, coro) -> None:
         """Run `coro` as a task the server holds on to: the event loop keeps only weak references to
@@ -186,6 +267,7 @@ class PageServer(AppThread):
         super().__init__(host, port, token, log)
         self.cfg = cfg
         self.pages: set[web.WebSocketResponse] = set()
+        self.max_pages = MAX_PAGES["watch" if watch else "teacher"]
         self.malformed = 0
         # The page's state, changed only in the server's thread.
         t = cfg
@@ -288,9 +370,12 @@ class PageServer(AppThread):
         for ws in list(self.pages):
             await ws.close()
 
-    def refused(self, request: web.Request) -> None:
-        self._publish(PageEvent(header=self._header(), event="forbidden", pages=len(self.pages),
-                                detail=str(request.remote or "")[:64]))
+    def refused(self, refused: dict[str, int], dropped: dict[str, int], first: dict[str, str]) -> None:
+        """Recorded as one PageEvent of each kind, with its count (a summary a second at most)."""
+        for event, counts in (("forbidden", refused), ("malformed", dropped)):
+            if counts:
+                self._publish(PageEvent(header=self._header(), event=event, pages=len(self.pages), count=sum(counts.values()),
+                                        detail=_counts(counts)[:64]))
 
     async def _page(self, request: web.Request) -> web.Response:
         if not self.allowed(request):
@@ -300,6 +385,10 @@ class PageServer(AppThread):
     async def _ws(self, request: web.Request) -> web.StreamResponse:
         if not self.allowed(request):
             return web.Response(status=403, text="403\n")
+        if len(self.pages) >= self.max_pages:
+            self.forbidden += 1
+            self.refuse("sockets", str(request.remote or ""))
+            return web.Response(status=429, text=f"429: this page takes {self.max_pages} connections at once\n")
         ws = web.WebSocketResponse(max_msg_size=MAX_MESSAGE, heartbeat=10)
         await ws.prepare(request)
         self.pages.add(ws)
@@ -310,6 +399,9 @@ class PageServer(AppThread):
             async for m in ws:
                 if m.type == WSMsgType.TEXT:
                     self._on_page(m.data)
+                elif m.type == WSMsgType.BINARY:
+                    self.malformed += 1
+                    self.refuse("binary", f"a binary frame of {len(m.data)} bytes")
                 elif m.type == WSMsgType.ERROR:
                     break
         finally:
@@ -325,8 +417,7 @@ class PageServer(AppThread):
 
     def _malformed(self, why: str) -> None:
         self.malformed += 1
-        self.log.warning("dropped a malformed page message (%d so far): %s", self.malformed, why)
-        self._publish(PageEvent(header=self._header(), event="malformed", pages=len(self.pages), detail=why[:64]))
+        self.refuse("malformed", why[:200])
 
     def _snapshot(self) -> dict:
         s = dict(self.state)

@@ -321,7 +321,7 @@ def test_a_killed_service_of_a_lanes_session_continues_from_the_last_lane_checkp
     assert child.session().config.first_episode == restart["continued_from_episode"]
     # The broken part (its last observation has no push) is identical for what it holds.
     v = amps("replay", "verify", tmp_path / "lk.mcap")
-    assert v.returncode == 0 and "cut or killed: identical for what it holds" in v.stdout, v.stdout + v.stderr
+    assert v.returncode == 3 and "cut or killed: identical for what it holds" in v.stdout, v.stdout + v.stderr
     v = amps("replay", "verify", restart["recording"])
     assert v.returncode == 0 and "identical" in v.stdout, v.stdout + v.stderr
 

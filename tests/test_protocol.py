@@ -10,7 +10,8 @@ import pytest
 
 from amps.nodes import routes
 from amps.schemas.messages import (
-    Header, LaneAction, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneTransition, SessionConfig, SessionEnd, decode, encode,
+    Header, LaneAction, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition, SessionConfig, SessionEnd,
+    decode, encode,
 )
 from amps.simulation import Condition, SimConfig, simulate
 from amps.topology import TOPOLOGY
@@ -75,6 +76,10 @@ STRAYS = {
                                                   for t in range(20) if (e, t) > (0, 0)],
     "feedback for a lane the session does not have, at every step": [
         LaneFeedback(header=h(e, t), lanes=[1], value=[1]) for e in range(EPISODES) for t in range(20)],
+    "the next episode's first observation while this one runs": [LaneObservation(header=h(1, 0), lanes=[0], x=[2], y=[1])],
+    "every episode's first observation, off the start, while the one before runs": [
+        LaneObservation(header=h(e, 0), lanes=[0], x=[0], y=[7]) for e in range(1, EPISODES)],
+    "an observation of two lanes": [LaneObservation(header=h(0, 2), lanes=[0, 1], x=[2, 2], y=[1, 1])],
     "an action for a step far ahead": [LaneAction(header=h(5, 3), lanes=[0], action=[1], candidates=[2], probs=[[0, 1, 0, 0, 0]],
                                                   tau=[0.5])],
     "a transition of two lanes": [LaneTransition(header=h(0, 1), lanes=[0, 1], x=[2, 2], y=[1, 1], action=[0, 0], reward=[-1.0, -1.0],
@@ -102,7 +107,7 @@ def test_the_sessions_end_heard_before_its_last_transition_ends_the_node_with_th
     node = LearnerNode(cfg)
 
     def play(e):  # one one-push episode: observed, perceived, acted on; returns the answers to give
-        [act] = node.handle(LaneObservation(header=h(e, 0), lanes=[0], x=[2], y=[0])) or node.handle(
+        [act] = node.handle(LaneObservation(header=h(e, 0), lanes=[0], x=[2], y=[1])) or node.handle(
             LaneAttention(header=h(e, 0), lanes=[0], attending=[True]))
         return [LaneTransition(header=h(e, 0), lanes=[0], x=[2], y=[0], action=act.action, reward=[-1.0], next_x=[2], next_y=[1],
                                terminated=[True], truncated=[False], fell=[False]), LaneFeedback(header=h(e, 0), lanes=[0], value=[0])]

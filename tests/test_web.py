@@ -64,7 +64,8 @@ def test_a_person_teaches_through_the_page(tmp_path, browser):
     assert sum(c.accepted for c in clicks) == len(clicked)
     assert [(c.header.episode, c.header.step, c.reason) for c in clicks if not c.accepted] == [(0, 0, "late")]
     events = [m.event for m in msgs if isinstance(m, PageEvent)]
-    assert events.count("forbidden") == 3 and "connect" in events
+    forbidden = [m for m in msgs if isinstance(m, PageEvent) and m.event == "forbidden"]
+    assert sum(m.count for m in forbidden) == 3 and "connect" in events  # counted, summed: one event a second at most
     for key in clicked:  # the announcement of each push came before the push
         kinds = [(k, d) for k, e, s, d in seen if (e, s) == key]
         assert [k for k, _ in kinds][:2] == ["announce", "push"], (key, seen)
@@ -125,10 +126,10 @@ def test_two_people_two_sessions_garbage_and_a_page_that_comes_back(tmp_path, br
         fb = {k: f.value for k, f in given_feedback(m for _, m in msgs).items()}
         assert all(fb[k] == 1 for k in taught[sid]), (sid, taught[sid], fb)
         events = [m.event for _, m in msgs if isinstance(m, PageEvent)]
-        assert events.count("malformed") == (2 if sid == "anna" else 0), events
+        assert sum(m.count for _, m in msgs if isinstance(m, PageEvent) and m.event == "malformed") == (2 if sid == "anna" else 0)
         assert events.count("connect") == (1 if sid == "anna" else 2), events
         assert amps("replay", "verify", tmp_path / f"{sid}.mcap").returncode == 0
-    assert "dropped a malformed page message" in errs["anna"].text()
+    assert "malformed page message(s) since the last report" in errs["anna"].text()
 
 
 def test_the_page_is_the_attention_sensor(tmp_path, browser):
@@ -248,3 +249,83 @@ def test_a_window_opens_whichever_of_the_push_and_its_true_attention_comes_last(
     with ThreadPoolExecutor(1) as pool:  # a loop of its own (Playwright's runs in this thread in this module)
         state = pool.submit(asyncio.run, run()).result(60)
     assert state["pushes"] == 1 and state["cup"] == [2, 2]  # the push shown once
+
+
+@pytest.mark.unit
+def test_the_page_answers_only_its_own_host_and_origin_and_counts_what_it_refuses():
+    """The teacher's page server (real aiohttp, real HTTP and WebSocket clients on 127.0.0.1): a
+    request naming another Host or Origin is refused even with the token (DNS rebinding, another
+    site's page); token-less requests, sockets past the cap and binary frames are counted and
+    recorded as a summary (one event of each kind a second at most), never one event each."""
+    import asyncio
+    import logging
+    import time as clock
+
+    import aiohttp
+
+    from amps.cores import WebTeacherNode
+    from amps.nodes import validate_config
+    from amps.schemas.messages import PageEvent, SessionConfig
+    from amps.services.web import MAX_PAGES, WebTeacher
+
+    node = WebTeacherNode(validate_config(SessionConfig(session="h", teacher="web")))
+    page = WebTeacher(node, "127.0.0.1", 0, None, logging.getLogger("test"))
+    published = []
+    page.submit = lambda fn: published.extend(fn()) or []
+    page.serve()
+    base, token = f"http://127.0.0.1:{page.port}/", page.token
+
+    async def attack() -> dict:
+        out = {}
+        async with aiohttp.ClientSession() as http:
+            async def get(headers=None, t=token):
+                async with http.get(base, params={"token": t} if t else None, headers=headers or {}) as r:
+                    return r.status
+            out["ok"] = [await get(), await get({"Host": f"localhost:{page.port}"}),
+                         await get({"Origin": f"http://127.0.0.1:{page.port}"})]
+            out["host"] = await get({"Host": "evil.example"})
+            out["origin"] = await get({"Origin": "http://evil.example"})
+            out["bad port"] = await get({"Host": "127.0.0.1:notaport"})
+            t0 = clock.monotonic()
+            out["tokenless"] = [await get(t=None) for _ in range(200)]
+            out["seconds"] = clock.monotonic() - t0
+            url = f"ws://127.0.0.1:{page.port}/ws?token={token}"
+            sockets = [await http.ws_connect(url) for _ in range(MAX_PAGES["teacher"])]
+            try:
+                await http.ws_connect(url)
+                out["extra socket"] = 101
+            except aiohttp.WSServerHandshakeError as e:
+                out["extra socket"] = e.status
+            try:
+                await http.ws_connect(url, headers={"Origin": "http://evil.example"})
+                out["evil socket"] = 101
+            except aiohttp.WSServerHandshakeError as e:
+                out["evil socket"] = e.status
+            for _ in range(20):
+                await sockets[0].send_bytes(b"\x00" * 10)
+            await sockets[0].send_str("{}")  # a text frame after them: read once the binary ones were
+            for ws in sockets:
+                await ws.close()
+        return out
+
+    from concurrent.futures import ThreadPoolExecutor
+
+    try:
+        with ThreadPoolExecutor(1) as pool:  # a loop of its own (Playwright's runs in this thread in this module)
+            out = pool.submit(asyncio.run, attack()).result(120)
+        deadline = clock.monotonic() + 30
+        while page.malformed < 21 and clock.monotonic() < deadline:  # the server reads the frames in its own thread
+            clock.sleep(0.01)
+    finally:
+        page.stop()
+    assert out["ok"] == [200, 200, 200]
+    assert (out["host"], out["origin"], out["bad port"]) == (403, 403, 403)
+    assert set(out["tokenless"]) == {403}
+    assert (out["extra socket"], out["evil socket"]) == (429, 403)
+    events = [m for m in published if isinstance(m, PageEvent)]
+    forbidden = [m for m in events if m.event == "forbidden"]
+    malformed = [m for m in events if m.event == "malformed"]
+    assert sum(m.count for m in forbidden) == 3 + 200 + 2 == page.forbidden
+    assert len(forbidden) <= out["seconds"] + 3, [m.count for m in forbidden]  # a summary a second, not 205 events
+    assert sum(m.count for m in malformed) == 21 and len(malformed) <= 2
+    assert "binary" in " ".join(m.detail for m in malformed)
