@@ -153,6 +153,9 @@ def validate_config(cfg: SessionConfig) -> SessionConfig:
         raise ConfigError(f"{lanes} lanes of a {cfg.width}x{cfg.depth} table: a checkpoint would hold more than "
                           f"{TABLE_ENTRIES:,} entries")
     if lanes > 1:
+        if cfg.reaction_ms != SessionConfig().reaction_ms:
+            raise ConfigError(f"--reaction-ms {cfg.reaction_ms:g}: the simulated participant's reaction time is recorded for "
+                              f"one lane (a study's); {lanes} lanes record none")
         if cfg.teacher == "web" or cfg.attention == "page":
             raise ConfigError(f"a person teaches one run at a time: --teacher web and --attention page need one lane, not {lanes}")
     if cfg.attention == "page" and cfg.teacher != "web":

@@ -21,6 +21,8 @@ ROOT = Path(__file__).resolve().parent.parent
     (["experiment", "--false-negative", "0.3"], "--false-negative: noisy-sensor settings need --attention noisy"),
     (["experiment", "--sweep", "false-negative=0,0.2"], "noisy-sensor settings need --attention noisy"),
     (["up", "--false-negative", "0.3"], "--false-negative 0.3: noisy-sensor settings need --attention noisy"),
+    (["up", "--conditions", "ps/never", "--algorithm", "q"], "--algorithm: --conditions names each condition's algorithm"),
+    (["up", "--runs", "2", "--reaction-ms", "300"], "recorded for one lane (a study's); 2 lanes record none"),
     (["up", "--feedback-window", "5"], "--feedback-window 5.0: settings of the web teacher's page: they go with --teacher web"),
     (["up", "--idle-after", "3"], "--idle-after 3.0: the page's idle limit goes with --attention page"),
     (["experiment", "--paper", "--schedule", "half"], "--schedule: --paper runs its own set"),

@@ -55,6 +55,9 @@ def check_up(p: argparse.ArgumentParser, args) -> None:
     elif args.algorithms:
         refuse(p, (["--conditions"] if args.conditions else []) + (["--algorithm"] if args.algorithm != "amps" else []),
                "--algorithms names the conditions (on --schedule)")
+    elif args.conditions:
+        refuse(p, (["--schedule"] if args.schedule != "two-sessions" else []) + (["--algorithm"] if args.algorithm != "amps" else []),
+               "--conditions names each condition's algorithm and schedule")
     if args.no_record:
         refuse(p, given(args, "record"), "--no-record runs without a recording")
         if "recorder" in args.services and args.services != SERVICES:
