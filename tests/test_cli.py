@@ -214,7 +214,9 @@ def test_amps_up_refuses_bad_settings_in_one_line_before_anything_starts(tmp_pat
 
 
 @pytest.mark.parametrize("args, needle", [
-    (["--attention", "noisy", "--flicker", "nan"], "flicker is a mean error-run length"),
+    (["--attention", "noisy", "--flicker", "nan"], "--flicker nan: expected a number >= 0.0"),
+    (["--attention", "noisy", "--flicker", "0.5"], "flicker is a mean error-run length"),
+    (["--attention", "noisy", "--latency", "1000000"], "--latency 1000000: expected a whole number <= 10000"),
     (["--episodes", "80000", "--runs", "1", "--algorithms", "amps"], "falls below 1e-250 at episode 57208 of 80000"),
 ])
 def test_amps_experiment_refuses_what_would_run_wrong(args, needle):

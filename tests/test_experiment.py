@@ -86,7 +86,7 @@ def test_cli_writes_json_of_the_documented_shape(tmp_path):
         (["--algorithms", "amps,dqn"], "unknown algorithm"),
         (["--runs", "0"], "whole number of runs in 1..100,000"),
         (["--seed", "-4"], "non-negative"),
-        (["--accuracy", "1.2"], "probability"),
+        (["--accuracy", "1.2"], "--accuracy 1.2: expected a number <= 1.0"),
     ],
 )
 def test_cli_bad_values_one_line_exit_2(args, needle):

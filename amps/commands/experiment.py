@@ -9,11 +9,16 @@ from pathlib import Path
 
 from amps.attention import check_schedule_fits
 from amps.commands.common import given, refuse, write_json
-from amps.nodes import SENSOR_SETTINGS as SENSOR_FLAGS
+from amps.nodes import SENSOR_SETTINGS as SENSOR_FLAGS, validate_config
+from amps.schemas.messages import SessionConfig
+from amps.services.session import add_config_flags
+
+ORACLE_SETTINGS = ("feedback_prob", "accuracy", "confusion")
+"""The oracle's settings an experiment takes (its reaction time is recorded by a session alone)."""
 from amps.errors import ConfigError
 from amps.experiment import PAPER_ALGORITHMS, PAPER_SCHEDULES, run_schedules, table_markdown
 from amps.plots import learning_curves
-from amps.flags import algorithms_arg, non_negative_int, output_dir, output_file, positive_int, probability, runs_arg, schedule_arg, seed_arg
+from amps.flags import algorithms_arg, output_dir, output_file, positive_int, runs_arg, schedule_arg, seed_arg
 from amps.sensor import SensorConfig
 from amps.simulation import SimConfig
 from amps.sweep import parse_sweep, run_sweep, sweep_figure, sweep_table
@@ -28,16 +33,10 @@ def add(name: str, p: argparse.ArgumentParser) -> dict[str, argparse.ArgumentPar
     p.add_argument("--runs", type=runs_arg, default=100, help="independent runs per condition (default 100)")
     p.add_argument("--episodes", type=positive_int, default=100, help="episodes per run (default 100)")
     p.add_argument("--seed", type=seed_arg, default=0, help="session seed S (default 0)")
-    p.add_argument("--feedback-prob", type=probability, help="oracle: chance of feedback while attending (default 0.9)")
-    p.add_argument("--accuracy", type=probability, help="oracle: chance a label is right (default 1)")
-    p.add_argument("--confusion", type=probability,
-                   help="oracle: chance it judges the mirror-image push, north for south, east for west (default 0)")
+    add_config_flags(p, ORACLE_SETTINGS)
     p.add_argument("--attention", choices=("scheduled", "noisy"), default="scheduled",
                    help="what the learner perceives: the schedule's truth, or the truth through a noisy sensor")
-    p.add_argument("--false-negative", type=probability, help="noisy sensor: missed-attention rate (default 0)")
-    p.add_argument("--false-positive", type=probability, help="noisy sensor: hallucinated-attention rate (default 0)")
-    p.add_argument("--latency", type=non_negative_int, help="noisy sensor: lag in steps (default 0)")
-    p.add_argument("--flicker", type=float, help="noisy sensor: mean error-run length in steps (default 0: independent)")
+    add_config_flags(p, SENSOR_FLAGS)
     p.add_argument("--sweep", action="append", default=[], metavar="NAME=V1,V2,...",
                    help="sweep false-negative, false-positive, latency, flicker (with --attention noisy) or accuracy; "
                         "repeat for a grid")
@@ -69,8 +68,16 @@ def check_experiment(p: argparse.ArgumentParser, args) -> None:
             p.error(str(e))
 
 
+def settings_config(args) -> SessionConfig:
+    """The oracle and sensor settings given, through the one constructor of a session's config (its
+    limits and rules: NaN, infinities, out of range, each one line)."""
+    given = {k: getattr(args, k) for k in (*ORACLE_SETTINGS, *SENSOR_FLAGS) if getattr(args, k) is not None}
+    return validate_config(SessionConfig(session="experiment", seed=args.seed, attention=args.attention, **given))
+
+
 def cmd_experiment(args) -> int:
-    oracle = {k: getattr(args, k) for k in ("feedback_prob", "accuracy", "confusion") if getattr(args, k) is not None}
+    settings_config(args)
+    oracle = {k: getattr(args, k) for k in ORACLE_SETTINGS if getattr(args, k) is not None}
     config = SimConfig(seed=args.seed, episodes=args.episodes, oracle=OracleConfig(**oracle))
     sensor = None
     if args.attention == "noisy":
