@@ -10,15 +10,17 @@ import numpy as np
 
 from amps.attention import attended_episodes
 from amps.plots import COLORS, _pyplot, mean_band, save, shade_attended
-from amps.nodes import continuation, learner_state, learner_config_of, oracle_of, sensor_of, table_of
-from amps.schemas.messages import SessionConfig
+from amps.nodes import continuation, lane_count, learner_state, learner_config_of, oracle_of, sensor_of, table_of
+from amps.replay.lanes import lane_steps, verify_lanes
+from amps.replay.verify import proven_checkpoints
+from amps.schemas.messages import LaneCheckpoint, SessionConfig
 from amps.simulation import Condition, SimConfig, SimResult, simulate
-from amps.storage import Recording, RecordingError
+from amps.storage import Recording, RecordingError, read_parent
 
 
 def resume(rec: Recording, from_episode: int, episodes: int, runs: int, schedule: str | None = None,
            seed: int | None = None, session: str | None = None, progress: bool = False,
-           parent: Recording | None = None) -> tuple[dict[str, Any], SimResult]:
+           parent: Recording | None = None, proven: bool = False) -> tuple[dict[str, Any], SimResult]:
     """R simulated continuations of the recorded learner from the start of `from_episode` to `episodes`.
 
     Everything the recording's config says carries over: algorithm, schedule, sensor (brought to
@@ -32,7 +34,8 @@ def resume(rec: Recording, from_episode: int, episodes: int, runs: int, schedule
         raise RecordingError("--from-episode must be at least 1 (episode 0 starts from a fresh learner: use amps experiment)")
     if episodes <= from_episode:
         raise RecordingError(f"--episodes {episodes} must be greater than --from-episode {from_episode}")
-    cp = rec.checkpoint_before(from_episode, cfg.session)
+    # (`proven`: the caller proved it on the recording this one is a view of, a lane of many)
+    cp = rec.checkpoint_before(from_episode, cfg.session) if proven else proven_checkpoint(rec, from_episode, cfg.session, parent)
     overridden = {k: v for k, v in (("schedule", schedule), ("seed", seed)) if v is not None and v != getattr(cfg, k)}
     schedule = schedule or cfg.schedule
     sim = SimConfig(seed=cfg.seed if seed is None else seed, episodes=episodes, table=table_of(cfg),
@@ -61,6 +64,36 @@ def resume(rec: Recording, from_episode: int, episodes: int, runs: int, schedule
     return doc, result
 
 
+def proven_episodes(rec: Recording, session: str | None = None, parent: Recording | None = None) -> list[int]:
+    """The episodes whose checkpoint the recording proves (one lane or many): recomputed from the
+    recorded inputs bit for bit before the first divergence, of an episode the recording played to
+    its end. A continuation (resume, crash recovery, the study) starts from one of them only; a
+    checkpoint forged or stray on the bus is never one."""
+    start = rec.session(session)
+    cfg = start.config
+    if parent is None and cfg.first_episode > 0:
+        parent = read_parent(rec, start)
+    if lane_count(cfg) == 1:
+        return proven_checkpoints(rec, cfg.session, parent)
+    v = verify_lanes(lane_steps(rec, cfg.session), parent)
+    upto = v.divergence["episode"] if v.divergence else float("inf")
+    ends = {m.header.episode for m in rec.episode_ends(cfg.session)}
+    return sorted(e for e in rec.checkpoints(cfg.session) if e in ends and e < upto)
+
+
+def proven_checkpoint(rec: Recording, from_episode: int, session: str | None = None,
+                      parent: Recording | None = None) -> LaneCheckpoint:
+    """The checkpoint a continuation from `from_episode` starts from, once the recording proves it
+    (proven_episodes); RecordingError naming it otherwise."""
+    cfg = rec.session(session).config
+    cp = rec.checkpoint_before(from_episode, cfg.session)
+    if from_episode - 1 not in proven_episodes(rec, cfg.session, parent):
+        raise RecordingError(f"{rec.path}: the checkpoint of episode {from_episode - 1} is not the one this session's "
+                             "learner made: recomputed from the recorded inputs it differs, or the recording never played "
+                             "that episode to its end (amps replay verify names where)")
+    return cp
+
+
 def live_config(rec: Recording, from_episode: int, episodes: int, schedule: str | None, seed: int | None,
                 new_session: str | None, session: str | None = None) -> SessionConfig:
     """The config of a live session that continues the recording on the bus: the recorded config
@@ -68,7 +101,7 @@ def live_config(rec: Recording, from_episode: int, episodes: int, schedule: str 
     parent; `schedule` and `seed` override."""
     start = rec.session(session)
     cfg = start.config
-    rec.checkpoint_before(from_episode, cfg.session)  # fail early, with the clear message
+    proven_checkpoint(rec, from_episode, cfg.session)  # fail early, with the clear message
     return continuation(cfg, str(Path(rec.path).resolve()), from_episode, start.header.stamp_ns,
                         session=new_session or f"{cfg.session}-from{from_episode}", episodes=episodes,
                         schedule=schedule or cfg.schedule, seed=cfg.seed if seed is None else seed)

@@ -14,7 +14,7 @@ from amps.ieeemath import MATH_VERSION, describe, machine, ulps
 from amps.lanes import COIN, DRAW, Agent, Oracle, Tracker
 from amps.learner import Learner
 from amps.nodes import LANE0, checkpoint_of, lane_of, learner_config_of, learner_state, table_of
-from amps.replay.steps import Steps
+from amps.replay.steps import Steps, steps_of
 from amps.shaping import algorithm_code, sample
 from amps.storage import Recording
 
@@ -23,6 +23,7 @@ OLD_MATH_ULPS = 16
 """A recording made with numpy's own exp and log (before amps.ieeemath) verifies with its
 decisions exact and its action probabilities within this many units in the last place."""
 DECISIONS = ("action", "action candidates", "feedback")
+NEVER_PLAYED = "none: the session never played"
 
 
 @dataclass(frozen=True)
@@ -282,6 +283,12 @@ def check_learner(s: Steps, parent: Recording | None = None) -> tuple[list[tuple
         if bad is not None:
             out.append((k, *bad))
             break
+    # A checkpoint of an episode the recording never played (a cut file may hold the one of the
+    # episode after its last whole step): nothing it could be recomputed from.
+    reach = max(after, default=s.config.first_episode - 1) + (1 if s.incomplete_from is not None else 0)
+    never = [e for e in sorted(s.checkpoints) if e not in after and e > reach or e < s.config.first_episode]
+    if never and len(s):
+        out.append((len(s) - 0.5, "checkpoint", f"one of episode {never[0]}", f"{NEVER_PLAYED} that episode"))
     return out, checked, comparison
 
 
@@ -316,6 +323,19 @@ def verify(s: Steps, parent: Recording | None = None) -> Verdict:
     return Verdict(cfg.session, len(s), len(s), checkpoints, checked,
                    Divergence(cfg.run, int(s.episode[i]), int(s.step[i]), what, rec, got, where), s.incomplete_from,
                    recovered(s), cfg.teacher, comparison)
+
+
+def proven_checkpoints(rec: Recording, session: str | None = None, parent: Recording | None = None) -> list[int]:
+    """The episodes whose recorded checkpoint a one-lane session's recording proves: recomputed
+    from the recorded inputs bit for bit, before the first divergence, of an episode the recording
+    played to its end. A continuation (resume, crash recovery) starts from one of them only."""
+    s = steps_of(rec, session)
+    v = verify(s, parent)
+    d = v.divergence
+    # (a checkpoint of an episode never played is no reason to doubt the ones before it)
+    upto = d.episode if d is not None and not d.recomputed.startswith(NEVER_PLAYED) else float("inf")
+    played = set(s.episode.tolist())
+    return sorted(e for e in s.checkpoints if e in played and e in s.episode_ends and e < upto)
 
 
 def recovered(s: Steps) -> str:

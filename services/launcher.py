@@ -429,7 +429,7 @@ def read_back(record: Path) -> tuple[str | None, int]:
 
 def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | None, pin: bool,
        timeout: float | None = None, external: bool = False, credentials: Path | None = None,
-       secure: bool = True, restarts: int = 0, web: list[str] = ()) -> int:
+       secure: bool = True, restarts: int = 0, web: list[str] = (), prove=None) -> int:
     """Run one whole session; return an exit code (non-zero naming a service that died).
 
     The embedded router authenticates every service and enforces access control with credentials
@@ -437,6 +437,10 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
     `secure`, the services are unauthenticated peers. With `external`, `router` names an existing
     router to join instead, with the credentials in folder `credentials` (`amps keys`) if it needs them.
     `web`: the web teacher's page flags (--web-host, --web-port), for the teacher service.
+    `prove(recording, session)`: the episodes whose checkpoint a broken part's recording proves
+    (amps.replay.resume.proven_episodes, given by the command: replay is not this layer's to
+    import); a restart continues from one of them only (without it, from any checkpoint of an
+    episode the recording saw end).
 
     A service that dies is recovered up to `restarts` times (worth_a_restart: a signal, or an error
     once the part got past where it began): the session is
@@ -490,7 +494,7 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
                 if not o.failed:
                     break
                 candidate = o.ending in (Ending.DIED, Ending.ERROR)  # (worth_a_restart says which of these)
-                held = checkpointed(part) if candidate and len(parts) <= restarts else None  # (reads the file: only if used)
+                held = checkpointed(part, prove) if candidate and len(parts) <= restarts else None  # (reads the file: only if used)
                 if held is not None and ended(part, held):
                     print(f"amps up: {o.text} after the session's last checkpoint was recorded: nothing to restart",
                           file=sys.stderr, flush=True)
@@ -532,15 +536,25 @@ class Part:
                                    episodes=range(self.cfg.first_episode, self.cfg.episodes))
 
 
-def checkpointed(part: Part) -> tuple[object, list[int]]:
+def checkpointed(part: Part, prove=None) -> tuple[object, list[int]]:
     """(The part's recording, read up to its last good chunk, or None; the episodes it holds a
-    checkpoint of)."""
+    checkpoint of that it proves: `prove`, see up; at least, of an episode whose end the
+    environment recorded: a checkpoint forged for an episode never played is none)."""
     if part.record is None:
         return None, []
     try:
         rec = read(part.record)
         sid = rec.session(part.cfg.session).config.session
-        return rec, sorted(rec.checkpoints(sid))
+        ends = {m.header.episode for m in rec.episode_ends(sid)}
+        done = [e for e in sorted(rec.checkpoints(sid)) if e in ends]
+        if prove is not None:
+            try:
+                done = [e for e in done if e in set(prove(rec, sid))]
+            except RecordingError as e:  # (a parent it cannot find: nothing proven)
+                print(f"amps up: the broken part's checkpoints are not proven ({e}): continuing from where it began",
+                      file=sys.stderr, flush=True)
+                done = []
+        return rec, done
     except RecordingError:
         return None, []  # nothing readable: start again from the beginning
 
@@ -559,13 +573,14 @@ def progressed(part: Part, held: tuple[object, list[int]]) -> bool:
     return any(e >= part.cfg.first_episode for e in held[1])
 
 
-def restart_from(part: Part, attempt: int, episodes: int, held: tuple[object, list[int]] | None = None) -> Part | None:
+def restart_from(part: Part, attempt: int, episodes: int, held: tuple[object, list[int]] | None = None,
+                 prove=None) -> Part | None:
     """The part that continues `part` after a crash: from the last checkpoint its recording holds
     (a killed recorder's file is read up to its last good chunk), into a new recording. `held`:
-    checkpointed(part), if read already."""
+    checkpointed(part, prove), if read already."""
     if part.record is None:
         return None
-    rec, done = held or checkpointed(part)
+    rec, done = held or checkpointed(part, prove)
     start = part.cfg.first_episode
     # The last episode's checkpoint ends the session: continue from the one before it (a many-lane
     # session checkpoints every few episodes: there may be none of the episode just before).

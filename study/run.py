@@ -13,6 +13,7 @@ from pathlib import Path
 from amps.errors import ConfigError
 from amps.nodes import table_of, validate_config
 from amps.schemas.messages import SessionConfig
+from amps.replay.resume import proven_episodes
 from amps.services.launcher import Part, restart_from, up
 from amps.services.runtime import log_for
 from amps.services.web import SURVEY_ENV
@@ -46,7 +47,7 @@ def session_of(folder: Path, pid: str, algorithm: str, seed: int, **settings) ->
         if algorithm not in ("auto", p.algorithm):
             raise ConfigError(f"{pid} began the study with {p.algorithm} ({p.files()}): --algorithm {algorithm} would change it")
         cfg = p.last.session().config
-        part = restart_from(Part(cfg, Path(p.last.path)), len(p.parts), EPISODES)
+        part = restart_from(Part(cfg, Path(p.last.path)), len(p.parts), EPISODES, prove=proven_episodes)
         return part.cfg, part.record, f"continuing {pid}'s unfinished session ({p.episodes_done} of {EPISODES} episodes recorded)"
     own = folder / f"{pid}.mcap"
     if own.exists():  # not a participant's recording (scan said why): never overwrite it
@@ -87,7 +88,7 @@ def run_participant(folder: Path, pid: str, algorithm: str, seed: int, router: s
           file=sys.stderr, flush=True)
     os.environ[SURVEY_ENV] = server.url  # for the teacher service (not a flag: the URL holds the token)
     try:
-        code = up(cfg, router, record, None, False, restarts=restarts, web=web)
+        code = up(cfg, router, record, None, False, restarts=restarts, web=web, prove=proven_episodes)
         if code == 0 and not server.survey.complete:
             finish_survey(server, pid)
     finally:
@@ -161,7 +162,7 @@ def simulate(folder: Path, participants: int, seed: int, router: str, restarts: 
         cfg = validate_config(study_config(pid, algorithm, seed, **traits))
         print(f"amps study: simulated participant {k + 1} of {participants}: {pid} teaches {algorithm} ("
               + ", ".join(f"{n} {v:g}" for n, v in traits.items()) + ")", file=sys.stderr, flush=True)
-        code = up(cfg, router, folder / f"{pid}.mcap", None, False, restarts=restarts)
+        code = up(cfg, router, folder / f"{pid}.mcap", None, False, restarts=restarts, prove=proven_episodes)
         if code != 0:
             log.error("%s: the session failed (exit %d): stopped the simulation", pid, code)
             return code

@@ -191,3 +191,41 @@ def test_episode_ends_of_resumed_counterfactual_count_from_its_first_episode(rec
     c = counterfactual(rec, {"algorithm": "amps"}, parent=parent).summary()
     assert c["compared_episodes"] == EPISODES - 6 and len(c["returns"]) == EPISODES - 6
     assert [m.header.episode for m in rec.of(LaneEpisodeEnd)][0] == 6
+
+
+def test_a_continuation_starts_only_from_a_checkpoint_the_recording_proves(tmp_path):
+    """#25: a checkpoint forged on the bus (another login of the learner's own identity) is never
+    continued from. One whose tables differ from what the recorded inputs give is named by verify
+    and refused by resume; one of an episode the session never played is named by verify, and a
+    crash restart continues from the last checkpoint the recording proves instead."""
+    from pathlib import Path
+
+    import msgspec
+
+    from helpers import amps, rewrite
+    from amps.replay.resume import proven_episodes
+    from amps.schemas.messages import LaneCheckpoint, SessionEnd
+    from amps.services.launcher import Part, checkpointed, restart_from
+    from amps.storage import read
+
+    sample = Path(__file__).parent / "data" / "sample-schema4-noisy.mcap"  # (its messages as written: today's family)
+    forged = tmp_path / "forged.mcap"
+    rewrite(sample, forged, lambda t, m: msgspec.structs.replace(m, q=[m.q[0] + 50.0, *m.q[1:]])
+            if isinstance(m, LaneCheckpoint) and m.header.episode == 5 else m)
+    v = amps("replay", "verify", forged)
+    assert v.returncode == 1 and "episode 5" in v.stdout and "checkpoint" in v.stdout, v.stdout
+    r = amps("resume", forged, "--from-episode", 6, "--episodes", 12, "--runs", 2, "--no-progress")
+    assert r.returncode == 2 and "the checkpoint of episode 5 is not the one this session's learner made" in r.stderr, r.stderr
+    assert amps("resume", forged, "--from-episode", 5, "--episodes", 12, "--runs", 2, "--no-progress").returncode == 0
+    assert proven_episodes(read(forged)) == [0, 1, 2, 3, 4]
+
+    # Killed during episode 6, with a checkpoint for episode 10 on the bus beside the real ones.
+    cut = tmp_path / "cut.mcap"
+    rewrite(sample, cut, lambda t, m: None if isinstance(m, SessionEnd) or (
+        m.header.episode >= 6 and not (isinstance(m, LaneCheckpoint) and m.header.episode == 10)) else m)
+    v = amps("replay", "verify", cut)
+    assert v.returncode == 1 and "checkpoint: recorded one of episode 10, recomputed none: the session never played" in v.stdout
+    cfg = read(cut).session().config
+    for prove in (None, proven_episodes):  # the launcher's own rule (its episode end recorded), and the proof
+        assert checkpointed(Part(cfg, cut), prove)[1] == [0, 1, 2, 3, 4, 5]
+        assert restart_from(Part(cfg, cut), 1, cfg.episodes, prove=prove).cfg.first_episode == 6

@@ -13,7 +13,7 @@ from amps.flags import (
     EMBEDDED_ROUTER, endpoint, free_router, non_negative_int, output_file, positive_int, runs_arg, schedule_arg, seed_arg, session_id,
 )
 from amps.replay.lanes import is_lanes, lane_recording
-from amps.replay.resume import live_config, resume
+from amps.replay.resume import live_config, proven_checkpoint, proven_episodes, resume
 from amps.storage import lineage
 
 
@@ -58,7 +58,10 @@ def cmd_resume(args) -> int:
                           "chain at the path it names or beside its child")
     if many:
         # The lane's view holds its sensor's history over the chain: it needs no parent after this.
-        rec, parent = lane_recording(rec, args.lane, args.session, parent_of(rec, args.session, args.parent)), None
+        # Its checkpoint is proven on the whole recording (every lane recomputed) before.
+        parent = parent_of(rec, args.session, args.parent)
+        proven_checkpoint(rec, args.from_episode, args.session, parent)
+        rec, parent = lane_recording(rec, args.lane, args.session, parent), None
     else:
         parent = parent_of(rec, args.session, args.parent)
     if args.live:
@@ -77,9 +80,9 @@ def cmd_resume(args) -> int:
         over = [f"{k} {getattr(cfg, k)}" for k in ("schedule", "seed") if getattr(cfg, k) != getattr(start, k)]
         print(f"resuming {start.session} of {rec.path} at episode {args.from_episode} as session {cfg.session} to "
               f"episode {args.episodes}" + (f"; overridden: {', '.join(over)}" if over else ""), flush=True)
-        return up(cfg, args.router or free_router(), record, args.json, False, restarts=RESTARTS)
+        return up(cfg, args.router or free_router(), record, args.json, False, restarts=RESTARTS, prove=proven_episodes)
 
-    doc, _ = resume(rec, args.from_episode, args.episodes, args.runs or 100, args.schedule, args.seed, args.session,
+    doc, _ = resume(rec, args.from_episode, args.episodes, args.runs or 100, args.schedule, args.seed, args.session, proven=many,
                     progress=not args.no_progress, parent=parent)
     over = "; overridden: " + ", ".join(f"{k} {v}" for k, v in doc["overridden"].items()) if doc["overridden"] else ""
     print(f"resumed {doc['session']} ({doc['algorithm']}, run {doc['run']}, attention {doc['attention']}) at episode "

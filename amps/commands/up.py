@@ -13,6 +13,7 @@ from amps.flags import (
 )
 from amps.nodes import SERVICES
 from amps.schemas.messages import SessionConfig
+from amps.replay.resume import proven_episodes
 from amps.services.launcher import up
 from amps.services.session import add_session_flags, session_config
 
@@ -111,9 +112,9 @@ def cmd_up(args) -> int:
     web = [a for flag, v in (("--web-host", args.web_host), ("--web-port", args.web_port)) if v is not None for a in (flag, str(v))]
     if args.connect:
         return up(cfg, args.connect, record, args.json, args.pin, args.timeout, external=True, credentials=args.credentials,
-                  restarts=args.restart, web=web)
+                  restarts=args.restart, web=web, prove=proven_episodes)
     return up(cfg, args.router or free_router(), record, args.json, args.pin, args.timeout, secure=not args.open_bus,
-              restarts=args.restart, web=web)
+              restarts=args.restart, web=web, prove=proven_episodes)
 
 
 def run(name: str, args, parsers) -> int:
