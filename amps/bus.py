@@ -27,9 +27,28 @@ class BusError(AmpsError):
     """The Zenoh session could not open (endpoint in use, bad config), or a peer never came."""
 
 
+ROUTER_LIMITS = {"accept_timeout": 5000, "accept_pending": 10_000}
+"""Zenoh's limits (transport/unicast) on the links a router accepts: one that has not finished its
+handshake within accept_timeout ms is closed, and accept_pending of them may wait at once. With
+Zenoh's defaults (10 s, 100), about 100 idle TCP connections, which need no credentials, blocked
+every new session on the router (issue #25); 500 held open are now harmless (tests/test_security.py)."""
+OPEN_FILES = 65_536
+"""The open files (sockets) a router raises its soft limit to, up to the hard limit."""
+
+
+def raise_open_files() -> None:
+    """A router's soft limit of open files up to OPEN_FILES (the hard limit at most): each link is one."""
+    import resource  # lazy: only a router needs it
+
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    want = OPEN_FILES if hard == resource.RLIM_INFINITY else min(OPEN_FILES, hard)
+    if soft != resource.RLIM_INFINITY and soft < want:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (want, hard))
+
+
 def bus_config(connect: list[str], listen: list[str], mode: str | None = "peer", config_file: Path | None = None) -> zenoh.Config:
     """A Zenoh Config: `config_file`'s (if any), with `mode` (None: the file's) and the endpoints;
-    with explicit endpoints, multicast scouting is off."""
+    with explicit endpoints, multicast scouting is off; a router's link limits are ROUTER_LIMITS."""
     try:
         conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
         if mode is not None:
@@ -40,6 +59,9 @@ def bus_config(connect: list[str], listen: list[str], mode: str | None = "peer",
             conf.insert_json5("listen/endpoints", json.dumps(listen))
         if connect or listen:
             conf.insert_json5("scouting/multicast/enabled", "false")
+        if mode == "router":
+            for k, v in ROUTER_LIMITS.items():
+                conf.insert_json5(f"transport/unicast/{k}", json.dumps(v))
     except zenoh.ZError as e:
         raise BusError(f"bad Zenoh configuration: {_first_line(e)}") from None
     return conf

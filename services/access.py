@@ -23,7 +23,7 @@ from amps.errors import ConfigError
 from amps.nodes import SERVICES
 from amps.schemas.messages import ServiceReport, key_expr
 from amps.topology import TOPOLOGY
-from amps.bus import LIVELINESS, READY
+from amps.bus import LIVELINESS, READY, ROUTER_LIMITS
 from amps.services.runtime import CONFIG
 
 MONITOR = "monitor"
@@ -188,6 +188,7 @@ def write_keys(folder: Path, sids: list[str], users_path: str | None = None, lis
         **({"listen": {"endpoints": list(listen)}} if listen else {}),
         "scouting": {"multicast": {"enabled": False}},
         "transport": {
+            "unicast": dict(ROUTER_LIMITS),  # (amps router applies them too; a plain zenohd reads them here)
             "auth": {"usrpwd": {"dictionary_file": users_path or str(keys.users.resolve())}},
             **({"link": {"tls": {"listen_certificate_base64": _base64(tls / TLS_FILES["certificate"]),
                                  "listen_private_key_base64": _base64(tls / TLS_FILES["key"])}}} if tls else {}),

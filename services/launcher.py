@@ -28,7 +28,7 @@ from amps.nodes import SERVICES, continuation, lane_count
 from amps.schemas.messages import (
     LaneEpisodeEnd, SessionConfig, SessionEnd, SessionStart, decode, key_expr,
 )
-from amps.bus import BusError, bus_config, clients_only, open_session, refused, stop_on_signals, zenoh_started
+from amps.bus import BusError, bus_config, clients_only, open_session, raise_open_files, refused, stop_on_signals, zenoh_started
 from amps.flags import DEFAULT_ROUTER
 from amps.progress import progress_bar
 from amps.services.access import MONITOR, Credentials, write_keys
@@ -115,6 +115,8 @@ def router(listen: list[str], config_file: Path | None = None) -> int:
     `config_file` (`amps keys`), it authenticates and enforces access control."""
     done = threading.Event()
     stop_on_signals(done)
+    raise_open_files()
+    raise_open_files()
     conf = bus_config([], listen, "router", config_file)
     endpoints = listen or json.loads(conf.get_json("listen/endpoints"))
     if isinstance(endpoints, dict):  # the file names none: ours, not Zenoh's all-interfaces default
@@ -465,6 +467,8 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
         else:
             made = write_keys(Path(private), [cfg.session]) if secure else None
             keys = made.session(cfg.session) if made else None
+            raise_open_files()
+            raise_open_files()
             conf = bus_config([], [router], "router", made.router if made else None)
             if made:  # every service is an authenticated client
                 clients_only(conf)

@@ -273,3 +273,67 @@ def test_credentials_left_by_a_killed_amps_up_are_removed(tmp_path):
                "--record", tmp_path / "t.mcap")
     assert out.returncode == 0, out.stderr[-2000:]
     assert not stale.exists()
+
+
+# --- #25 item 3: a router that idle sockets cannot block ---
+
+IDLE = 500
+"""Idle TCP connections an attacker holds open on the router (no credentials needed to make them)."""
+
+
+def _idle(port: int) -> list:
+    import socket
+
+    return [socket.create_connection(("127.0.0.1", port)) for _ in range(IDLE)]
+
+
+def test_a_secured_router_held_by_idle_sockets_still_takes_a_session(tmp_path):
+    """500 idle connections held on a shared secured router (`amps keys`, `amps router`): a session
+    still joins it and runs whole (Zenoh's limits for links that never finish their handshake:
+    amps.bus.ROUTER_LIMITS; with Zenoh's defaults, 100 pending links, it failed at once)."""
+    keys, sid, port = tmp_path / "keys", "flood", free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    assert amps("keys", keys, "--session", sid).returncode == 0
+    procs = {"router": amps_popen("router", "--config", keys / "router.json5", "--listen", endpoint)}
+    held = []
+    try:
+        assert "authentication and access control on" in procs["router"].stdout.readline()
+        held = _idle(port)
+        out = amps("up", "--connect", endpoint, "--credentials", keys / sid, "--session", sid, "--episodes", 20, "--seed", SEED,
+                   "--record", tmp_path / "s.mcap", "--timeout", 100, timeout=150)
+        assert out.returncode == 0, out.stderr[-2000:]
+    finally:
+        for s in held:
+            s.close()
+        stop_all(procs)
+    rec = read(tmp_path / "s.mcap")
+    assert rec.complete and rec.returns(sid) == simulate([Condition("amps", "two-sessions")], [0],
+                                                         SimConfig(seed=SEED, episodes=20)).returns[0].tolist()
+
+
+def test_a_crashed_service_reconnects_to_the_embedded_router_through_idle_sockets(tmp_path):
+    """500 idle connections held on `amps up`'s embedded router, then the learner killed: its restart
+    reconnects, and the session ends as if nothing had happened."""
+    import json
+
+    from helpers import observer
+
+    port, rec, js = free_port(), tmp_path / "rc.mcap", tmp_path / "rc.json"
+    p = amps_popen("up", "--session", "rc", "--router", f"tcp/127.0.0.1:{port}", "--episodes", 400, "--seed", SEED,
+                   "--record", rec, "--json", js, "--timeout", 150)
+    err = Lines(p.stderr)
+    held = []
+    try:
+        with observer(err, port, ["amps/rc/environment/lane_episode_end"]) as bus:
+            bus.wait_index(lambda m: isinstance(m, LaneEpisodeEnd) and m.header.episode >= 3)
+            held = _idle(port)
+            os.kill(children(p.pid)["learner"], signal.SIGKILL)
+        p.wait(150)
+    finally:
+        for s in held:
+            s.close()
+        stop_all({"up": p})
+    assert p.returncode == 0, err.text()[-3000:]
+    assert "restart 1: continuing the session from episode" in err.text()
+    clean = simulate([Condition("amps", "two-sessions")], [0], SimConfig(seed=SEED, episodes=400)).returns[0].tolist()
+    assert json.loads(js.read_text())["returns"] == clean
