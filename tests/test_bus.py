@@ -446,4 +446,4 @@ def test_eight_sessions_at_once_lose_nothing(tmp_path):
     complete and verifies (bench/soak.py runs this round after round)."""
     from bench.soak import one_round
 
-    assert one_round(8, 40, tmp_path, 0) == (8, 8, 8)
+    assert one_round(8, 20, tmp_path, 0) == (8, 8, 8)

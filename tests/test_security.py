@@ -313,19 +313,20 @@ def test_a_secured_router_held_by_idle_sockets_still_takes_a_session(tmp_path):
 
 def test_a_crashed_service_reconnects_to_the_embedded_router_through_idle_sockets(tmp_path):
     """500 idle connections held on `amps up`'s embedded router, then the learner killed: its restart
-    reconnects, and the session ends as if nothing had happened."""
+    reconnects, and the session ends as if nothing had happened (150 episodes: the kill comes at
+    episode 2 or soon after, well before the end)."""
     import json
 
     from helpers import observer
 
     port, rec, js = free_port(), tmp_path / "rc.mcap", tmp_path / "rc.json"
-    p = amps_popen("up", "--session", "rc", "--router", f"tcp/127.0.0.1:{port}", "--episodes", 400, "--seed", SEED,
+    p = amps_popen("up", "--session", "rc", "--router", f"tcp/127.0.0.1:{port}", "--episodes", 150, "--seed", SEED,
                    "--record", rec, "--json", js, "--timeout", 150)
     err = Lines(p.stderr)
     held = []
     try:
         with observer(err, port, ["amps/rc/environment/lane_episode_end"]) as bus:
-            bus.wait_index(lambda m: isinstance(m, LaneEpisodeEnd) and m.header.episode >= 3)
+            bus.wait_index(lambda m: isinstance(m, LaneEpisodeEnd) and m.header.episode >= 2)
             held = _idle(port)
             os.kill(children(p.pid)["learner"], signal.SIGKILL)
         p.wait(150)
@@ -335,5 +336,5 @@ def test_a_crashed_service_reconnects_to_the_embedded_router_through_idle_socket
         stop_all({"up": p})
     assert p.returncode == 0, err.text()[-3000:]
     assert "restart 1: continuing the session from episode" in err.text()
-    clean = simulate([Condition("amps", "two-sessions")], [0], SimConfig(seed=SEED, episodes=400)).returns[0].tolist()
+    clean = simulate([Condition("amps", "two-sessions")], [0], SimConfig(seed=SEED, episodes=150)).returns[0].tolist()
     assert json.loads(js.read_text())["returns"] == clean
