@@ -281,6 +281,14 @@ class AttentionNode(LaneNode):
         m = self.ending.get((e, t - 1))
         return m is not None and m.lanes == self.observed
 
+    def _taken(self, msg: LaneObservation) -> None:
+        """An observation is taken: the cursor at the step after it (an episode's first: what was
+        kept of the episode before is gone)."""
+        e, t = msg.header.episode, msg.header.step
+        if t == 0:
+            self.ending, self.held = {}, []
+        self.observed, self.cursor = msg.lanes, (e, t + 1)
+
     def observe(self, msg: LaneObservation) -> list[Message]:
         """The perception and true attention of an observed step (taken in order)."""
         e, t = msg.header.episode, msg.header.step
@@ -298,9 +306,7 @@ class AttentionNode(LaneNode):
                 self.dropped += 1
                 return []
             self.tracker.advance(lanes, None if state is None else tuple(a[at] for a in state))
-        if t == 0:
-            self.ending, self.held = {}, []
-        self.observed, self.cursor = msg.lanes, (e, t + 1)
+        self._taken(msg)
         out.append(LaneTrueAttention(header=self.header(e, t), lanes=msg.lanes, attending=truth.tolist()))
         if t + 1 < self.cfg.max_pushes:
             perceived, state = self.tracker.peek(e, t + 1, truth, lanes)
@@ -332,9 +338,7 @@ class PageAttentionNode(AttentionNode):
 
     def observe(self, msg: LaneObservation) -> list[Message]:
         e, t = msg.header.episode, msg.header.step
-        if t == 0:
-            self.ending, self.held = {}, []
-        self.observed, self.cursor = msg.lanes, (e, t + 1)
+        self._taken(msg)
         s, h = self.signal, self.header(e, t)
         truth = s.watching if s else True  # the session starts when they open the page
         seen = bool(s and s.visible and s.focused and s.idle_ms <= self.cfg.idle_after * 1000)

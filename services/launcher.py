@@ -553,7 +553,8 @@ def checkpointed(part: Part, prove=None) -> tuple[object, list[int]]:
         done = [e for e in sorted(rec.checkpoints(sid)) if e in ends]
         if prove is not None:
             try:
-                done = [e for e in done if e in set(prove(rec, sid))]
+                proven = set(prove(rec, sid))  # (a whole verify: once, not per checkpoint)
+                done = [e for e in done if e in proven]
             except RecordingError as e:  # (a parent it cannot find: nothing proven)
                 print(f"amps up: the broken part's checkpoints are not proven ({e}): continuing from where it began",
                       file=sys.stderr, flush=True)
