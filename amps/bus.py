@@ -127,7 +127,8 @@ def why_refused(endpoint: str, with_credentials: bool) -> str:
         return f"nothing answers at {endpoint} ({e.strerror or e})"
     if with_credentials:
         return (f"the router at {endpoint} refused this login: it does not know these credentials (another router's "
-                f"`amps keys`?), or, over TLS, this client does not trust its certificate")
+                f"`amps keys`?), this service is connected already (one session per Zenoh id: is it running twice?), "
+                f"or, over TLS, this client does not trust its certificate")
     return f"the router at {endpoint} refused a login without credentials: give --credentials DIR/SESSION of `amps keys`"
 
 

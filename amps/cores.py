@@ -134,6 +134,8 @@ class EnvironmentNode(LaneNode):
     def __init__(self, cfg: SessionConfig, versions: dict[str, str] | None = None):
         super().__init__(cfg)
         self.versions = dict(versions or {})
+        self.logins: dict[str, str] = {}
+        """Each service's Zenoh session id, set by the runtime at the ready handshake (SessionStart.logins)."""
         self.episode, self.step, self.total_steps = cfg.first_episode, 0, 0
         self._new_episode()
 
@@ -154,7 +156,7 @@ class EnvironmentNode(LaneNode):
 
     def start(self) -> list[Message]:
         c = self.cfg
-        return [SessionStart(header=self.header(self.episode, 0), config=c, versions=self.versions,
+        return [SessionStart(header=self.header(self.episode, 0), config=c, versions=self.versions, logins=self.logins,
                              parent_recording=c.parent_recording, parent_episode=c.first_episode if c.parent_recording else -1),
                 self._observation()]
 

@@ -129,7 +129,8 @@ class Oracle:
         self.config = SimpleNamespace(  # per-lane parameters: a sweep of the teacher runs as one batch
             feedback_prob=np.array([ln.oracle.feedback_prob for ln in lanes]),
             accuracy=np.array([ln.oracle.accuracy for ln in lanes]),
-            confusion=np.array([ln.oracle.confusion for ln in lanes]))
+            confusion=np.array([ln.oracle.confusion for ln in lanes]),
+            silent_cell=np.array([ln.oracle.silent_cell for ln in lanes]))
         self.uniforms = LaneUniforms(seed, [ln.run for ln in lanes], "teacher", table.max_pushes)
         confused = bool(self.config.confusion.any())
         self.mirror = LaneUniforms(seed, [ln.run for ln in lanes], "confusion", table.max_pushes) if confused else None
@@ -150,6 +151,7 @@ class Oracle:
             actions = np.where(u_mirror < self.config.confusion[lanes], MIRROR[actions], actions)
         label = self.labels[states * N_ACTIONS + actions]
         params = SimpleNamespace(feedback_prob=self.config.feedback_prob[lanes], accuracy=self.config.accuracy[lanes])
+        attending = np.asarray(attending, dtype=bool) & (states != self.config.silent_cell[lanes])  # its silent cell: never
         return feedback_for(params, label, attending, u[:, GIVE], u[:, FLIP])
 
     def answer(self, episode: int, step: int, states: np.ndarray, actions: np.ndarray, attending: np.ndarray,

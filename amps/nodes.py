@@ -43,7 +43,7 @@ def learner_config_of(cfg: SessionConfig) -> LearnerConfig:
 
 def oracle_of(cfg: SessionConfig) -> OracleConfig:
     return OracleConfig(feedback_prob=cfg.feedback_prob, accuracy=cfg.accuracy, confusion=cfg.confusion,
-                        reaction_ms=cfg.reaction_ms)
+                        reaction_ms=cfg.reaction_ms, silent_cell=cfg.silent_cell)
 
 
 SERVICES = ("environment", "attention", "teacher", "learner", "recorder")
@@ -54,7 +54,7 @@ TEACHER_KINDS = ("oracle", "web")
 """The simulated teacher, or a person at a web page (amps.services.web)."""
 WEB_FIELDS = ("feedback_window", "step_delay", "away_wait")
 """Settings owned by the teacher service: only it gets them as flags."""
-ORACLE_FIELDS = ("feedback_prob", "accuracy", "confusion", "reaction_ms")
+ORACLE_FIELDS = ("feedback_prob", "accuracy", "confusion", "reaction_ms", "silent_cell")
 """Settings of the simulated teacher (a person at the web page has none)."""
 SENSOR_FIELDS = ("attention", "false_negative", "false_positive", "latency", "flicker")
 """Settings owned by the attention service: only it gets them as flags."""
@@ -129,6 +129,9 @@ def validate_config(cfg: SessionConfig) -> SessionConfig:
         raise ConfigError("--parent-recording goes with --first-episode N > 0 (a session resumed at episode N)")
     if cfg.parent_started and not cfg.parent_recording:
         raise ConfigError("--parent-started goes with --parent-recording (when the parent session started)")
+    if cfg.silent_cell >= cfg.width * cfg.depth:
+        raise ConfigError(f"--silent-cell {cfg.silent_cell}: the table has cells 0..{cfg.width * cfg.depth - 1} "
+                          "(y * width + x), or -1 for none")
     if cfg.teacher not in TEACHER_KINDS:
         raise ConfigError(f"unknown teacher {cfg.teacher!r}; choose from {', '.join(TEACHER_KINDS)}")
     lanes, k = lane_count(cfg), len(cfg.conditions or (None,))

@@ -2,7 +2,8 @@
 by every replay tool. One storage layer under both, versioned (docs/design.md, "Recordings").
 
 A file has profile `amps`, a metadata record `amps` naming the format and schema versions, one
-channel per key expression with JSON messages and the JSON Schema of their Struct, and metadata
+channel per key expression (and login: the Zenoh session id the messages came from, in the
+channel's metadata) with JSON messages and the JSON Schema of their Struct, and metadata
 records `session_start`, `recorder` and `platform` (where the file was made: the math, numpy and
 its SIMD dispatch, CPU, Python, OS and C library; amps.ieeemath.machine). Readers refuse a newer or unknown version in one line;
 files written before versions were recorded (format 0) read as they always did.
@@ -80,18 +81,21 @@ class RecordingWriter:
                                                     data=json.dumps(json_schema(t)).encode())
             for t in MESSAGE_TYPES
         }
-        self.channels: dict[str, int] = {}
+        self.channels: dict[tuple[str, str], int] = {}
         self.count = 0
         self.finished = False
         self._file.flush()
 
 
-    def write(self, key: str, msg, data: bytes, log_time: int) -> None:
+    def write(self, key: str, msg, data: bytes, log_time: int, login: str = "") -> None:
+        """One message of channel `key`, from Zenoh session `login` (its source's id; "" unknown):
+        a channel per (key, login), so a reader can tell a service's own messages from another
+        login's on the same key (own_messages)."""
         name = type(msg).__name__
-        if key not in self.channels:
-            self.channels[key] = self.writer.register_channel(topic=key, message_encoding="json",
-                                                              schema_id=self.schemas[name])
-        self.writer.add_message(channel_id=self.channels[key], log_time=log_time, data=data,
+        if (key, login) not in self.channels:
+            self.channels[key, login] = self.writer.register_channel(
+                topic=key, message_encoding="json", schema_id=self.schemas[name], metadata={"login": login} if login else {})
+        self.writer.add_message(channel_id=self.channels[key, login], log_time=log_time, data=data,
                                 publish_time=msg.header.stamp_ns or log_time, sequence=msg.header.seq & 0xFFFFFFFF)
         self.count += 1
 
@@ -121,6 +125,8 @@ class Entry:
     data: bytes
     upgraded: bool = False
     """`msg` is an older schema's message in today's form (`topic` is today's key; `data`, as written)."""
+    login: str = ""
+    """The Zenoh session id it came from, as the recorder had it ("" in a file from before schema 6)."""
 
 
 @dataclass
@@ -141,6 +147,9 @@ class Recording:
     """Messages whose JSON did not decode as their channel's type (dropped)."""
     strays: int = 0
     """Messages left out as not their publisher's own (see own_messages)."""
+    contested: list[str] = field(default_factory=list)
+    """Sequence numbers of a publisher recorded twice with different content, for people (see
+    own_messages): which of the two the session used cannot be told, so verify fails on it."""
     warnings: list[str] = field(default_factory=list)
 
     @property
@@ -257,7 +266,7 @@ def read(path: str | Path) -> Recording:
     if path.is_dir():
         raise RecordingError(f"{path}: is a directory, not an MCAP file")
     rec = Recording(path=path, total_bytes=path.stat().st_size)
-    channels: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
     profile = None
     try:
         f = open(path, "rb")
@@ -281,9 +290,9 @@ def read(path: str | Path) -> Recording:
                             raise RecordingError(
                                 f"{path}: an MCAP file, but not an AMPS recording (profile {profile!r}, library {record.library!r})")
                     case Channel():
-                        channels[record.id] = record.topic
+                        channels[record.id] = (record.topic, record.metadata.get("login", ""))
                     case Message():
-                        topic = channels.get(record.channel_id, "?")
+                        topic, login = channels.get(record.channel_id, ("?", ""))
                         try:
                             written = decode_recorded(topic, record.data, today=False)
                         except (msgspec.DecodeError, msgspec.ValidationError):
@@ -294,7 +303,8 @@ def read(path: str | Path) -> Recording:
                         msg = upgrade(written)  # an older schema's message in today's form, on today's key
                         if msg is not written:
                             topic = key_expr(msg.header.session, type(msg), topic.split("/")[2])
-                        rec.entries.append(Entry(topic, record.log_time, record.publish_time, msg, record.data, msg is not written))
+                        rec.entries.append(Entry(topic, record.log_time, record.publish_time, msg, record.data,
+                                                 msg is not written, login))
                     case Metadata():
                         rec.metadata[record.name] = dict(record.metadata)
                         if record.name == VERSION_RECORD:
@@ -316,10 +326,13 @@ def read(path: str | Path) -> Recording:
                 f"({_what(e)}); recovered {len(rec.entries):,} messages up to the last good chunk")
     if profile is None:
         raise RecordingError(f"{path}: not a readable MCAP file (no header)")
-    rec.entries, rec.strays = own_messages(rec.entries)
+    rec.entries, rec.strays, rec.contested = own_messages(rec.entries)
     if rec.strays:
-        rec.warnings.append(f"{path}: left out {rec.strays} stray messages (a repeated publisher sequence number, "
-                            "or one past what the publisher reported sending)")
+        rec.warnings.append(f"{path}: left out {rec.strays} stray messages (from another login of a service, a repeated "
+                            "publisher sequence number, or one past what the publisher reported sending)")
+    if rec.contested:
+        rec.warnings.append(f"{path}: contested: {len(rec.contested)} sequence number(s) recorded twice with different "
+                            f"content, first {rec.contested[0]}")
     rec.entries, mixed = one_lane_only(rec.entries, rec.sessions)
     if mixed:
         rec.bad_messages += mixed
@@ -346,26 +359,47 @@ def one_lane_only(entries: list[Entry], sessions: dict[str, SessionStart]) -> tu
     return out, len(entries) - len(out)
 
 
-def own_messages(entries: list[Entry]) -> tuple[list[Entry], int]:
-    """Each session's messages as its services sent them: every (session, publisher, seq) once, the
-    first recorded, and none past the count the publisher's report gives. What the bus carried
-    besides (a duplicate, a forged copy that came later) is a stray, counted and left out, so the
-    summaries count the protocol, not the bus."""
+def own_messages(entries: list[Entry]) -> tuple[list[Entry], int, list[str]]:
+    """Each session's messages as its services sent them, and what the bus carried besides: the
+    messages, how many were left out (strays), and the contested sequence numbers.
+
+    A message on service X's key is X's own when it came from X's login (the Zenoh session id its
+    session start names for X; a file without logins, before schema 6, attributes by key alone);
+    a report counts only from X's own login and when it names X itself. Of X's own, every (session,
+    X, seq) is taken once, the first recorded, and none past the count X's report gives. A stray
+    (another login's message, a copy, one past the count) is counted and left out, so the
+    summaries count the protocol, not the bus. A second message of one (session, X, seq) with other
+    content is also contested: which of the two X sent cannot be told from the file, so verify
+    fails naming it (a copy of the same bytes is a harmless duplicate)."""
+    logins = {e.msg.config.session: e.msg.logins for e in entries if isinstance(e.msg, SessionStart)}
+
+    def own(e: Entry, who: tuple[str, str]) -> bool:
+        want = logins.get(who[0], {}).get(who[1])
+        return want is None or e.login == want
+
     limit: dict[tuple[str, str], int] = {}
     for e in entries:
-        if isinstance(e.msg, ServiceReport):
-            limit.setdefault((e.msg.header.session, e.topic.split("/")[2]), sum(e.msg.sent.values()))
-    out, seen, strays = [], set(), 0
+        who = (e.msg.header.session, e.topic.split("/")[2])
+        if isinstance(e.msg, ServiceReport) and e.msg.service == who[1] and own(e, who):
+            limit.setdefault(who, sum(e.msg.sent.values()))
+    out, first, strays, contested = [], {}, 0, []
     for e in entries:
         who = (e.msg.header.session, e.topic.split("/")[2])
         key = (*who, e.msg.header.seq)
-        past = not isinstance(e.msg, ServiceReport) and who in limit and e.msg.header.seq >= limit[who]
-        if key in seen or past:
+        if not own(e, who) or (isinstance(e.msg, ServiceReport) and e.msg.service != who[1]):
             strays += 1
             continue
-        seen.add(key)
+        if key in first:
+            strays += 1
+            if e.data != first[key]:
+                contested.append(f"{who[1]} seq {key[2]} of session {who[0]} ({type(e.msg).__name__} on {e.topic})")
+            continue
+        if not isinstance(e.msg, ServiceReport) and who in limit and e.msg.header.seq >= limit[who]:
+            strays += 1
+            continue
+        first[key] = e.data
         out.append(e)
-    return out, strays
+    return out, strays, contested
 
 
 def lineage(rec: Recording, session: str | None = None) -> list[Path]:

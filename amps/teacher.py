@@ -28,12 +28,17 @@ class OracleConfig:
     reaction_ms: float = 0.0
     """Median reaction time in ms a simulated participant's feedback is stamped with (log-normal
     around it, REACTION_SPREAD); 0: none (-1 on the message). It changes no feedback value."""
+    silent_cell: int = -1
+    """A cell (y * width + x) on which it never gives feedback, as two of the study's participants
+    did for one cell each; -1: none."""
 
     def __post_init__(self) -> None:
         for name in ("feedback_prob", "accuracy", "confusion"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ConfigError(f"{name} must be in [0, 1], got {v}")
+        if self.silent_cell < -1:
+            raise ConfigError(f"silent_cell must be a cell number, or -1 for none, got {self.silent_cell}")
         if not 0.0 <= self.reaction_ms <= MAX_REACTION_MS:
             raise ConfigError(f"reaction_ms must be in [0, {MAX_REACTION_MS:g}], got {self.reaction_ms}")
 

@@ -5,7 +5,7 @@
 Three rounds against `amps up --episodes N` (seed 0), each flooding feedback +1 for every step of
 every episode from before the session starts to its end (the attack that rewrote learning on the
 open bus): an outsider without credentials (a peer: a client is refused at once); an insider with
-the attention service's own credentials (a router of `amps keys`); and the same outsider on
+the attention service's own credentials, a second login of it (a router of `amps keys`); and the same outsider on
 `--open-bus`, the control. Prints, per round: feedback forged, what the intruder heard, strays in
 the recording, and whether learning equals the clean run. Then kills each service with SIGKILL at
 a random episode and says whether the recovered session equals the clean run.
@@ -88,6 +88,17 @@ class Intruder:
         self.session.close()
 
 
+def another_login(endpoint: str, path: Path) -> zenoh.Config:
+    """A client config of `path` (one service's file of `amps keys`) as a second login would use it:
+    the same user and password, another Zenoh session id (with the file's own id, Zenoh refuses
+    the open while the service is connected)."""
+    from amps.services.access import zenoh_id
+
+    conf = bus_config([endpoint], [], None, path)
+    conf.insert_json5("id", json.dumps(zenoh_id()))
+    return conf
+
+
 def forged_in(rec: Path) -> int:
     """Feedback messages in a recording beyond what the teacher reported sending."""
     from mcap.reader import make_reader
@@ -127,7 +138,7 @@ def attack(kind: str, episodes: int, folder: Path) -> dict:
         router.stdout.readline()
         p = subprocess.Popen([*AMPS, "up", "--connect", endpoint, "--credentials", str(keys / sid), *common],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
-        conf = bus_config([endpoint], [], None, keys / sid / "attention.json5")
+        conf = another_login(endpoint, keys / sid / "attention.json5")
         listen = (f"amps/{sid}/environment/lane_observation", f"amps/{sid}/learner/lane_action")
     else:
         extra = ["--open-bus"] if kind == "open-bus" else []

@@ -38,7 +38,7 @@ def describe(rec: Recording) -> dict[str, Any]:
             "ended": any(isinstance(m, SessionEnd) for m in mine),
             "duration_s": (max(times) - min(times)) / 1e9 if times else 0.0,
             "parent_recording": start.parent_recording, "parent_episode": start.parent_episode,
-            "versions": start.versions, "config": msgspec.to_builtins(cfg),
+            "versions": start.versions, "config": msgspec.to_builtins(cfg), "logins": start.logins,
             "lanes": lane_count(cfg), "conditions": [c.name for c in conditions_of(cfg)], "runs": cfg.runs,
         })
         if lane_count(cfg) > 1:  # many lanes: the mean AUC per condition
@@ -51,7 +51,7 @@ def describe(rec: Recording) -> dict[str, Any]:
         "converted": sum(e.upgraded for e in rec.entries),
         "finished_cleanly": rec.finished, "complete": rec.complete, "truncated": rec.truncated,
         "recovered_bytes": rec.recovered_bytes, "bad_messages": rec.bad_messages, "strays": rec.strays,
-        "warnings": rec.warnings, "made_on": rec.metadata.get(PLATFORM_RECORD, {}),
+        "contested": rec.contested, "warnings": rec.warnings, "made_on": rec.metadata.get(PLATFORM_RECORD, {}),
         "topics": dict(sorted(topics.items())), "sessions": sessions,
     }
 
@@ -59,6 +59,7 @@ def describe(rec: Recording) -> dict[str, Any]:
 def render(doc: dict[str, Any]) -> str:
     """The human-readable form of `describe`."""
     lines = [f"{doc['path']}: {doc['messages']:,} messages, {doc['bytes']:,} bytes, format {doc['format_version']}, "
+             f"schema {doc['schema_version']}, "
              + ("finished cleanly" if doc["finished_cleanly"] else "NOT finished cleanly")
              + ("" if doc["complete"] or not doc["finished_cleanly"] else " (recorder reports it incomplete)")]
     lines.append(f"  made on {describe_machine(doc['made_on'])}")
@@ -67,6 +68,11 @@ def render(doc: dict[str, Any]) -> str:
                      f"(schema {SCHEMA_VERSION}), listed under today's topics")
     if doc["truncated"]:
         lines.append(f"  recovered {doc['recovered_bytes']:,} of {doc['bytes']:,} bytes")
+    if doc["strays"]:
+        lines.append(f"  left out {doc['strays']:,} stray messages (another login's, copies, past a publisher's count)")
+    if doc["contested"]:
+        lines.append(f"  CONTESTED: {len(doc['contested'])} sequence number(s) recorded twice with different content, "
+                     f"first {doc['contested'][0]} (replay verify fails on it)")
     for s in doc["sessions"]:
         fb = s["feedback"]
         if s["lanes"] > 1:
@@ -88,6 +94,8 @@ def render(doc: dict[str, Any]) -> str:
             + ("" if s["ended"] else ", no session end"),
             f"  feedback: {fb['positive']} good, {fb['negative']} bad, {fb['none']} none",
         ]
+        if s["logins"]:
+            lines.append("  logins (Zenoh session ids): " + ", ".join(f"{k} {v[:8]}" for k, v in sorted(s["logins"].items())))
         if s["parent_recording"]:
             lines.append(f"  resumed from {s['parent_recording']} at episode {s['parent_episode']} (parent recording)")
     lines.append("  messages per topic:")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -15,19 +16,22 @@ from amps.replay.lanes import lane_steps, verify_lanes
 from amps.replay.verify import proven_checkpoints
 from amps.schemas.messages import LaneCheckpoint, SessionConfig
 from amps.simulation import Condition, SimConfig, SimResult, simulate
+from amps.teacher import OracleConfig
 from amps.storage import Recording, RecordingError, read_parent
 
 
 def resume(rec: Recording, from_episode: int, episodes: int, runs: int, schedule: str | None = None,
            seed: int | None = None, session: str | None = None, progress: bool = False,
-           parent: Recording | None = None, proven: bool = False) -> tuple[dict[str, Any], SimResult]:
+           parent: Recording | None = None, proven: bool = False,
+           oracle: OracleConfig | None = None) -> tuple[dict[str, Any], SimResult]:
     """R simulated continuations of the recorded learner from the start of `from_episode` to `episodes`.
 
     Everything the recording's config says carries over: algorithm, schedule, sensor (brought to
     its state at `from_episode` with the recorded true attention), oracle, table and learner; the
     continuations draw the random numbers of runs r, r+1, ..., r+R-1 where r is the recorded run,
     so continuation 0 on the recorded settings is exactly the rest of the recorded session.
-    `schedule` and `seed` override the recorded ones; the document names what was overridden."""
+    `schedule`, `seed` and `oracle` (the continuation's simulated teacher) override the recorded
+    ones; the document names what was overridden."""
     start = rec.session(session)
     cfg = start.config
     if from_episode < 1:
@@ -37,9 +41,11 @@ def resume(rec: Recording, from_episode: int, episodes: int, runs: int, schedule
     # (`proven`: the caller proved it on the recording this one is a view of, a lane of many)
     cp = rec.checkpoint_before(from_episode, cfg.session) if proven else proven_checkpoint(rec, from_episode, cfg.session, parent)
     overridden = {k: v for k, v in (("schedule", schedule), ("seed", seed)) if v is not None and v != getattr(cfg, k)}
+    if oracle is not None and oracle != oracle_of(cfg):
+        overridden["oracle"] = dataclasses.asdict(oracle)
     schedule = schedule or cfg.schedule
     sim = SimConfig(seed=cfg.seed if seed is None else seed, episodes=episodes, table=table_of(cfg),
-                    oracle=oracle_of(cfg), learner=learner_config_of(cfg))
+                    oracle=oracle or oracle_of(cfg), learner=learner_config_of(cfg))
     truth = rec.true_attention(from_episode, cfg.session, parent)  # a noisy sensor's history, up the chain of parents
     run_ids = range(cfg.run, cfg.run + runs)
     result = simulate([Condition(cfg.algorithm, schedule, sensor_of(cfg))], run_ids, sim, progress=progress,
@@ -95,16 +101,16 @@ def proven_checkpoint(rec: Recording, from_episode: int, session: str | None = N
 
 
 def live_config(rec: Recording, from_episode: int, episodes: int, schedule: str | None, seed: int | None,
-                new_session: str | None, session: str | None = None) -> SessionConfig:
+                new_session: str | None, session: str | None = None, **oracle) -> SessionConfig:
     """The config of a live session that continues the recording on the bus: the recorded config
     (algorithm, run, sensor, oracle, table, learner) with the new session id, episode range and
-    parent; `schedule` and `seed` override."""
+    parent; `schedule`, `seed` and `oracle` settings override."""
     start = rec.session(session)
     cfg = start.config
     proven_checkpoint(rec, from_episode, cfg.session)  # fail early, with the clear message
     return continuation(cfg, str(Path(rec.path).resolve()), from_episode, start.header.stamp_ns,
                         session=new_session or f"{cfg.session}-from{from_episode}", episodes=episodes,
-                        schedule=schedule or cfg.schedule, seed=cfg.seed if seed is None else seed)
+                        schedule=schedule or cfg.schedule, seed=cfg.seed if seed is None else seed, **oracle)
 
 
 def plot_resume(doc: dict[str, Any], path: str | Path) -> Path:

@@ -41,7 +41,7 @@ CountTable = Annotated[list[int], msgspec.Meta(max_length=TABLE_ENTRIES)]
 SeenTable = Annotated[list[bool], msgspec.Meta(max_length=TABLE_ENTRIES)]
 """A checkpoint's tables, (state, action) row-major (many lanes: lane-major first)."""
 
-SCHEMA_VERSION = 5
+SCHEMA_VERSION = 6
 """Version of the message definitions below; recorded in every file (amps.storage).
 Raise it when a change would make an older reader misread a message. 2: the web teacher (Feedback's
 reaction time, Click, PageEvent, the session's feedback window). 3: lanes (the session's runs,
@@ -52,7 +52,9 @@ Transition, Attention, TrueAttention, Feedback, EpisodeEnd and Checkpoint are le
 older files, converted on read, never on the bus). 5: one engine: a one-run session runs the lane
 cores with one lane, two hops a step (an observation every step, perception a step ahead, feedback
 on the action: an older reader would take the perception ahead for a missing step); PageEvent's
-count (refusals summed)."""
+count (refusals summed). 6: attribution: SessionStart's logins (each service's Zenoh session id,
+from the ready handshake), and a channel per (key, login) with the login in its metadata (readers
+leave out what came from another login of a service); the oracle's silent cell."""
 
 
 class Header(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -108,6 +110,8 @@ class SessionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     confusion: Probability = _O.confusion
     reaction_ms: Annotated[float, msgspec.Meta(ge=0.0, le=60_000.0)] = _O.reaction_ms
     """Oracle: median reaction time in ms stamped on its feedback (a simulated participant; 0: none)."""
+    silent_cell: Annotated[int, msgspec.Meta(ge=-1, le=MAX_SIDE * MAX_SIDE)] = _O.silent_cell
+    """Oracle: a cell (y * width + x) it never gives feedback on (a simulated participant; -1: none)."""
     attention: Name = "scheduled"
     """Attention service kind: scheduled (perceived = true), noisy (the sensor below), or page (the web
     teacher's page: perceived from what it shows of the person, true from their toggle)."""
@@ -163,6 +167,10 @@ class SessionStart(Message, frozen=True):
     """For a resumed session: the recording it continues (empty otherwise)."""
     parent_episode: int = -1
     """For a resumed session: the first episode taken over from the parent."""
+    logins: Annotated[dict[Name, Name], msgspec.Meta(max_length=16)] = {}
+    """Each service's Zenoh session id (hex), as its config reply at the ready handshake came
+    from it (the environment's own too): what a message on a service's key must come from
+    (docs/design.md, "Security"). Empty in a session not run on the bus."""
 
 
 class Click(Message, frozen=True):

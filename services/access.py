@@ -1,8 +1,11 @@
 """Who may say what on a session's bus, with Zenoh's own security (docs/design.md, "Security").
 
 Every service authenticates to the router with a user name and password of its own (Zenoh's
-usrpwd authentication), and the router's access control lets each user put only on its own
-service's keys and subscribe only to what that service consumes. Services are Zenoh clients of
+usrpwd authentication) and one Zenoh session id (the `id` of its client config), and the router's
+access control lets each (user, id) put only on its own service's keys and subscribe only to
+what that service consumes. A second login with the same credentials is another session id
+(denied everything) or the same one (Zenoh refuses a second session of one id while the first
+is connected), so what arrives on a service's key came from its one login. Services are Zenoh clients of
 the router, so every message passes the router's rules (peers would open links to each other that
 the router never sees).
 
@@ -91,10 +94,23 @@ def ingress_rules(sid: str, name: str) -> list[dict]:
     return rules
 
 
-def access_control(sids: list[str]) -> dict:
+def zenoh_id() -> str:
+    """A fresh Zenoh session id: 16 random bytes in hex, the first non-zero (Zenoh's id is a
+    non-zero number of at most 16 bytes, written in hex without leading zeros)."""
+    while True:
+        zid = secrets.token_hex(16)
+        if zid[0] != "0":
+            return zid
+
+
+def access_control(sids: list[str], ids: dict[tuple[str, str], str] | None = None) -> dict:
     """The router's `access_control` section for sessions `sids`: deny by default; per identity,
     its ingress rules; to every identity of a session, whatever the router routes to it on that
-    session's keys (what reaches a client is only what it subscribed to or asked for)."""
+    session's keys (what reaches a client is only what it subscribed to or asked for). `ids`
+    binds a (session, service) to one Zenoh session id: its rules are for that user *and* that id
+    (a subject of both), so another login with the same credentials gets nothing in. The observer
+    is bound to none: several may watch at once, and it may say nothing but that it watches."""
+    ids = ids or {}
     rules, subjects, policies = [], [], []
     for sid in sids:
         deliver = f"{sid}.deliver"
@@ -104,7 +120,8 @@ def access_control(sids: list[str]) -> dict:
             subject = username(sid, name)
             own = ingress_rules(sid, name)
             rules += own
-            subjects.append({"id": subject, "usernames": [subject]})
+            subjects.append({"id": subject, "usernames": [subject],
+                             **({"zids": [ids[sid, name]]} if (sid, name) in ids else {})})
             policies.append({"id": subject, "rules": [r["id"] for r in own] + [deliver], "subjects": [subject]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
@@ -164,8 +181,10 @@ def write_keys(folder: Path, sids: list[str], users_path: str | None = None, lis
     container, its mount point), by default the file written here; `listen`, the router's endpoints
     (else the router's default or its --listen). With `tls`, a folder of TLS_FILES: the router
     gets its certificate and key and every client the authority to check it by, each inside the
-    config (base64), so a client's one file is all it needs on another host."""
+    config (base64), so a client's one file is all it needs on another host. Each service's client
+    config names its Zenoh session id, and the router's rules are for that id alone (access_control)."""
     keys = Keys(folder)
+    ids = {(sid, name): zenoh_id() for sid in sids for name in SERVICES}
     folder.mkdir(parents=True, exist_ok=True, mode=0o700)
     os.chmod(folder, 0o700)
     lines = []
@@ -178,6 +197,7 @@ def write_keys(folder: Path, sids: list[str], users_path: str | None = None, lis
             if tls:
                 transport["link"] = {"tls": {"root_ca_certificate_base64": _base64(tls / TLS_FILES["ca"])}}
             _private(keys.session(sid).client(name), json.dumps({
+                **({"id": ids[sid, name]} if (sid, name) in ids else {}),
                 "mode": "client",
                 "scouting": {"multicast": {"enabled": False}},
                 "transport": transport,
@@ -193,6 +213,6 @@ def write_keys(folder: Path, sids: list[str], users_path: str | None = None, lis
             **({"link": {"tls": {"listen_certificate_base64": _base64(tls / TLS_FILES["certificate"]),
                                  "listen_private_key_base64": _base64(tls / TLS_FILES["key"])}}} if tls else {}),
         },
-        "access_control": access_control(sids),
+        "access_control": access_control(sids, ids),
     }, indent=2) + "\n")
     return keys

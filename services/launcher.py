@@ -34,7 +34,7 @@ from amps.progress import progress_bar
 from amps.services.access import MONITOR, Credentials, write_keys
 from amps.services.cli import leave, run_service
 from amps.services.runtime import (
-    EXIT_CANNOT_WRITE, EXIT_INTERRUPTED, EXIT_PEER_LEFT, EXIT_STALLED, LAUNCHER_PID, die_with_parent,
+    EXIT_CANNOT_WRITE, EXIT_INTERRUPTED, EXIT_PEER_LEFT, EXIT_STALLED, LAUNCHER_PID, die_with_parent, login_of,
 )
 from amps.services.session import session_argv
 from amps.storage import RecordingError, read
@@ -89,14 +89,21 @@ class Summary:
     found: list[tuple[str | None, int]] = field(default_factory=list)
     """What it found (read_back's answer), once done."""
 
+    logins: dict[str, str] = field(default_factory=dict)
+    """Each service's Zenoh session id, from the session start: what else comes on its key is not its own."""
+
     def on_sample(self, sample: zenoh.Sample) -> None:
         try:
             msg = decode(sample.payload.to_bytes())
         except (msgspec.DecodeError, msgspec.ValidationError):
             return
+        login = login_of(sample.source_info.source_id) if sample.source_info is not None else ""
+        want = self.logins.get(str(sample.key_expr).split("/")[2])
+        if want is not None and login != want:  # another login's (an open bus lets anyone put): counts for nothing
+            return
         match msg:
-            case SessionStart():
-                self.start_ns = msg.header.stamp_ns
+            case SessionStart() if not self.logins:
+                self.start_ns, self.logins = msg.header.stamp_ns, dict(msg.logins)
             case LaneEpisodeEnd() if msg.header.episode in self.episodes and msg.header.episode not in self.by_episode:
                 many = len(msg.lanes) > 1  # many lanes: the mean return, the cups dropped over the lanes
                 self.by_episode[msg.header.episode] = (float(np.mean(msg.ret)) if many else msg.ret[0], int(sum(msg.dropped)))
@@ -115,7 +122,6 @@ def router(listen: list[str], config_file: Path | None = None) -> int:
     `config_file` (`amps keys`), it authenticates and enforces access control."""
     done = threading.Event()
     stop_on_signals(done)
-    raise_open_files()
     raise_open_files()
     conf = bus_config([], listen, "router", config_file)
     endpoints = listen or json.loads(conf.get_json("listen/endpoints"))
@@ -467,7 +473,6 @@ def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | N
         else:
             made = write_keys(Path(private), [cfg.session]) if secure else None
             keys = made.session(cfg.session) if made else None
-            raise_open_files()
             raise_open_files()
             conf = bus_config([], [router], "router", made.router if made else None)
             if made:  # every service is an authenticated client

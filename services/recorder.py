@@ -26,7 +26,9 @@ from amps.nodes import own_end
 from amps.schemas.messages import (
     LaneCheckpoint, LaneEpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart,
 )
-from amps.services.runtime import EXIT_CANNOT_WRITE, EXIT_INTERRUPTED, EXIT_PEER_LEFT, Inbox, Outbox, Watch, cpu_seconds, log_for
+from amps.services.runtime import (
+    EXIT_CANNOT_WRITE, EXIT_INTERRUPTED, EXIT_PEER_LEFT, Inbox, Outbox, Watch, cpu_seconds, log_for, login_of,
+)
 from amps.storage import RecordingWriter, parent_reference
 
 POLL = 0.005
@@ -88,8 +90,8 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
     expected = [s for s in cfg.services if s != "recorder"]
     last_end = [cfg.first_episode - 1]
     """The last episode end recorded."""
-    started: list[SessionConfig | None] = [None]
-    """The config the session's start carries (the environment's: what really ran)."""
+    started: list[SessionStart | None] = [None]
+    """The session's start (the environment's: what really ran, and each service's login)."""
 
     with open_session(conf) as session:
         inbox, out = Inbox(log), Outbox(session, sid, "recorder")
@@ -101,23 +103,35 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
             msg = inbox.decode(sample)
             if msg is None:
                 return
+            login = login_of(sample.source_info.source_id) if sample.source_info is not None else ""
             try:
-                rec.write(key, msg, data, now)
+                rec.write(key, msg, data, now, login)
                 if isinstance(msg, (SessionStart, LaneEpisodeEnd, LaneCheckpoint)):  # what a restart continues from
                     rec.flush()
             except OSError as e:  # disk full, file gone: stop the session loudly, not silently
                 failed.append(e)
                 log.error("cannot write %s: %s; stopping", path, e)
                 return
+            publisher = key.split("/")[2]
+            # What came from another login of the key's service is recorded (on a channel of that
+            # login: amps.storage.own_messages leaves it out) but counts for nothing here.
+            want = started[0].logins.get(publisher) if started[0] is not None else None
+            if (want is not None and login != want) or (isinstance(msg, ServiceReport) and msg.service != publisher):
+                inbox.dropped += 1
+                log.warning("a %s on %s's key from %s, not its login %s: recorded as a stray, counted for nothing",
+                            type(msg).__name__, publisher, f"login {login}" if login else "an unattributed sender",
+                            want or "(not declared)")
+                return
             match msg:
                 case ServiceReport():
-                    reports[msg.service] = msg
+                    reports.setdefault(publisher, msg)
                 case _:
-                    seqs[key.split("/")[2]].add(msg.header.seq)
+                    seqs[publisher].add(msg.header.seq)
             match msg:
                 case SessionStart():
-                    if msg.config.session == sid and started[0] is None:
-                        started[0] = msg.config
+                    # Its own: this session's, sent by the login it names for the environment.
+                    if msg.config.session == sid and started[0] is None and msg.logins.get("environment", login) == login:
+                        started[0] = msg
                         last_end[0] = msg.config.first_episode - 1
                     rec.metadata("session_start", {
                         "config": msgspec.json.encode(msg.config).decode(),
@@ -131,7 +145,7 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
                     # Only the session's own end: its id, run and episode count (as its start says: the
                     # session's config, which may be a replayed one), after its last episode. A forged
                     # end is kept in the file, as the bus carried it, but ends nothing.
-                    own = started[0] or cfg
+                    own = started[0].config if started[0] is not None else cfg
                     if own_end(msg, own, last_end[0]):
                         ended.set()
                     else:

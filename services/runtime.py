@@ -110,7 +110,10 @@ class Outbox:
                 key = key_expr(self.sid, t, self.service)
                 self.pubs[t] = (publisher(self.session, key), key)
             pub, key = self.pubs[t]
-            pub.put(encode(stamped(msg, next(self.seq))))
+            seq = next(self.seq)
+            # Zenoh's source info: the publisher's id (this session's Zenoh id and the publisher's
+            # number), by which the recorder attributes the message to this login (amps.storage).
+            pub.put(encode(stamped(msg, seq)), source_info=zenoh.SourceInfo(pub.id, seq))
             self.sent[key] += 1
 
     def report(self, dropped: int, recorded: int = -1) -> None:
@@ -154,12 +157,24 @@ class Inbox:
         return msg
 
 
-def service_config(session: zenoh.Session, sid: str, service: str, timeout: float = 5.0) -> SessionConfig:
-    """Ask a running service for its own SessionConfig."""
-    for reply in session.get(CONFIG.format(session=sid, service=service), timeout=timeout):
-        if reply.ok:
-            return msgspec.json.decode(reply.ok.payload.to_bytes(), type=SessionConfig)
-    raise BusError(f"service {service} did not answer for its config within {timeout:g} s")
+def service_config(session: zenoh.Session, sid: str, service: str, timeout: float = 5.0) -> tuple[SessionConfig, str]:
+    """Ask a running service for its own SessionConfig: that, and the Zenoh session id it came from
+    (the replier's, which Zenoh gives: the service's login, recorded in the session start). Two
+    answers (two logins of one service) are refused: which one runs the session cannot be told."""
+    answers = [(msgspec.json.decode(r.ok.payload.to_bytes(), type=SessionConfig), login_of(r.replier_id))
+               for r in session.get(CONFIG.format(session=sid, service=service), timeout=timeout) if r.ok]
+    logins = sorted({z for _, z in answers})
+    if len(logins) > 1:
+        raise BusError(f"service {service} answered from {len(logins)} Zenoh sessions ({', '.join(logins)}): "
+                       "two logins of one service; stop the one that is not the session's")
+    if not answers:
+        raise BusError(f"service {service} did not answer for its config within {timeout:g} s")
+    return answers[0]
+
+
+def login_of(entity) -> str:
+    """The Zenoh session id (hex) of an EntityGlobalId (a sample's source, a reply's replier), "" if none."""
+    return str(entity.zid) if entity is not None else ""
 
 
 class Watch:
@@ -307,14 +322,16 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
             try:
                 wait_for_services(session, sid, wait_for, float("inf") if person else ready_timeout, log, stop=done,
                                   token=READY)
+                logins = {node.name: str(session.info.zid())}
                 for name in (n for n in wait_for if n != "recorder"):
-                    theirs = service_config(session, sid, name)
+                    theirs, logins[name] = service_config(session, sid, name)
                     differ = config_differences(node.cfg, theirs)
                     if differ:
                         raise ConfigError(f"service {name} runs another session config ({'; '.join(differ)}); "
                                           "start every service with the same session flags")
                     if name in OWNED:
                         node.adopt(name, theirs)
+                node.logins = logins
             except ConfigError as e:
                 log.error("%s", e)
                 return 2

@@ -67,17 +67,19 @@ def add_session_flags(parser: argparse.ArgumentParser, defaults: SessionConfig =
                            help=f"{docs.get(f.name, '')} (default {str(default).lower() if kind is boolean else default})".strip())
 
 
-def add_config_flags(parser: argparse.ArgumentParser, names: tuple[str, ...], defaults: SessionConfig = SessionConfig()) -> None:
+def add_config_flags(parser: argparse.ArgumentParser, names: tuple[str, ...], defaults: SessionConfig = SessionConfig(),
+                     default_is: str | None = None) -> None:
     """Flags for some SessionConfig fields (a command that runs no session, `amps experiment`):
-    type and help from the field, its default said in the help; the parsed default is None, so the
-    command knows which were given. Their limits apply where the command builds its config
-    (validate_config)."""
+    type and help from the field, its default said in the help (or `default_is`, e.g. "the
+    recorded one"); the parsed default is None, so the command knows which were given. Their limits
+    apply where the command builds its config (validate_config)."""
     docs = _docs()
     for name in names:
         default = getattr(defaults, name)
         kind = boolean if isinstance(default, bool) else type(default)
+        said = default_is or (str(default).lower() if kind is boolean else str(default))
         parser.add_argument(_flag(name), dest=name, type=kind, default=None, metavar="true|false" if kind is boolean else None,
-                            help=f"{docs.get(name, '')} (default {str(default).lower() if kind is boolean else default:})".strip())
+                            help=f"{docs.get(name, '')} (default {said})".strip())
 
 
 def session_config(args: argparse.Namespace, **overrides) -> SessionConfig:

@@ -11,6 +11,7 @@ heat maps beside those of the feedback given in the sessions.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -20,52 +21,106 @@ import numpy as np
 from amps.attention import attended_episodes
 from amps.cup import ACTIONS
 from amps.errors import ConfigError
-from amps.nodes import ORACLE_FIELDS
+from amps.nodes import ORACLE_FIELDS, oracle_of, table_of
 from amps.plots import COLORS, LABELS, _pyplot, save, shade_attended
 from amps.progress import progress_bar
 from amps.replay.resume import resume
 from amps.replay.steps import steps_of
 from amps.stats import student, welch
 from amps.study import survey
-from amps.study.protocol import ALGORITHMS, CONTINUE_TO, EPISODES, PAPER, SCHEDULE, Participant, hint, participant_seed, scan
+from amps.teacher import OracleConfig, true_label
+from amps.study.protocol import (
+    ALGORITHMS, ATTENTIONS, CONTINUE_TO, DEFAULT_READING, EPISODES, PAPER, READINGS, SCHEDULE, TEACHERS, Participant, hint,
+    participant_seed, scan,
+)
 
-TEACHERS = ("none", "oracle")
-"""The continuation's teacher: none (the study's: the robot alone from episode 19 on), or the
-participant's oracle watching every continued episode."""
+def check_reading(teacher: str, attention: str) -> None:
+    """A reading of the continuation must be one of READINGS; ConfigError saying why not."""
+    if teacher not in TEACHERS:
+        raise ConfigError(f"--teacher {teacher}: one of {', '.join(TEACHERS)}")
+    if attention not in ATTENTIONS:
+        raise ConfigError(f"--attention {attention}: one of {', '.join(ATTENTIONS)}")
+    if teacher == "none" and attention != "never":
+        raise ConfigError(f"--teacher none has nobody to watch: --attention {attention} goes with a teacher (oracle or self)")
+    if teacher != "none" and attention == "never":
+        raise ConfigError(f"--teacher {teacher} with --attention never never watches: that is --teacher none")
 
 
-def continuation_schedule(teacher: str, to_episode: int) -> str:
-    """The schedule of the live episodes, then the continuation's attention: the study's own
-    schedule (no teacher), or its watched episodes and every continued one (the oracle)."""
-    if teacher == "none":
+def continuation_schedule(attention: str, to_episode: int) -> str:
+    """The schedule of the live episodes (the study's), then the continuation's attention: the
+    study's schedule itself when nobody watches after it, else its watched episodes and the
+    continuation's (ATTENTIONS) as episode ranges."""
+    if attention == "never":
         return SCHEDULE
-    watched = [*np.flatnonzero(attended_episodes(SCHEDULE, EPISODES)).tolist(), *range(EPISODES, to_episode)]
+    e = np.arange(EPISODES, to_episode)
+    live = attended_episodes(SCHEDULE, EPISODES)
+    later = live[e % EPISODES] if attention == "study" else attended_episodes(attention, to_episode)[EPISODES:]
     runs: list[list[int]] = []
-    for e in watched:
-        if runs and runs[-1][1] == e - 1:
-            runs[-1][1] = e
+    for i in np.flatnonzero(np.concatenate([live, later])).tolist():
+        if runs and runs[-1][1] == i - 1:
+            runs[-1][1] = i
         else:
-            runs.append([e, e])
+            runs.append([i, i])
     return ",".join(f"{a}-{b}" for a, b in runs)
 
 
-def participant_numbers(p: Participant, runs: int, to_episode: int, teacher: str, seed: int | None) -> dict[str, Any]:
-    """One participant's row: its live returns and AUC, and its simulated continuation."""
+def self_traits(p: Participant) -> OracleConfig:
+    """The participant's own simulated self: a simulated participant's recorded traits; for a
+    person, an oracle with the person's measured feedback probability (feedback given per watched
+    step of the live session) and accuracy (the share of the person's labels that are the oracle's
+    label of the same push; a confused or wrong click counts against it)."""
+    cfg = p.config
+    if cfg.teacher == "oracle":
+        return oracle_of(cfg)
+    watched = given = right = 0
+    table = table_of(cfg)
+    for part, a, b in p.ranges():
+        s = steps_of(part, p.pid)
+        keep = (s.episode >= a) & (s.episode < b) & s.truth
+        fb = s.feedback[keep]
+        label = true_label(table, s.x[keep], s.y[keep], s.action[keep], s.next_x[keep], s.next_y[keep], s.fell[keep])
+        watched += int(keep.sum())
+        given += int((fb != 0).sum())
+        right += int(((fb != 0) & (fb == label)).sum())
+    return OracleConfig(feedback_prob=given / watched if watched else 0.0, accuracy=right / given if given else 1.0)
+
+
+def continuation_oracle(p: Participant, teacher: str) -> OracleConfig | None:
+    """The continuation's teacher (None: the recorded one, which nobody watching leaves unused)."""
+    return {"none": None, "oracle": OracleConfig(), "self": self_traits(p) if teacher == "self" else None}[teacher]
+
+
+def live_feedback(p: Participant) -> int:
+    """Feedback (good or bad) the participant gave in its live episodes."""
+    return sum(int((s.feedback[(s.episode >= a) & (s.episode < b)] != 0).sum())
+               for s, a, b in ((steps_of(part, p.pid), a, b) for part, a, b in p.ranges()))
+
+
+def participant_numbers(p: Participant, runs: int, to_episode: int, teacher: str, seed: int | None,
+                        attention: str | None = None) -> dict[str, Any]:
+    """One participant's row: its live returns and AUC, and its simulated continuation under the
+    reading (teacher, attention)."""
+    attention = attention or ("never" if teacher == "none" else DEFAULT_READING[1])
     got = p.returns()
     live = [got[e] for e in range(EPISODES)]
     parent = p.parts[-2] if len(p.parts) > 1 else None
     seed = None if seed is None else participant_seed(seed, p.pid)  # participants still share no stream
-    doc, _ = resume(p.last, EPISODES, to_episode, runs, continuation_schedule(teacher, to_episode), seed, parent=parent)
+    oracle = continuation_oracle(p, teacher)
+    doc, result = resume(p.last, EPISODES, to_episode, runs, continuation_schedule(attention, to_episode), seed,
+                         parent=parent, oracle=oracle)
     cfg = p.config
     return {
         "participant": p.pid, "algorithm": cfg.algorithm, "teacher": cfg.teacher, "seed": cfg.seed,
-        "continuation_seed": doc["seed"],
+        "continuation_seed": doc["seed"], "continuation_teacher": teacher, "continuation_attention": attention,
+        "continuation_oracle": dataclasses.asdict(oracle or oracle_of(cfg)),
         "recordings": [str(r.path.name) for r in p.parts],
         "traits": {k: getattr(cfg, k) for k in ORACLE_FIELDS} if cfg.teacher == "oracle" else None,
         "live_returns": live, "live_auc": float(sum(live)),
+        "live_feedback": live_feedback(p),
         "continuation_runs": doc["run_ids"], "continuation_auc": [float(sum(r)) for r in doc["returns"]],
         "continuation_auc_mean": doc["auc_continuation_mean"], "continuation_auc_sd": doc["auc_continuation_sd"],
         "continuation_mean_return": doc["mean_return"],
+        "continuation_feedback_mean": float((result.feedback != 0).sum(axis=(1, 2)).mean()),
     }
 
 
@@ -129,17 +184,20 @@ def read_surveys(folder: Path, participants: dict[str, Participant]) -> tuple[li
     return found, lines
 
 
-def analyze(folder: Path, runs: int, to_episode: int, teacher: str = "none", seed: int | None = None) -> dict[str, Any]:
-    """The analysis document of a study folder (see the module's doc)."""
+def study_participants(folder: Path) -> tuple[dict[str, Participant], list[str]]:
+    """The participants of a folder the analysis takes (every live episode and the checkpoint after
+    the last recorded, an algorithm the study compares), and one line for each left out and why;
+    ConfigError for a folder that holds neither a participant's recording nor a survey (the wrong
+    folder: an analysis of it would say nothing and overwrite the results of one that did)."""
     if not folder.is_dir():
         raise ConfigError(f"{folder}: no such study folder")
-    if to_episode <= EPISODES:
-        raise ConfigError(f"--to-episode {to_episode} must be past the {EPISODES} live episodes")
-    if teacher not in TEACHERS:
-        raise ConfigError(f"--teacher {teacher}: one of {', '.join(TEACHERS)}")
     participants, problems = scan(folder)
-    if not any(folder.glob("*.mcap")):
-        problems.append(f"{folder}: no recordings (*.mcap) in the folder")
+    if not participants and not any(folder.glob("*.survey.json")):
+        found = len(list(folder.glob("*.mcap")))
+        raise ConfigError(f"{folder}: no participant's recording here ({found} *.mcap file(s), none on the study protocol "
+                          f"as a participant's) and no survey: is this the study folder (amps study run/simulate --folder)?")
+    if not participants:
+        problems.append(f"{folder}: no participant's recording: the survey's answers only")
     whole = {}
     for pid, p in participants.items():
         if p.complete:
@@ -150,11 +208,27 @@ def analyze(folder: Path, runs: int, to_episode: int, teacher: str = "none", see
     for a in others:
         problems.append(f"{', '.join(q for q, p in whole.items() if p.algorithm == a)}: algorithm {a} is not one the study "
                         "compares: left out")
-    whole = {k: p for k, p in whole.items() if p.algorithm in ALGORITHMS}
+    return {k: p for k, p in whole.items() if p.algorithm in ALGORITHMS}, problems
+
+
+def _check_to(to_episode: int) -> None:
+    if to_episode <= EPISODES:
+        raise ConfigError(f"--to-episode {to_episode} must be past the {EPISODES} live episodes")
+
+
+def analyze(folder: Path, runs: int, to_episode: int, teacher: str = DEFAULT_READING[0], seed: int | None = None,
+            attention: str | None = None) -> dict[str, Any]:
+    """The analysis document of a study folder (see the module's doc) under one reading of the
+    continuation (teacher, attention; READINGS); `attention` None: never without a teacher, else
+    the default reading's."""
+    _check_to(to_episode)
+    attention = attention or ("never" if teacher == "none" else DEFAULT_READING[1])
+    check_reading(teacher, attention)
+    whole, problems = study_participants(folder)
     bar = progress_bar(len(whole), "participants", "participant")
     rows = []
     for p in whole.values():
-        rows.append(participant_numbers(p, runs, to_episode, teacher, seed))
+        rows.append(participant_numbers(p, runs, to_episode, teacher, seed, attention))
         bar.update()
     bar.close()
     surveys, lines = read_surveys(folder, whole)
@@ -167,14 +241,89 @@ def analyze(folder: Path, runs: int, to_episode: int, teacher: str = "none", see
     width, depth = (cfgs[0].width, cfgs[0].depth) if cfgs else (surveys[0].width, surveys[0].depth) if surveys else (6, 8)
     goal = list(cfgs[0].goal) if cfgs else list(surveys[0].goal) if surveys else [5, 3]
     return {
-        "folder": str(folder), "runs": runs, "to_episode": to_episode, "teacher": teacher, "seed": seed,
-        "schedule": continuation_schedule(teacher, to_episode), "live_episodes": EPISODES,
+        "folder": str(folder), "runs": runs, "to_episode": to_episode, "teacher": teacher, "attention": attention,
+        "default_reading": list(DEFAULT_READING), "seed": seed,
+        "schedule": continuation_schedule(attention, to_episode), "live_episodes": EPISODES,
         "participants": rows, "comparisons": comparisons, "problems": problems, "paper": PAPER,
         "table": {"width": width, "depth": depth, "goal": goal},
         "survey_counts": survey_counts(surveys, width, depth).tolist(),
         "feedback_counts": feedback_counts(list(whole.values()), width, depth).tolist(),
         "surveys": [s.participant for s in surveys],
     }
+
+
+SIGNIFICANCE = 0.05
+"""The level at which a reading's t test is called significant, as the paper's would be (p 0.085: not)."""
+
+
+def readings(folder: Path, runs: int, to_episode: int, seed: int | None = None) -> dict[str, Any]:
+    """Every reading of the continuation (READINGS) on one folder: per reading, AMPS and PS M (SD)
+    of the continuation's AUC, Student's and Welch's t and p, and whether the paper's direction
+    (AMPS above PS) and its significance at SIGNIFICANCE (not significant) hold."""
+    _check_to(to_episode)
+    whole, problems = study_participants(folder)
+    bar = progress_bar(len(whole) * len(READINGS), "continuations", "participant-reading")
+    out = []
+    live = None
+    for teacher, attention in READINGS:
+        rows = []
+        for p in whole.values():
+            rows.append(participant_numbers(p, runs, to_episode, teacher, seed, attention))
+            bar.update()
+        c, lines = compare(rows, "continuation_auc_mean")
+        problems += [line for line in lines if line not in problems]
+        if live is None:
+            live, _ = compare(rows, "live_auc")
+        out.append({"teacher": teacher, "attention": attention, "default": (teacher, attention) == DEFAULT_READING,
+                    "schedule": continuation_schedule(attention, to_episode), "comparison": c,
+                    "feedback_mean": {a: _mean([r["continuation_feedback_mean"] for r in rows if r["algorithm"] == a])
+                                      for a in ALGORITHMS},
+                    **verdict(c)})
+    bar.close()
+    return {"folder": str(folder), "runs": runs, "to_episode": to_episode, "seed": seed, "participants": sorted(whole),
+            "live": live, "readings": out, "paper": PAPER, "problems": problems, "significance": SIGNIFICANCE}
+
+
+def _mean(v: list[float]) -> float | None:
+    return float(np.mean(v)) if v else None
+
+
+def verdict(c: dict[str, Any]) -> dict[str, bool | None]:
+    """Whether a comparison has the paper's direction (AMPS above PS) and its significance (Student's
+    p on the same side of SIGNIFICANCE as the paper's); None without a t test."""
+    if "student" not in c:
+        return {"direction_holds": None, "significance_holds": None}
+    paper_significant = PAPER["continuation"]["p"] < SIGNIFICANCE
+    return {"direction_holds": bool(c["amps"]["mean"] > c["ps"]["mean"]),
+            "significance_holds": bool((c["student"]["p"] < SIGNIFICANCE) == paper_significant)}
+
+
+def readings_markdown(doc: dict[str, Any]) -> str:
+    """The readings table beside the paper."""
+    pc = doc["paper"]["continuation"]
+    lines = [f"# Readings of the continuation: {doc['folder']}", "",
+             f"{_n(len(doc['participants']), 'participant')}; episodes {EPISODES}-{doc['to_episode'] - 1} in simulation, "
+             f"{_n(doc['runs'], 'run')} per participant; the default reading is marked *.", "",
+             "| teacher | attention | AMPS M (SD) | PS M (SD) | Student t (df), p | Welch t (df), p | direction | "
+             f"significance (p < {doc['significance']:g}) | feedback per continuation, AMPS / PS |",
+             "|---|---|---|---|---|---|---|---|---|"]
+
+    def yes(v) -> str:
+        return "-" if v is None else "holds" if v else "no"
+
+    for r in doc["readings"]:
+        c = r["comparison"]
+        cell = {a: f"{_fmt(c[a]['mean'])} ({_fmt(c[a]['sd'])})" for a in ALGORITHMS}
+        tests = {n: (f"{c[n]['t']:.3f} ({c[n]['df']:.1f}), p={c[n]['p']:.3f}" if n in c else "-") for n in ("student", "welch")}
+        fb = r["feedback_mean"]
+        lines.append(f"| {r['teacher']}{' *' if r['default'] else ''} | {r['attention']} | {cell['amps']} | {cell['ps']} | "
+                     f"{tests['student']} | {tests['welch']} | {yes(r['direction_holds'])} | {yes(r['significance_holds'])} | "
+                     f"{_fmt(fb['amps'], 0)} / {_fmt(fb['ps'], 0)} |")
+    lines.append(f"| the paper | | {pc['amps'][0]:,} ({pc['amps'][1]:,}) | {pc['ps'][0]:,} ({pc['ps'][1]:,}) | "
+                 f"{pc['t']} (8), p={pc['p']} | | AMPS above PS | not significant | |")
+    if doc["problems"]:
+        lines += ["", "Left out or noted:", ""] + [f"- {p}" for p in doc["problems"]]
+    return "\n".join(lines) + "\n"
 
 
 def _n(n: int, what: str) -> str:
@@ -192,10 +341,13 @@ def summary_markdown(doc: dict[str, Any]) -> str:
     lines = [f"# Study analysis of {doc['folder']}", "",
              f"{_n(len(rows), 'participant')} ({counts}); "
              f"live episodes 0-{EPISODES - 1}; continuation in simulation to episode {doc['to_episode']}, {_n(doc['runs'], 'run')} "
-             f"per participant, teacher {doc['teacher']} (schedule {doc['schedule']})."
-             + ("" if doc["to_episode"] == CONTINUE_TO and doc["teacher"] == "none" else
-                f" The study's continuation is to episode {CONTINUE_TO} with no teacher: its numbers below are not comparable "
-                "with this continuation."), "",
+             f"per participant, reading: teacher {doc['teacher']}, attention {doc['attention']} (schedule {doc['schedule']})"
+             + (" (the default reading: the simulation experiment's oracle on its two-sessions schedule, "
+                "docs/design.md \"The study\")." if [doc["teacher"], doc["attention"]] == doc["default_reading"] else
+                f"; the default reading is teacher {doc['default_reading'][0]}, attention {doc['default_reading'][1]}.")
+             + ("" if doc["to_episode"] == CONTINUE_TO else
+                f" The study's continuation is to episode {CONTINUE_TO}: its numbers below are not comparable with this one."),
+             "",
              "| measure | AMPS M (SD) | PS M (SD) | Student t (df), p | Welch t (df), p | the study: AMPS | PS | t(8), p |",
              "|---|---|---|---|---|---|---|---|"]
     for key, name, paper in (("live_auc", f"AUC, live episodes 0-{EPISODES - 1}", PAPER["live"]),
@@ -241,7 +393,7 @@ def rewards_figure(doc: dict[str, Any], path: Path) -> Path:
     ax.set_xlabel("episode")
     ax.set_ylabel("mean return")
     ax.set_title(f"The study: {_n(len(doc['participants']), 'participant')}, live episodes then simulation "
-                 f"(teacher {doc['teacher']})", fontsize=10)
+                 f"(continuation: teacher {doc['teacher']}, attention {doc['attention']})", fontsize=10)
     ax.set_xlim(-0.5, doc["to_episode"] - 0.5)
     ax.legend(loc="lower right", fontsize=8, framealpha=0.9)
     return save(fig, path)

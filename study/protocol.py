@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from amps.cup import Table
 from amps.errors import ConfigError
 from amps.schemas.messages import SESSION_ID, LaneCheckpoint, LaneEpisodeEnd, SessionConfig
 from amps.storage import Recording, RecordingError, parent_of, read
@@ -30,6 +31,21 @@ ALGORITHMS = ("amps", "ps")
 DEFAULT_FOLDER = Path("recordings/study")
 SIMULATED_FOLDER = Path("recordings/study-simulated")
 
+TEACHERS = ("none", "oracle", "self")
+"""The continuation's teacher: none (the robot alone: the study's own protocol for episode 19 and
+on), the simulation experiment's oracle (section IV's: feedback with probability 0.9 while it
+watches, always right), or the participant's own simulated self (a simulated participant's
+traits; a person's estimated from the live session: self_traits)."""
+ATTENTIONS = ("never", "always", "two-sessions", "half", "study")
+"""When the continuation's teacher watches, from episode 20 on: never, always, the simulation
+experiment's schedules (two-sessions: episodes 20-29; half: alternate blocks of ten), or the
+study's own alternation repeated every 20 episodes (watched 0-9 and 15-18 of each block)."""
+READINGS = (("none", "never"), *((t, a) for t in TEACHERS[1:] for a in ATTENTIONS[1:]))
+"""Every reading of "finished in simulation": no teacher (nobody watches), or a teacher with an attention."""
+DEFAULT_READING = ("oracle", "two-sessions")
+"""The reading the analysis takes unless told otherwise (docs/design.md, "The study": why)."""
+
+
 PAPER = {
     "participants": 10, "df": 8,
     "live": {"amps": (-127.4, 348.566), "ps": (-180.9, 141.216), "t": 0.285, "p": 0.787},
@@ -38,10 +54,32 @@ PAPER = {
 """The study's published results (10 participants analysed, Student's t with 8 df): mean (SD) of
 the AUC of the first 20 live episodes, and of episodes 20-149 finished in simulation."""
 
-TRAITS = {"feedback_prob": (0.5, 0.95), "accuracy": (0.85, 1.0), "confusion": (0.0, 0.3), "reaction_ms": (500.0, 1500.0)}
-"""Ranges of a simulated participant's traits, each drawn uniformly per participant: how often it
-clicks while watching, how often its label is right, how often it judges the mirror-image push
-(the study's direction confusion), its median reaction time."""
+FEEDBACK_COUNT = (47, 88)
+"""The feedback one participant gave over the 14 watched episodes, as the paper reports its range."""
+WATCHED_PUSHES = 72
+"""Pushes in the 14 watched episodes of the study protocol, measured: the mean over AMPS and PS
+learners taught by the oracle at feedback probability 0.6 and 0.9 (71-78 and 66-74), 500 runs each
+(tests/test_study.py recomputes it). A participant's feedback probability is its count over this."""
+ACCURACY = (0.9, 1.0)
+"""A participant's label accuracy: its feedback "closely matched the feedback of the oracle"."""
+CONFUSED_SHARE = 0.2
+"""The share of participants with directional confusion: the paper saw it in its first four, two
+of whom are among the ten analysed."""
+CONFUSION = (0.1, 0.3)
+"""How often a confused participant judges the mirror-image push (the paper gives no rate: an assumption)."""
+SILENT_SHARE = 0.2
+"""The share of participants with one cell they never give feedback on: two of the paper's ten."""
+REACTION_MS = (500.0, 1500.0)
+"""A participant's median reaction time (the paper reports none: an assumption; it changes no value)."""
+TRAITS = ("feedback_prob", "accuracy", "confusion", "reaction_ms", "silent_cell")
+"""A simulated participant's traits, the oracle settings of its session (docs/design.md, "The study")."""
+
+
+def path_cells(table: Table) -> list[int]:
+    """The cells of the rectangle between the start and the goal (where every short path runs), as
+    cell numbers y * width + x: where a participant's silent cell is drawn."""
+    (x0, y0), (x1, y1) = table.start, table.goal
+    return [y * table.width + x for y in range(min(y0, y1), max(y0, y1) + 1) for x in range(min(x0, x1), max(x0, x1) + 1)]
 
 
 def participant_id(text: str) -> str:
@@ -64,12 +102,20 @@ def study_config(pid: str, algorithm: str, seed: int, **settings) -> SessionConf
                          episodes=EPISODES, **settings)
 
 
-def simulated_traits(seed: int, index: int) -> dict[str, float]:
-    """The traits of simulated participant `index` (0-based) of a study of seed `seed`."""
+def simulated_traits(seed: int, index: int, table: Table = Table()) -> dict[str, float]:
+    """The traits of simulated participant `index` (0-based) of a study of seed `seed`, drawn from
+    what the paper reports (each derivation beside its constant above): a feedback count in
+    FEEDBACK_COUNT, so a feedback probability of count / WATCHED_PUSHES (at most 1); an accuracy in
+    ACCURACY; directional confusion for CONFUSED_SHARE of them; one silent cell on the path for
+    SILENT_SHARE; a median reaction time. One generator per participant, the draws in this order."""
     rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, 0x57D7, index])))
-    out = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in TRAITS.items()}
-    out["reaction_ms"] = float(round(out["reaction_ms"]))
-    return out
+    count, accuracy = rng.uniform(*FEEDBACK_COUNT), rng.uniform(*ACCURACY)
+    confused, confusion = rng.random() < CONFUSED_SHARE, rng.uniform(*CONFUSION)
+    silent, cells = rng.random() < SILENT_SHARE, path_cells(table)
+    cell = cells[int(rng.integers(len(cells)))]
+    return {"feedback_prob": float(min(1.0, count / WATCHED_PUSHES)), "accuracy": float(accuracy),
+            "confusion": float(confusion) if confused else 0.0, "reaction_ms": float(round(rng.uniform(*REACTION_MS))),
+            "silent_cell": cell if silent else -1}
 
 
 @dataclass

@@ -182,6 +182,16 @@ class Lines:
         assert ok and line is not None, f"no line with {texts} in:\n" + "".join(self.lines[-30:])
         return line
 
+    def wait_count(self, text: str, n: int, timeout: float = 60.0) -> None:
+        """Block until `n` lines contain `text`; AssertionError after `timeout` or at EOF."""
+        def count() -> int:
+            return sum(1 for ln in self.lines if text in ln)
+
+        with self.cond:
+            ok = self.cond.wait_for(lambda: count() >= n or self.closed, timeout) and count() >= n
+            seen = count()
+        assert ok, f"{seen} of {n} lines with {text!r} in:\n" + "".join(self.lines[-30:])
+
     def text(self) -> str:
         self.thread.join(30)
         return "".join(self.lines)

@@ -92,3 +92,18 @@ def test_a_service_with_another_routers_credentials_says_it_was_refused(secured)
     out = amps("service", "teacher", "--session", "dep", "--connect", endpoint, "--config", tmp / "other/dep/teacher.json5")
     lines = [ln for ln in out.stderr.splitlines() if ln.startswith("amps service")]
     assert out.returncode == 2 and len(lines) == 1 and "refused this login: it does not know these credentials" in lines[0], out.stderr
+
+
+def test_a_service_started_twice_is_refused_saying_it_may_run_twice(secured):
+    """One session per Zenoh id (#25 item 2): the teacher's own file, while a teacher with it is up,
+    is refused at once, in one line that names that cause among the others."""
+    endpoint, tmp = secured
+    first = amps_popen("service", "teacher", "--session", "dep", "--connect", endpoint, "--config", tmp / "keys/dep/teacher.json5")
+    try:
+        Lines(first.stderr).wait_for("amps.teacher INFO up in session dep")
+        out = amps("service", "teacher", "--session", "dep", "--connect", endpoint, "--config", tmp / "keys/dep/teacher.json5",
+                   timeout=60)
+    finally:
+        stop_all({"teacher": first})
+    lines = [ln for ln in out.stderr.splitlines() if ln.startswith("amps service")]
+    assert out.returncode == 2 and len(lines) == 1 and "this service is connected already" in lines[0], out.stderr

@@ -8,6 +8,7 @@ recording; the control runs the same attack on an open bus and sees it get in.""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import stat
@@ -22,7 +23,7 @@ from amps.schemas.messages import Header, LaneEpisodeEnd, LaneFeedback, encode
 from amps.services.access import IDENTITIES, publishes, subscribes
 from amps.simulation import Condition, SimConfig, simulate
 from amps.storage import read
-from bench.attack import Intruder, forged_in
+from bench.attack import Intruder, another_login, forged_in
 from helpers import Listener, Lines, amps, amps_popen, children, free_port, stop_all, wait_exit
 
 EPISODES, SEED = 40, 3
@@ -61,8 +62,8 @@ def test_an_outsider_without_credentials_gets_nothing_in_and_nothing_out(tmp_pat
 
 
 def test_a_service_cannot_speak_for_another(tmp_path):
-    """On a router of `amps keys`: an intruder holding the attention service's own credentials may
-    hear what attention consumes, but not the learner's actions, and its feedback reaches nobody."""
+    """On a router of `amps keys`: an intruder holding the attention service's own credentials (a
+    second login: the same user, another Zenoh id) hears nothing, and its feedback reaches nobody."""
     keys, sid, port = tmp_path / "keys", "shared", free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     made = amps("keys", keys, "--session", sid)
@@ -77,11 +78,11 @@ def test_a_service_cannot_speak_for_another(tmp_path):
                                      "--episodes", EPISODES, "--seed", SEED, "--record", tmp_path / "s.mcap", "--timeout", 100)
         err = Lines(p.stderr)
         consumed, action = f"amps/{sid}/environment/lane_observation", f"amps/{sid}/learner/lane_action"
-        intruder = Intruder(bus_config([endpoint], [], None, keys / sid / "attention.json5"), sid, EPISODES, (consumed, action))
+        intruder = Intruder(another_login(endpoint, keys / sid / "attention.json5"), sid, EPISODES, (consumed, action))
         _finish(p, err, intruder)
     finally:
         stop_all(procs)
-    assert intruder.heard[consumed] > 0 and intruder.heard[action] == 0, intruder.heard
+    assert intruder.heard == {consumed: 0, action: 0}, intruder.heard
     recording = read(tmp_path / "s.mcap")
     assert recording.complete and recording.strays == 0 and forged_in(tmp_path / "s.mcap") == 0
     assert recording.returns(sid) == clean_returns()
@@ -227,37 +228,144 @@ def test_a_session_across_hosts_runs_over_tls(tmp_path):
 
 
 def test_a_forged_session_end_ends_nothing(tmp_path):
-    """Even with the environment's own credentials, a session end before the last episode is not
-    this session's: the recorder (like every service) keeps going and the file is complete."""
+    """On an open bus (on a secured one no other login gets a message in: see below), a session end
+    before the last episode is not this session's: every service drops it by the protocol's own
+    check, the recorder records it as a stray (it came from no login of the environment), and
+    all keep going: the file is complete."""
     from amps.schemas.messages import SessionEnd
 
-    keys, sid, port = tmp_path / "keys", "ends", free_port()
+    sid, port = "ends", free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     # Long enough that the forged end, put once the first checkpoint is heard, comes before the real
     # one however loaded the machine (40 episodes could all end before it), yet a session that ends.
     episodes = 400
+    p = amps_popen("up", "--router", endpoint, "--open-bus", "--session", sid, "--episodes", episodes, "--seed", SEED,
+                   "--record", tmp_path / "e.mcap", "--timeout", 300, "--restart", 0)
+    err = Lines(p.stderr)
+    try:
+        err.wait_for("amps.recorder INFO recording session ends")  # the router listens (services start after it)
+        with Listener(endpoint, f"amps/{sid}/learner/lane_checkpoint") as bus:
+            bus.wait_for(lambda m: True)
+            end = SessionEnd(header=Header(session=sid, run=0, episode=0, step=0), episodes=episodes, steps=1)
+            bus.session.put(f"amps/{sid}/environment/session_end", encode(end))
+            err.wait_for("a SessionEnd on environment's key from an unattributed sender", "recorded as a stray", timeout=120)
+            p.wait(300)
+    finally:
+        stop_all({"up": p})
+    assert p.returncode == 0, err.text()[-3000:]
+    for name in ("attention", "teacher", "learner"):
+        assert "dropped 1 inputs" in err.wait_for(f"amps.{name} INFO finished"), name
+    recording = read(tmp_path / "e.mcap")
+    assert recording.complete and recording.returns(sid) == clean_returns(episodes)
+
+
+def _forgeries(sid: str, checkpoint, episodes: int) -> list[tuple[str, object]]:
+    """What a second login of a service puts, key and message: a checkpoint of the learner for an
+    episode before the last (from a real one: only its episode and Q differ), a report of the
+    attention service that it sent nothing, and on the teacher's key a report that claims to be
+    the learner's."""
+    import msgspec
+
+    from amps.schemas.messages import ServiceReport
+
+    h = Header(session=sid, run=0, episode=-1, step=-1)
+    forged = msgspec.structs.replace(checkpoint, q=[v + 1.0 for v in checkpoint.q], next_episode=episodes - 1,
+                                     header=msgspec.structs.replace(checkpoint.header, episode=episodes - 2))
+    return [(f"amps/{sid}/learner/lane_checkpoint", forged),
+            (f"amps/{sid}/attention/report", ServiceReport(header=h, service="attention", sent={}, dropped=0)),
+            (f"amps/{sid}/teacher/report", ServiceReport(header=h, service="learner", sent={}, dropped=0))]
+
+
+def _logins(path: Path) -> dict[str, int]:
+    """Messages of a recording per login its channels name (the raw file: what the recorder wrote)."""
+    from collections import Counter
+
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return dict(Counter(ch.metadata.get("login", "") for _, ch, _ in make_reader(f).iter_messages(log_time_order=False)))
+
+
+def test_a_second_login_with_a_services_own_credentials_gets_nothing_in(tmp_path):
+    """#25 item 2, on a router of `amps keys`: each service's identity is one user *and* one Zenoh
+    session id. The learner's own file opened again while the learner runs is refused by Zenoh (one
+    session per id); the same credentials under another id are denied everything: a forged
+    checkpoint and reports reach no one, the recording holds only the session's own logins and
+    equals the clean run."""
+    from amps.services.runtime import Outbox
+
+    keys, sid, port = tmp_path / "keys", "twice", free_port()
+    endpoint, episodes = f"tcp/127.0.0.1:{port}", 200
     assert amps("keys", keys, "--session", sid).returncode == 0
     procs = {"router": amps_popen("router", "--config", keys / "router.json5", "--listen", endpoint)}
     try:
         assert "listening" in procs["router"].stdout.readline()
         procs["up"] = p = amps_popen("up", "--connect", endpoint, "--credentials", keys / sid, "--session", sid,
-                                     "--episodes", episodes, "--seed", SEED, "--record", tmp_path / "e.mcap", "--timeout", 300,
-                                     "--restart", 0)
+                                     "--episodes", episodes, "--seed", SEED, "--record", tmp_path / "t.mcap", "--timeout", 300)
         err = Lines(p.stderr)
-        with zenoh.open(bus_config([endpoint], [], None, keys / sid / "environment.json5")) as z:
-            first = threading.Event()
-            sub = z.declare_subscriber(f"amps/{sid}/learner/lane_checkpoint", lambda s: first.set())  # the environment consumes it
-            assert first.wait(60), "no checkpoint heard"
-            z.put(f"amps/{sid}/environment/session_end",
-                  encode(SessionEnd(header=Header(session=sid, run=0, episode=0, step=0), episodes=episodes, steps=1)))
-            err.wait_for("a session end that cannot be this session's", timeout=120)
+        with Listener(endpoint, f"amps/{sid}/learner/lane_checkpoint", config=keys / sid / "monitor.json5") as bus:
+            first = bus.wait_for(lambda m: True)  # the learner is connected
+            with pytest.raises(zenoh.ZError):  # the learner's own file, its id included: one session per id
+                zenoh.open(bus_config([endpoint], [], None, keys / sid / "learner.json5"))
+            for name, z in (("learner", another_login(endpoint, keys / sid / "learner.json5")),
+                            ("attention", another_login(endpoint, keys / sid / "attention.json5")),
+                            ("teacher", another_login(endpoint, keys / sid / "teacher.json5"))):
+                with zenoh.open(z) as s:
+                    out = Outbox(s, sid, name)
+                    for key, msg in _forgeries(sid, first, episodes):
+                        if key.split("/")[2] == name:
+                            out.publish(msg)
             p.wait(300)
-            sub.undeclare()
     finally:
         stop_all(procs)
     assert p.returncode == 0, err.text()[-3000:]
-    recording = read(tmp_path / "e.mcap")
-    assert recording.complete and recording.returns(sid) == clean_returns(episodes)
+    rec = read(tmp_path / "t.mcap")
+    logins = rec.session(sid).logins
+    assert set(logins) == {"environment", "attention", "teacher", "learner"}
+    assert set(_logins(tmp_path / "t.mcap")) == set(logins.values()), "only the session's own logins were recorded"
+    assert rec.complete and rec.strays == 0 and not rec.contested
+    assert rec.returns(sid) == clean_returns(episodes)
+    for name in logins:  # each bound to the id of its file: the router's rules are that id's alone
+        assert json.loads((keys / sid / f"{name}.json5").read_text())["id"] == logins[name]
+
+
+def test_on_an_open_bus_another_logins_messages_are_recorded_strays(tmp_path):
+    """#25 item 2, the control: on an open bus anyone may put on a service's key, and the forgeries
+    of the test above get to the recorder. Each is recorded on a channel of the login it came from,
+    counted as a stray and used by nothing: the report claiming the attention service sent nothing
+    does not make the recording incomplete (it was: 0 steps, "identical"), the report on the
+    teacher's key that names the learner files nothing under the learner, the forged checkpoint is
+    not the learner's (no reader or restart sees it), and verify checks the whole session."""
+    from amps.services.runtime import Outbox
+
+    sid, port, episodes = "strays", free_port(), 600
+    endpoint = f"tcp/127.0.0.1:{port}"
+    p = amps_popen("up", "--router", endpoint, "--open-bus", "--session", sid, "--episodes", episodes, "--seed", SEED,
+                   "--record", tmp_path / "s.mcap", "--timeout", 300, "--restart", 0)
+    err = Lines(p.stderr)
+    try:
+        err.wait_for("amps.recorder INFO recording session strays")
+        with Listener(endpoint, f"amps/{sid}/learner/lane_checkpoint") as bus:
+            first = bus.wait_for(lambda m: True)
+            forged = _forgeries(sid, first, episodes)
+            for key, msg in forged:  # one session of the intruder's, speaking for all three
+                Outbox(bus.session, sid, key.split("/")[2]).publish(msg)
+            err.wait_count("recorded as a stray", len(forged), timeout=120)
+            p.wait(300)
+    finally:
+        stop_all({"up": p})
+    assert p.returncode == 0, err.text()[-3000:]
+    rec = read(tmp_path / "s.mcap")
+    logins = rec.session(sid).logins
+    raw = _logins(tmp_path / "s.mcap")
+    intruder = set(raw) - set(logins.values())
+    assert len(intruder) == 1 and raw[intruder.pop()] == 3, raw
+    assert rec.complete and rec.strays == 3 and not rec.contested
+    assert sorted(rec.checkpoints(sid)) == list(range(episodes))
+    assert rec.checkpoints(sid)[episodes - 2].q != forged[0][1].q  # the learner's own, not the forgery
+    assert rec.returns(sid) == clean_returns(episodes)
+    out = amps("replay", "verify", tmp_path / "s.mcap")
+    assert out.returncode == 0 and out.stdout.startswith("identical:"), out.stdout + out.stderr
 
 
 def test_credentials_left_by_a_killed_amps_up_are_removed(tmp_path):

@@ -30,7 +30,7 @@ def test_todays_file_names_its_format_and_schema_version(tmp_path):
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     assert meta[VERSION_RECORD] == {"format_version": str(FORMAT_VERSION), "schema_version": str(SCHEMA_VERSION)}
     rec = read(SAMPLE)  # recorded with schema 1, before the web teacher: still read as such
-    assert (rec.format_version, rec.schema_version) == (FORMAT_VERSION, 1) and SCHEMA_VERSION == 5
+    assert (rec.format_version, rec.schema_version) == (FORMAT_VERSION, 1) and SCHEMA_VERSION == 6
 
 
 @pytest.mark.parametrize("path", [SAMPLE, FORMAT0], ids=["format1", "format0"])
@@ -71,39 +71,76 @@ def test_a_corrupt_compressed_chunk_is_a_warning_not_a_traceback(tmp_path):
         assert "truncated or corrupt" in out.stderr and len(out.stderr.strip().splitlines()) <= 2, out.stderr
 
 
-def test_summaries_count_the_protocol_not_the_bus(tmp_path):
-    """Forged episode ends (a copy of a real one's sequence number, or one past what the environment
-    reported sending) are strays: left out of info, export and verify, and counted."""
-    import msgspec
-
-    from amps.schemas.messages import EpisodeEnd, encode  # the sample's own (schema 1) form
-
-    forged = tmp_path / "forged.mcap"
-    with open(SAMPLE, "rb") as f, open(forged, "wb") as g:
+def _rewritten(src, dst, extra) -> None:
+    """Copy recording `src` to `dst`, adding after each message what `extra(channel, message, msg)`
+    gives: (data, sequence) pairs on the same channel."""
+    with open(src, "rb") as f, open(dst, "wb") as g:
         r = make_reader(f)
         w = Writer(g)
         w.start(profile=r.get_header().profile, library="test")
         schemas, channels = {}, {}
         for schema, channel, m in r.iter_messages(log_time_order=False):
             schemas.setdefault(schema.id, w.register_schema(schema.name, schema.encoding, schema.data))
-            channels.setdefault(channel.id, w.register_channel(channel.topic, channel.message_encoding, schemas[schema.id]))
-            msg = decode_recorded(channel.topic, m.data, today=False)
+            channels.setdefault(channel.id, w.register_channel(channel.topic, channel.message_encoding, schemas[schema.id],
+                                                               dict(channel.metadata)))
             w.add_message(channels[channel.id], m.log_time, m.data, m.publish_time, m.sequence)
-            if isinstance(msg, EpisodeEnd):
-                for seq in (msg.header.seq, 99_999):  # a repeated sequence number; one past the count
-                    fake = msgspec.structs.replace(msg, ret=1e6, header=msgspec.structs.replace(msg.header, seq=seq))
-                    w.add_message(channels[channel.id], m.log_time, encode(fake), m.publish_time, m.sequence)
+            for data in extra(channel, m, decode_recorded(channel.topic, m.data, today=False)):
+                w.add_message(channels[channel.id], m.log_time, data, m.publish_time, m.sequence)
         for meta in r.iter_metadata():
             w.add_metadata(meta.name, meta.metadata)
         w.finish()
+
+
+def test_summaries_count_the_protocol_not_the_bus(tmp_path):
+    """Forged episode ends one past what the environment reported sending are strays: left out of
+    info, export and verify, and counted; the file still verifies."""
+    import msgspec
+
+    from amps.schemas.messages import EpisodeEnd, encode  # the sample's own (schema 1) form
+
+    def past_the_count(channel, m, msg):
+        if not isinstance(msg, EpisodeEnd):
+            return []
+        return [encode(msgspec.structs.replace(msg, ret=1e6, header=msgspec.structs.replace(msg.header, seq=99_999 + i)))
+                for i in range(2)]
+
+    forged = tmp_path / "forged.mcap"
+    _rewritten(SAMPLE, forged, past_the_count)
     rec = read(forged)
-    assert rec.strays == 24 and any("left out 24 stray messages" in w for w in rec.warnings)
+    assert rec.strays == 24 and not rec.contested and any("left out 24 stray messages" in w for w in rec.warnings)
     out = amps("info", forged, "--json")
     doc = json.loads(out.stdout)
     s = doc["sessions"][0]
     assert (s["episodes_recorded"], doc["strays"]) == (12, 24)
     assert s["auc"] == sum(read(SAMPLE).returns("sample"))
     assert verify(steps_of(rec)).identical
+
+
+def test_a_sequence_number_recorded_twice_with_other_content_is_contested(tmp_path):
+    """A copy of an episode end's sequence number with another return: which one the environment
+    sent cannot be told from the file. The recording is contested: info says so, verify fails
+    naming the first such number (exit 1); a byte-for-byte copy is a harmless duplicate."""
+    import msgspec
+
+    from amps.schemas.messages import EpisodeEnd, encode
+
+    def copies(channel, m, msg):
+        if not isinstance(msg, EpisodeEnd):
+            return []
+        return [m.data] + ([encode(msgspec.structs.replace(msg, ret=1e6))] if msg.header.episode == 3 else [])
+
+    forged = tmp_path / "contested.mcap"
+    _rewritten(SAMPLE, forged, copies)
+    rec = read(forged)
+    assert rec.strays == 13 and len(rec.contested) == 1 and "environment seq" in rec.contested[0], rec.contested
+    out = amps("replay", "verify", forged)
+    assert out.returncode == 1, out.stdout + out.stderr
+    assert "contested" in out.stdout and rec.contested[0] in out.stdout, out.stdout
+    doc = json.loads(amps("info", forged, "--json").stdout)
+    assert doc["contested"] == rec.contested
+    dup = tmp_path / "duplicates.mcap"
+    _rewritten(SAMPLE, dup, lambda channel, m, msg: [m.data] if isinstance(msg, EpisodeEnd) else [])
+    assert amps("replay", "verify", dup).returncode == 0 and not read(dup).contested
 
 
 @pytest.mark.parametrize("flips", [100, 1000])

@@ -17,7 +17,8 @@ from scipy import stats
 from amps.cup import ACTIONS
 from amps.schemas.messages import LaneEpisodeEnd, LaneTransition
 from amps.study import survey
-from amps.study.protocol import participant_seed
+from amps.study.analyze import continuation_schedule
+from amps.study.protocol import READINGS, participant_seed, simulated_traits
 from helpers import Lines, amps, amps_popen, free_port, given_feedback, keep, read_messages, status, teach, until_page
 
 RUNS, TO = 4, 40  # small: the pipeline, not the study's numbers (bench/study.py runs those)
@@ -49,7 +50,10 @@ def test_simulated_participants_are_recorded_through_the_bus(simulated):
         cfg = start.config
         assert (cfg.session, cfg.schedule, cfg.episodes, cfg.teacher) == (f"S0{k}", "study", 20, "oracle")
         assert cfg.seed == participant_seed(3, f"S0{k}")
-        assert 0.5 <= cfg.feedback_prob <= 0.95 and 0.85 <= cfg.accuracy <= 1 and 0 <= cfg.confusion <= 0.3
+        assert 47 / 72 <= cfg.feedback_prob <= 1 and 0.9 <= cfg.accuracy <= 1
+        assert cfg.confusion == 0 or 0.1 <= cfg.confusion <= 0.3
+        traits = simulated_traits(3, k - 1)
+        assert {f: getattr(cfg, f) for f in traits} == traits  # the session runs the drawn traits
         algorithms.append(cfg.algorithm)
         fb = given_feedback(m for _, m, _ in msgs).values()
         given = [f for f in fb if f.value != 0]
@@ -80,12 +84,10 @@ def test_the_analysis_is_a_function_of_the_recordings_and_recomputes(simulated, 
     returns = sorted((m.header.episode, m.ret[0]) for _, m, _ in msgs if isinstance(m, LaneEpisodeEnd))
     assert [e for e, _ in returns] == list(range(20))
     assert rows["S02"]["live_auc"] == sum(r for _, r in returns)
-    # ...and the continuation run r is `amps resume` of the recording with run r.
-    js = tmp_path / "resume.json"
-    r = amps("resume", simulated / "S02.mcap", "--from-episode", 20, "--episodes", TO, "--runs", RUNS, "--json", js,
-             "--no-progress")
-    assert r.returncode == 0, r.stderr
-    resumed = json.loads(js.read_text())
+    # ...and the continuation run r is `amps resume` of the recording with run r, on the default
+    # reading: the simulation experiment's oracle on its two-sessions schedule.
+    assert (a["teacher"], a["attention"]) == ("oracle", "two-sessions")
+    resumed = resumed_as(simulated / "S02.mcap", tmp_path / "resume.json", "oracle", "two-sessions")
     assert rows["S02"]["continuation_auc"] == [sum(x) for x in resumed["returns"]]
     assert rows["S02"]["continuation_auc_mean"] == pytest.approx(resumed["auc_continuation_mean"], rel=1e-12)
 
@@ -122,13 +124,49 @@ def test_the_analysis_is_a_function_of_the_recordings_and_recomputes(simulated, 
     assert "11,491.252 (818.651)" in summary and "| S03 | amps | oracle |" in summary
 
 
+def resumed_as(recording: Path, js: Path, teacher: str, attention: str) -> dict:
+    """`amps resume` of a participant's recording as reading (teacher, attention) continues it:
+    the reading's schedule, and its oracle (the simulation experiment's, or the participant's own)."""
+    oracle = {"none": [], "self": [],
+              "oracle": ["--feedback-prob", 0.9, "--accuracy", 1, "--confusion", 0, "--silent-cell", -1]}[teacher]
+    r = amps("resume", recording, "--from-episode", 20, "--episodes", TO, "--runs", RUNS, "--json", js, "--no-progress",
+             "--schedule", continuation_schedule(attention, TO), *oracle)
+    assert r.returncode == 0, r.stderr
+    return json.loads(js.read_text())
+
+
+def test_every_reading_is_amps_resume_run_for_run_and_readings_prints_them_beside_the_paper(simulated, tmp_path):
+    """#26 item 1: `amps study readings` computes every reading of the continuation; each equals
+    `amps resume` of the recordings with that reading's schedule and teacher, run for run (the
+    participant's own self: a simulated participant's recorded traits, which resume keeps), and
+    the analysis under one reading equals its row."""
+    out = amps("study", "readings", simulated, "--runs", RUNS, "--to-episode", TO, "--out", tmp_path / "r", timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    doc = json.loads((tmp_path / "r" / "readings.json").read_text())
+    assert [(r["teacher"], r["attention"]) for r in doc["readings"]] == list(READINGS)
+    assert [r["default"] for r in doc["readings"]].count(True) == 1
+    table = (tmp_path / "r" / "readings.md").read_text()
+    assert table.count("\n| ") == len(READINGS) + 2 and "| the paper | | 11,491.252 (818.651) | 10,103.123 (1,130.163)" in table
+    for (teacher, attention), row in zip(READINGS, doc["readings"]):
+        if attention not in ("never", "always", "study") and teacher != "oracle":
+            continue  # (the rest: the same function with other arguments)
+        a = analyze(simulated, tmp_path / f"a-{teacher}-{attention}", "--teacher", teacher, "--attention", attention)
+        assert a["comparisons"]["continuation_auc_mean"] == row["comparison"]
+        resumed = resumed_as(simulated / "S03.mcap", tmp_path / f"{teacher}-{attention}.json", teacher, attention)
+        mine = next(r for r in a["participants"] if r["participant"] == "S03")
+        assert mine["continuation_auc"] == [sum(x) for x in resumed["returns"]], (teacher, attention)
+        assert row["direction_holds"] == (row["comparison"]["amps"]["mean"] > row["comparison"]["ps"]["mean"])
+
+
 def test_a_continuation_with_a_teacher_differs_only_after_the_live_part(simulated, tmp_path):
-    none = analyze(simulated, tmp_path / "none")
-    oracle = analyze(simulated, tmp_path / "oracle", "--teacher", "oracle")
+    none = analyze(simulated, tmp_path / "none", "--teacher", "none")
+    oracle = analyze(simulated, tmp_path / "oracle", "--teacher", "oracle", "--attention", "always")
     for r0, r1 in zip(none["participants"], oracle["participants"]):
         assert r0["live_auc"] == r1["live_auc"]
-    assert oracle["schedule"] == f"0-9,15-18,20-{TO - 1}"
+    assert none["schedule"] == "study" and oracle["schedule"] == f"0-9,15-18,20-{TO - 1}"
     assert [r["continuation_auc"] for r in none["participants"]] != [r["continuation_auc"] for r in oracle["participants"]]
+    assert continuation_schedule("study", 60) == "0-9,15-18,20-29,35-38,40-49,55-58"
+    assert continuation_schedule("two-sessions", 150) == "0-9,15-18,20-29"
 
 
 def test_bad_study_folders_get_one_line_each_and_the_rest_is_analysed(simulated, tmp_path):
@@ -165,6 +203,11 @@ def test_study_flags_are_checked(tmp_path):
     assert r.returncode == 2 and "participant id" in r.stderr
     r = amps("study", "analyze", tmp_path / "nope")
     assert r.returncode == 2 and "nope" in r.stderr
+    r = amps("study", "analyze", tmp_path, "--teacher", "none", "--attention", "always")
+    assert r.returncode == 2 and "--teacher none has nobody to watch" in r.stderr
+    (tmp_path / "demo.mcap").write_bytes(Path("recordings/demo.mcap").read_bytes())  # a recording, not a participant's
+    r = amps("study", "analyze", tmp_path, "--out", tmp_path / "out")
+    assert r.returncode == 2 and "no participant's recording here" in r.stderr and not (tmp_path / "out").exists(), r.stderr
     r = amps("up", "--teacher", "web", "--confusion", "0.2", "--no-record")
     assert r.returncode == 2 and "--confusion 0.2: settings of the simulated teacher" in r.stderr
 
@@ -354,3 +397,52 @@ def test_a_participant_teaches_is_away_for_the_survey_and_a_crash_is_continued(t
     assert rows["P02"]["recordings"] == ["P02.mcap", "P02.restart1.mcap"]
     again = amps("study", "run", "--participant", "P01", *flags)
     assert again.returncode == 2 and "P01 is already recorded" in again.stderr
+
+
+def test_simulated_traits_reproduce_from_the_seed_and_follow_what_the_paper_reports():
+    """#26 item 2: the draws are a function of (study seed, index); over many participants the
+    feedback probabilities span the paper's 47-88 feedback per 14 watched episodes, a minority is
+    confused, a minority has a silent cell on the path; and WATCHED_PUSHES, the divisor, is what
+    the study protocol measures."""
+    from amps.cup import Table
+    from amps.simulation import Condition, SimConfig, simulate
+    from amps.study.protocol import CONFUSED_SHARE, SILENT_SHARE, WATCHED_PUSHES, path_cells
+    from amps.teacher import OracleConfig
+
+    assert simulated_traits(7, 3) == simulated_traits(7, 3) and simulated_traits(7, 3) != simulated_traits(8, 3)
+    many = [simulated_traits(1, k) for k in range(400)]
+    fb = np.array([t["feedback_prob"] for t in many])
+    assert fb.min() >= 47 / WATCHED_PUSHES - 1e-12 and fb.max() == 1.0
+    confused = np.mean([t["confusion"] > 0 for t in many])
+    silent = [t["silent_cell"] for t in many if t["silent_cell"] >= 0]
+    assert abs(confused - CONFUSED_SHARE) < 0.07 and abs(len(silent) / 400 - SILENT_SHARE) < 0.07
+    assert set(silent) <= set(path_cells(Table())) and len(path_cells(Table())) == 12
+    pushes = []
+    for p in (0.6, 0.9):
+        r = simulate([Condition("amps", "study"), Condition("ps", "study")], range(500), SimConfig(seed=0, episodes=20,
+                     oracle=OracleConfig(feedback_prob=p)))
+        watched = (r.actions >= 0) & r.attended[:, :, None]
+        pushes += [watched[:500].sum() / 500, watched[500:].sum() / 500]
+    assert round(float(np.mean(pushes))) == WATCHED_PUSHES, pushes
+
+
+@pytest.mark.unit
+def test_a_silent_cell_gets_no_feedback_and_nothing_else_changes():
+    """The oracle's silent cell: never feedback on a push from that cell; elsewhere the same draws."""
+    from amps.cup import Table
+    from amps.lanes import Lane, Oracle
+    from amps.teacher import OracleConfig
+
+    table = Table()
+    states = np.arange(table.n_states).repeat(5)
+    actions = np.tile(np.arange(5), table.n_states)
+    lanes = np.zeros(len(states), dtype=np.int64)
+    from amps.lanes import FLIP, GIVE
+
+    u = np.random.default_rng(0).random((len(states), max(GIVE, FLIP) + 1))
+    plain = Oracle(0, table, [Lane("amps", "always", 0, oracle=OracleConfig(feedback_prob=1.0))])
+    silent = Oracle(0, table, [Lane("amps", "always", 0, oracle=OracleConfig(feedback_prob=1.0, silent_cell=9))])
+    a = plain.feedback(u, states, actions, np.ones(len(states), bool), lanes)
+    b = silent.feedback(u, states, actions, np.ones(len(states), bool), lanes)
+    assert (b[states == 9] == 0).all() and (a[states == 9] != 0).all()
+    assert np.array_equal(a[states != 9], b[states != 9])

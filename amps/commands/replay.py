@@ -146,6 +146,13 @@ def cmd_verify(args) -> int:
                           "conditions with amps experiment (or resume a lane with amps resume --lane)")
     if changes:
         return counterfactual_report(rec, changes, args.session, parent, args.json)
+    if rec.contested:  # which of two messages the session used cannot be told: nothing to compare against
+        sid = rec.session(args.session).config.session
+        if args.json:
+            write_json(args.json, {"identical": False, "contested": rec.contested})
+        print(f"session {sid}: contested: {len(rec.contested)} sequence number(s) recorded twice with different content, "
+              f"first {rec.contested[0]}: which one the session used cannot be told")
+        return 1
     t0 = time.perf_counter()
 
     if is_lanes(rec.session(args.session)):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 from pathlib import Path
 
@@ -13,8 +14,14 @@ from amps.flags import (
     EMBEDDED_ROUTER, endpoint, free_router, non_negative_int, output_file, positive_int, runs_arg, schedule_arg, seed_arg, session_id,
 )
 from amps.replay.lanes import is_lanes, lane_recording
+from amps.nodes import oracle_of, validate_config
 from amps.replay.resume import live_config, proven_checkpoint, proven_episodes, resume
+from amps.services.session import add_config_flags
 from amps.storage import lineage
+from amps.teacher import OracleConfig
+
+TEACHER_FLAGS = ("feedback_prob", "accuracy", "confusion", "silent_cell")
+"""The continuation's oracle, if not the recorded one (a reading of the study's continuation)."""
 
 
 def add(name: str, p: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
@@ -36,7 +43,13 @@ def add(name: str, p: argparse.ArgumentParser) -> dict[str, argparse.ArgumentPar
     rz.add_argument("--new-session", type=session_id, help="with --live: its session id")
     rz.add_argument("--router", type=endpoint, help=f"with --live: embedded router endpoint (default: {EMBEDDED_ROUTER})")
     rz.add_argument("--no-progress", action="store_true")
+    add_config_flags(rz.add_argument_group("the continuation's oracle"), TEACHER_FLAGS, default_is="the recorded one")
     return {"resume": rz}
+
+
+def teacher_changes(args) -> dict:
+    """The oracle settings given for the continuation."""
+    return {k: getattr(args, k) for k in TEACHER_FLAGS if getattr(args, k) is not None}
 
 
 def check_resume(p: argparse.ArgumentParser, args) -> None:
@@ -67,7 +80,8 @@ def cmd_resume(args) -> int:
     if args.live:
         from amps.services.launcher import up  # lazy: Zenoh, only for bus commands
 
-        cfg = live_config(rec, args.from_episode, args.episodes, args.schedule, args.seed, args.new_session, args.session)
+        cfg = live_config(rec, args.from_episode, args.episodes, args.schedule, args.seed, args.new_session, args.session,
+                          **teacher_changes(args))
         record = args.record or Path("recordings") / f"{cfg.session}.mcap"
         chain = lineage(rec, args.session)
         same = [p for p in chain if record.exists() and os.path.samefile(record, p)]  # a link to one counts
@@ -77,13 +91,20 @@ def cmd_resume(args) -> int:
         rec.true_attention(args.from_episode, args.session)  # the sensor's history is whole, before any service starts
         record.parent.mkdir(parents=True, exist_ok=True)
         start = rec.session(args.session).config
-        over = [f"{k} {getattr(cfg, k)}" for k in ("schedule", "seed") if getattr(cfg, k) != getattr(start, k)]
+        over = [f"{k} {getattr(cfg, k)}" for k in ("schedule", "seed", *TEACHER_FLAGS) if getattr(cfg, k) != getattr(start, k)]
         print(f"resuming {start.session} of {rec.path} at episode {args.from_episode} as session {cfg.session} to "
               f"episode {args.episodes}" + (f"; overridden: {', '.join(over)}" if over else ""), flush=True)
         return up(cfg, args.router or free_router(), record, args.json, False, restarts=RESTARTS, prove=proven_episodes)
 
+    changes = teacher_changes(args)
+    start = rec.session(args.session).config
+    if changes:  # the limits of each setting, and what it needs (an oracle, a cell of the table), in one line
+        import msgspec  # lazy: only with these flags
+
+        validate_config(msgspec.structs.replace(start, **changes))
+    oracle = OracleConfig(**{**dataclasses.asdict(oracle_of(start)), **changes}) if changes else None
     doc, _ = resume(rec, args.from_episode, args.episodes, args.runs or 100, args.schedule, args.seed, args.session, proven=many,
-                    progress=not args.no_progress, parent=parent)
+                    progress=not args.no_progress, parent=parent, oracle=oracle)
     over = "; overridden: " + ", ".join(f"{k} {v}" for k, v in doc["overridden"].items()) if doc["overridden"] else ""
     print(f"resumed {doc['session']} ({doc['algorithm']}, run {doc['run']}, attention {doc['attention']}) at episode "
           f"{doc['from_episode']} from the checkpoint of episode {doc['checkpoint']['episode']} (tau "

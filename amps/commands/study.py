@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -12,7 +13,9 @@ from amps.flags import (
     EMBEDDED_ROUTER, Parser, delay, endpoint, existing_dir, free_router, non_negative_int, output_dir, port_number, positive_float,
     positive_int, runs_arg, seed_arg,
 )
-from amps.study.protocol import CONTINUE_TO, DEFAULT_FOLDER, RUNS, SIMULATED_FOLDER, participant_id
+from amps.study.protocol import (
+    ATTENTIONS, CONTINUE_TO, DEFAULT_FOLDER, DEFAULT_READING, EPISODES, RUNS, SIMULATED_FOLDER, TEACHERS, participant_id,
+)
 
 
 def add(name: str, st: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
@@ -57,11 +60,23 @@ def add(name: str, st: argparse.ArgumentParser) -> dict[str, argparse.ArgumentPa
     a.add_argument("--runs", type=runs_arg, default=RUNS, help=f"simulated continuations per participant (default {RUNS})")
     a.add_argument("--to-episode", type=positive_int, default=CONTINUE_TO,
                    help=f"continue each learner in simulation to this episode count (default {CONTINUE_TO})")
-    a.add_argument("--teacher", choices=("none", "oracle"), default="none",
-                   help="the continuation's teacher: none (default, the study's) or the participant's oracle watching")
+    a.add_argument("--teacher", choices=TEACHERS, default=DEFAULT_READING[0],
+                   help=f"the continuation's teacher: none (nobody watches), oracle (the simulation experiment's) or self "
+                        f"(the participant's own traits, a person's measured); default {DEFAULT_READING[0]}")
+    a.add_argument("--attention", choices=ATTENTIONS,
+                   help=f"when the continuation's teacher watches from episode {EPISODES}: {', '.join(ATTENTIONS)} "
+                        f"(study: the study's alternation repeated); default {DEFAULT_READING[1]} with a teacher, never without")
     a.add_argument("--seed", type=seed_arg, help="seed of the continuations (default: each recording's own)")
     a.add_argument("--out", type=output_dir, default=Path("results/study"), help="folder for the results (default results/study)")
-    return {"study": st, "run": r, "survey": v, "simulate": m, "analyze": a}
+    g = ss.add_parser("readings", help="every reading of the study's continuation on one folder, beside the paper")
+    g.add_argument("folder", type=existing_dir)
+    g.add_argument("--runs", type=runs_arg, default=RUNS, help=f"simulated continuations per participant (default {RUNS})")
+    g.add_argument("--to-episode", type=positive_int, default=CONTINUE_TO,
+                   help=f"continue each learner in simulation to this episode count (default {CONTINUE_TO})")
+    g.add_argument("--seed", type=seed_arg, help="seed of the continuations (default: each recording's own)")
+    g.add_argument("--out", type=output_dir, default=Path("results/study"),
+                   help="folder for readings.json and readings.md (default results/study)")
+    return {"study": st, "run": r, "survey": v, "simulate": m, "analyze": a, "readings": g}
 
 
 def run(name: str, args, parsers) -> int:
@@ -78,9 +93,19 @@ def run(name: str, args, parsers) -> int:
             return serve_survey(args.folder, args.participant, args.web_host, args.web_port)
         case "simulate":
             return simulate(args.folder, args.participants, args.seed, router, args.restart)
-    from amps.study.analyze import analyze, summary_markdown, write  # lazy: matplotlib and the replay modules
+    from amps.study.analyze import analyze, readings, readings_markdown, summary_markdown, write  # lazy: the replay modules
 
-    doc = analyze(args.folder, args.runs, args.to_episode, args.teacher, args.seed)
+    if args.study_command == "readings":
+        doc = readings(args.folder, args.runs, args.to_episode, args.seed)
+        for line in doc["problems"]:
+            print(f"amps study readings: {line}", file=sys.stderr)
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "readings.json").write_text(json.dumps(doc, indent=1))
+        (args.out / "readings.md").write_text(readings_markdown(doc))
+        print(readings_markdown(doc))
+        print(f"wrote {args.out / 'readings.json'}, {args.out / 'readings.md'}")
+        return 0
+    doc = analyze(args.folder, args.runs, args.to_episode, args.teacher, args.seed, args.attention)
     for line in doc["problems"]:
         print(f"amps study analyze: {line}", file=sys.stderr)
     paths = write(doc, args.out)
