@@ -2,7 +2,9 @@
 #   docker-compose -f docker-compose.yml -f docker-compose.web.yml up --exit-code-from recorder
 #   docker-compose logs teacher | grep "teach at"     # the page's URL with its token (port 8080 here)
 # Every service runs the session with `--teacher web` (a session setting they must agree on); the
-# teacher serves the page on all of its container's interfaces, published on 127.0.0.1:8080.
+# teacher serves the page on all of its container's interfaces, published on 127.0.0.1:8080. While
+# the person is away (80 of the 100 episodes of the default schedule) the robot runs at full speed
+# (`--away-pace false`; the study keeps a watched step's pace instead).
 services:
   recorder:
     command: ["amps", "service", "recorder", "--session", "compose", "--teacher", "web", "--record", "/recordings/compose.mcap",
@@ -14,7 +16,7 @@ services:
     command: ["amps", "service", "attention", "--session", "compose", "--teacher", "web",
               "--connect", "tcp/router:7447", "--config", "/run/secrets/attention.json5"]
   teacher:
-    command: ["amps", "service", "teacher", "--session", "compose", "--teacher", "web",
+    command: ["amps", "service", "teacher", "--session", "compose", "--teacher", "web", "--away-pace", "false",
               "--connect", "tcp/router:7447", "--config", "/run/secrets/teacher.json5",
               "--web-host", "0.0.0.0", "--web-port", "8080"]
     ports:

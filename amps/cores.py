@@ -452,8 +452,8 @@ class WebTeacherNode(TeacherNode):
     """A person as the teacher of one lane: each push the person was watching opens a feedback
     window once its transition has come (the page shows the push, then asks); `answer()` closes it
     with their click (or 0 when the window ran out). While the person is away (true attention
-    false) the answer is 0 at once, unless the session keeps the window (`away_wait`), and so it is
-    with no page open. The timing lives in the service (amps.services.web); this core owns the open
+    false) the window is a pause (`away_pace`: the page takes no click and it closes with 0 when it
+    runs out), or kept open (`away_wait`), or answered 0 at once; with no page open, 0 at once. The timing lives in the service (amps.services.web); this core owns the open
     window and orders answers: exactly one per step, in order."""
 
     inputs = (LaneObservation, LaneTrueAttention, LaneAction, LaneTransition, SessionStart)
@@ -467,6 +467,8 @@ class WebTeacherNode(TeacherNode):
         """The step whose feedback window is open: lane 0 of its transition (`.msg` the message)."""
         self.present = False
         """Whether a page is open (the service sets it): with none, there is nobody to give feedback."""
+        self.paused = False
+        """The open window is a pause: the person is away, the robot keeps a watched step's pace."""
 
     def on(self, msg: Message) -> list[Message]:
         if isinstance(msg, SessionStart):
@@ -475,9 +477,10 @@ class WebTeacherNode(TeacherNode):
 
     def judge(self, e: int, t: int, found: dict[type, Message]) -> LaneFeedback | None:
         truth = found[LaneTrueAttention].attending[0]
-        if (not truth and not self.cfg.away_wait) or not self.present:
+        away = not truth and not self.cfg.away_wait
+        if (away and not self.cfg.away_pace) or not self.present:
             return LaneFeedback(header=self.header(e, t), lanes=[0], value=[0], source="web", reaction_ms=[-1])
-        self.pending = lane_view(found[LaneTransition])
+        self.pending, self.paused = lane_view(found[LaneTransition]), away
         return None
 
     @property
@@ -490,7 +493,9 @@ class WebTeacherNode(TeacherNode):
         the inputs allow; nothing if no window is open."""
         if self.pending is None:
             return []
-        h, self.pending = self.pending.header, None
+        if self.paused and value != 0:  # nobody is there to click: a pause closes with 0
+            return []
+        h, self.pending, self.paused = self.pending.header, None, False
         fb = LaneFeedback(header=self.header(h.episode, h.step), lanes=[0], value=[value], source="web", reaction_ms=[reaction_ms])
         return [self.answered(fb), *self.drain()]
 
@@ -500,6 +505,8 @@ class WebTeacherNode(TeacherNode):
     def waiting_for(self) -> str:
         if self.pending is not None:
             h = self.pending.header
+            if self.paused:
+                return f"the end of the pause of episode {h.episode}, step {h.step} (the person is away)"
             return f"the person's feedback (web page) of episode {h.episode}, step {h.step}"
         return super().waiting_for()
 

@@ -52,7 +52,7 @@ STEP_SERVICES = SERVICES[:4]
 ATTENTION_KINDS = ("scheduled", "noisy", "page")
 TEACHER_KINDS = ("oracle", "web")
 """The simulated teacher, or a person at a web page (amps.services.web)."""
-WEB_FIELDS = ("feedback_window", "step_delay", "away_wait")
+WEB_FIELDS = ("feedback_window", "step_delay", "away_wait", "away_pace", "show_curve", "show_perceived")
 """Settings owned by the teacher service: only it gets them as flags."""
 ORACLE_FIELDS = ("feedback_prob", "accuracy", "confusion", "reaction_ms", "silent_cell")
 """Settings of the simulated teacher (a person at the web page has none)."""

@@ -364,7 +364,7 @@ def own_messages(entries: list[Entry]) -> tuple[list[Entry], int, list[str]]:
     messages, how many were left out (strays), and the contested sequence numbers.
 
     A message on service X's key is X's own when it came from X's login (the Zenoh session id its
-    session start names for X; a file without logins, before schema 6, attributes by key alone);
+    session start names for X; a file whose channels name no login attributes by key alone);
     a report counts only from X's own login and when it names X itself. Of X's own, every (session,
     X, seq) is taken once, the first recorded, and none past the count X's report gives. A stray
     (another login's message, a copy, one past the count) is counted and left out, so the
@@ -372,10 +372,14 @@ def own_messages(entries: list[Entry]) -> tuple[list[Entry], int, list[str]]:
     content is also contested: which of the two X sent cannot be told from the file, so verify
     fails naming it (a copy of the same bytes is a harmless duplicate)."""
     logins = {e.msg.config.session: e.msg.logins for e in entries if isinstance(e.msg, SessionStart)}
+    # A file whose channels name no login at all (before schema 6, or rewritten by a tool that
+    # drops channel metadata) is attributed by key alone; in one that names logins, a message on a
+    # channel without one came from a sender Zenoh could not name: not the service's.
+    attributed = any(e.login for e in entries)
 
     def own(e: Entry, who: tuple[str, str]) -> bool:
         want = logins.get(who[0], {}).get(who[1])
-        return want is None or e.login == want
+        return not attributed or want is None or e.login == want
 
     limit: dict[tuple[str, str], int] = {}
     for e in entries:

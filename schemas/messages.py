@@ -54,7 +54,8 @@ cores with one lane, two hops a step (an observation every step, perception a st
 on the action: an older reader would take the perception ahead for a missing step); PageEvent's
 count (refusals summed). 6: attribution: SessionStart's logins (each service's Zenoh session id,
 from the ready handshake), and a channel per (key, login) with the login in its metadata (readers
-leave out what came from another login of a service); the oracle's silent cell."""
+leave out what came from another login of a service); the oracle's silent cell; the web teacher's
+away pace and what its page shows."""
 
 
 class Header(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -130,6 +131,14 @@ class SessionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Web teacher: seconds a push stays on screen before the feedback window opens."""
     away_wait: bool = False
     """Web teacher: keep the feedback window while the person is away (default: answer 0 at once)."""
+    show_curve: bool = True
+    """Web teacher: the page shows the robot's return per episode (the study hides it: a confound)."""
+    show_perceived: bool = True
+    """Web teacher: the page shows the attention the robot perceives beside the true one (the study hides it)."""
+    away_pace: bool = True
+    """Web teacher: while the person is away, keep the pace of a watched step (the announcement, the
+    push on screen, the window's length) with no buttons, so an away episode lasts as long as a
+    watched one (the study's survey is answered then); false: answer 0 at once, full speed."""
     services: Annotated[tuple[Name, ...], msgspec.Meta(max_length=16)] = ("environment", "attention", "teacher", "learner", "recorder")
     """Services the environment waits for before it starts, and whose reports the recorder awaits."""
     stall_timeout: Annotated[float, msgspec.Meta(gt=0.0, le=86_400.0)] = 10.0

@@ -279,6 +279,7 @@ class PageServer(AppThread):
             "attending": True, "done": False, "last": None, "watching": True, "asked": True,
             "page_attention": False, "watch": watch, "timeline": [], "stopped": False,
             "survey": "" if watch else os.environ.get(SURVEY_ENV, ""),
+            "show_curve": watch or t.show_curve, "show_perceived": watch or t.show_perceived,
         }
         self.asked = attended_episodes(t.schedule, t.episodes)
         """The schedule: in which episodes the person is asked to watch (the page says when to look away)."""
@@ -477,6 +478,8 @@ class WebTeacher(PageServer):
         """Windows that have closed (a click for one is late)."""
         self.shown: tuple[int, int] | None = None
         """(episode, step) of the last push shown on the page."""
+        self.pausing: tuple[int, int] | None = None
+        """(episode, step) of the step paused for last (away_pace)."""
         self.unshown: dict[tuple[int, int], LaneTransition] = {}
         """Pushes come before they are shown (the core judges a step once its action, observation and
         true attention have come too, in any order): kept until their window opens or they are answered."""
@@ -548,7 +551,8 @@ class WebTeacher(PageServer):
             self._taking(take)
             return
         showing = self.state["window"] == list(key)
-        reason = ("late" if key in self.closed or (showing and self.state["phase"] is Phase.CLOSING) else
+        reason = ("away" if key == self.node.open_key and self.node.paused else
+                  "late" if key in self.closed or (showing and self.state["phase"] is Phase.CLOSING) else
                   "early" if showing and self.state["phase"] is Phase.SHOWING else "stale")
         self.log.info("refused a click for episode %d, step %d (%s)", *key, reason)
         self.state["last"] = {"episode": episode, "step": step, "value": value, "accepted": False, "reason": reason}
@@ -593,8 +597,14 @@ class WebTeacher(PageServer):
         # A window opens when the core has both the push and the true attention of its step, in
         # whichever order they came: the person watches the announcement, the push, the window.
         if opened is not None and pending is not None and list(opened) != s["window"] and opened not in self.closed:
-            self._move(Phase.SHOWING, opened)
-            self._spawn(self._open(opened, lambda t=pending.msg: self._show(t)))
+            if self.node.paused:  # the person is away: the step's pace, no window on screen
+                if opened != self.pausing:
+                    self.pausing = opened
+                    self._move(Phase.AWAY)
+                    self._spawn(self._pause(opened, lambda t=pending.msg: self._show(t)))
+            else:
+                self._move(Phase.SHOWING, opened)
+                self._spawn(self._open(opened, lambda t=pending.msg: self._show(t)))
         for a in answers:
             if isinstance(a, LaneFeedback):
                 key = (a.header.episode, a.header.step)
@@ -621,6 +631,18 @@ class WebTeacher(PageServer):
             return
 
         self._taking(lambda: self._silence(key))
+
+    async def _pause(self, key: tuple[int, int], show) -> None:
+        """A step while the person is away (away_pace): the pace of a watched one, announcement,
+        push, delay and the window's length, then 0; the page shows no buttons meanwhile."""
+        await asyncio.sleep(ANNOUNCE)
+        show()
+        self._changed()
+        await asyncio.sleep(self.cfg.step_delay + self.cfg.feedback_window)
+        if self.node.open_key == key:
+            self.submit(lambda: self._silence(key))
+        self.closed.add(key)
+        self._changed()
 
     def _silence(self, key: tuple[int, int]) -> list[Message]:
         """Close window `key` with 0 (nobody clicked in time, or no page is open); under the node's lock."""

@@ -5,8 +5,7 @@ from the last checkpoint in simulation `runs` times to `to_episode` (amps.replay
 function as `amps resume`, so continuation r equals `amps resume` run r) and the mean AUC of that
 continuation. Between the algorithms: mean, SD, Student's t with pooled variance (the study's t(8))
 and Welch's t. The numbers are a function of the recordings (and `seed`, if given): run twice, the
-same. Figures: the mean return per episode with the attention periods shaded, and the survey's
-heat maps beside those of the feedback given in the sessions.
+same. Figures: the paper's 6(a), 6(b), 7 and 5 (FIGURES), drawn from the document alone.
 """
 
 from __future__ import annotations
@@ -369,62 +368,123 @@ def summary_markdown(doc: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def rewards_figure(doc: dict[str, Any], path: Path) -> Path:
-    """Mean return per episode per algorithm: the live part over the participants, then their
-    simulated continuation; the episodes the teacher attends shaded."""
+FIGURES = {"6a": "rewards.png", "6b": "first20.png", "7": "feedback_auc.png", "5": "heatmaps.png"}
+"""The paper's figures a study folder gives, by the paper's number: 6(a) the mean return per
+episode (live, then the continuation dashed), 6(b) each participant's live episodes, 7 the AUC
+against the feedback given, 5 the survey's heat maps per action."""
+
+
+def figure_data(doc: dict[str, Any]) -> dict[str, Any]:
+    """What each figure draws, from the analysis document alone (written beside the figures as
+    figures.json, so a reader can check a figure's numbers)."""
+    rows = doc["participants"]
+    by = {a: [r for r in rows if r["algorithm"] == a] for a in ALGORITHMS}
+    sv = np.array(doc["survey_counts"], dtype=float)
+    n = sv.sum(axis=0)
+    score = np.where(n > 0, (sv[0] - sv[1]) / np.maximum(n, 1), np.nan)  # good minus bad, over the answers
+    return {
+        "6a": {a: {"live_mean": np.mean([r["live_returns"] for r in rs], axis=0).tolist(),
+                   "continuation_mean": np.mean([r["continuation_mean_return"] for r in rs], axis=0).tolist()}
+               for a, rs in by.items() if rs},
+        "6b": {r["participant"]: {"algorithm": r["algorithm"], "returns": r["live_returns"]} for r in rows},
+        "7": {r["participant"]: {"algorithm": r["algorithm"], "feedback": r["live_feedback"], "live_auc": r["live_auc"],
+                                 "continuation_auc": r["continuation_auc_mean"]} for r in rows},
+        "5": {"score": [[[None if np.isnan(v) else float(v) for v in col] for col in plane] for plane in score],
+              "answers": n.astype(int).tolist()},
+    }
+
+
+def rewards_figure(doc: dict[str, Any], data: dict[str, Any], path: Path) -> Path:
+    """Fig. 6(a): mean return per episode per algorithm, the live part over the participants, then
+    their simulated continuation dashed; the episodes the teacher attends shaded."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(9, 4.6), dpi=110)
     shade_attended(ax, attended_episodes(doc["schedule"], doc["to_episode"]))
-    for a in ALGORITHMS:
-        rows = [r for r in doc["participants"] if r["algorithm"] == a]
-        if not rows:
-            continue
-        color = COLORS[a]
-        live = np.array([r["live_returns"] for r in rows])
-        cont = np.array([r["continuation_mean_return"] for r in rows])
-        for r in live:
-            ax.plot(np.arange(EPISODES), r, color=color, lw=0.6, alpha=0.35)
-        ax.plot(np.arange(EPISODES), live.mean(axis=0), color=color, lw=2,
-                label=f"{LABELS[a]}: live, mean of {len(rows)}")
-        ax.plot(np.arange(EPISODES, doc["to_episode"]), cont.mean(axis=0), color=color, lw=1.6, ls="--",
+    for a, d in data["6a"].items():
+        color, k = COLORS[a], sum(r["algorithm"] == a for r in doc["participants"])
+        ax.plot(np.arange(EPISODES), d["live_mean"], color=color, lw=2, label=f"{LABELS[a]}: live, mean of {k}")
+        ax.plot(np.arange(EPISODES, doc["to_episode"]), d["continuation_mean"], color=color, lw=1.6, ls="--",
                 label=f"{LABELS[a]}: simulated continuation ({_n(doc['runs'], 'run')} each)")
     ax.axvline(EPISODES - 0.5, color="0.3", lw=1)
-    ax.text(EPISODES, ax.get_ylim()[0], "  simulated from here", fontsize=8, va="bottom", color="0.3")
-    ax.set_xlabel("episode")
-    ax.set_ylabel("mean return")
-    ax.set_title(f"The study: {_n(len(doc['participants']), 'participant')}, live episodes then simulation "
+    ax.text(EPISODES, ax.get_ylim()[0], "  simulated from here", fontsize=9, va="bottom", color="0.3")
+    ax.set_xlabel("episode", fontsize=10)
+    ax.set_ylabel("mean return", fontsize=10)
+    ax.tick_params(labelsize=9)
+    ax.set_title(f"Fig. 6(a): {_n(len(doc['participants']), 'participant')}, live episodes then simulation "
                  f"(continuation: teacher {doc['teacher']}, attention {doc['attention']})", fontsize=10)
     ax.set_xlim(-0.5, doc["to_episode"] - 0.5)
     ax.legend(loc="lower right", fontsize=8, framealpha=0.9)
     return save(fig, path)
 
 
+def first20_figure(doc: dict[str, Any], data: dict[str, Any], path: Path) -> Path:
+    """Fig. 6(b): every participant's return in each live episode, one line each, by algorithm."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(ALGORITHMS), figsize=(11, 4.2), dpi=110, sharey=True, squeeze=False)
+    for ax, a in zip(axes[0], ALGORITHMS):
+        shade_attended(ax, attended_episodes(SCHEDULE, EPISODES), label="the participant watches")
+        mine = {p: d for p, d in data["6b"].items() if d["algorithm"] == a}
+        for i, (pid, d) in enumerate(sorted(mine.items())):
+            ax.plot(np.arange(EPISODES), d["returns"], lw=1.3, marker="o", ms=3, color=plt.get_cmap("tab10")(i % 10), label=pid)
+        ax.set_title(f"Fig. 6(b): {LABELS[a]}, {_n(len(mine), 'participant')}", fontsize=10)
+        ax.set_xlabel("live episode", fontsize=10)
+        ax.set_xlim(-0.5, EPISODES - 0.5)
+        ax.tick_params(labelsize=9)
+        if mine:
+            ax.legend(loc="lower right", fontsize=7, ncol=2, framealpha=0.9)
+    axes[0][0].set_ylabel("return", fontsize=10)
+    return save(fig, path)
+
+
+def feedback_auc_figure(doc: dict[str, Any], data: dict[str, Any], path: Path) -> Path:
+    """Fig. 7: each participant's AUC against the feedback it gave in its live episodes, by algorithm:
+    of the live episodes (left) and of the simulated continuation (right, its mean over the runs)."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), dpi=110, squeeze=False)
+    for ax, key, name in ((axes[0][0], "live_auc", f"live episodes 0-{EPISODES - 1}"),
+                          (axes[0][1], "continuation_auc", f"episodes {EPISODES}-{doc['to_episode'] - 1} in simulation")):
+        for a in ALGORITHMS:
+            pts = [(d["feedback"], d[key], p) for p, d in data["7"].items() if d["algorithm"] == a]
+            if not pts:
+                continue
+            ax.scatter([x for x, _, _ in pts], [y for _, y, _ in pts], color=COLORS[a], s=40, label=LABELS[a], zorder=3)
+            for x, y, p in pts:
+                ax.annotate(p, (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points")
+        ax.set_xlabel("feedback given (good or bad), live episodes", fontsize=10)
+        ax.set_ylabel(f"AUC, {name}", fontsize=10)
+        ax.tick_params(labelsize=9)
+        ax.legend(fontsize=8)
+    fig.suptitle("Fig. 7: area under the curve against the amount of feedback, per participant", fontsize=10)
+    return save(fig, path)
+
+
 def heatmaps_figure(doc: dict[str, Any], path: Path) -> Path:
-    """One panel per action: the fraction of 'good' per cell in the survey (top row) and in the
-    feedback given in the sessions (bottom row); grey where nobody judged; the goal outlined."""
+    """Fig. 5: one panel per action, per cell the survey's good minus bad over its answers (green
+    good, white neutral or split, red bad; grey where nobody judged), and the same of the feedback
+    given in the sessions below; the goal outlined."""
     plt = _pyplot()
     t = doc["table"]
     sv, fb = np.array(doc["survey_counts"], dtype=float), np.array(doc["feedback_counts"], dtype=float)
-    rows = (("survey: fraction good", sv[0], sv.sum(axis=0)), ("feedback given: fraction good", fb[0], fb.sum(axis=0)))
-    fig, axes = plt.subplots(2, len(ACTIONS), figsize=(2.3 * len(ACTIONS) + 1, 6.4), dpi=110, squeeze=False)
+    rows = (("survey", sv[0] - sv[1], sv.sum(axis=0)), ("feedback given", fb[0] - fb[1], fb.sum(axis=0)))
+    fig, axes = plt.subplots(2, len(ACTIONS), figsize=(2.5 * len(ACTIONS) + 1.2, 6.8), dpi=110, squeeze=False)
     cmap = plt.get_cmap("RdYlGn").copy()
-    cmap.set_bad("0.85")
+    cmap.set_bad("0.8")
     im = None
-    for i, (name, good, n) in enumerate(rows):
-        frac = np.where(n > 0, good / np.maximum(n, 1), np.nan)
+    for i, (name, net, n) in enumerate(rows):
+        score = np.where(n > 0, net / np.maximum(n, 1), np.nan)
         for a, action in enumerate(ACTIONS):
             ax = axes[i, a]
-            im = ax.imshow(np.ma.masked_invalid(frac[:, :, a].T), origin="lower", cmap=cmap, vmin=0, vmax=1,
+            im = ax.imshow(np.ma.masked_invalid(score[:, :, a].T), origin="lower", cmap=cmap, vmin=-1, vmax=1,
                            extent=(-0.5, t["width"] - 0.5, -0.5, t["depth"] - 0.5))
             ax.add_patch(plt.Rectangle((t["goal"][0] - 0.5, t["goal"][1] - 0.5), 1, 1, fill=False, ec="k", lw=2))
-            ax.set_title(f"{'stay' if action == 'end' else action}\n{name}" if a == 0 else ("stay" if action == "end" else action),
-                         fontsize=8)
+            label = "stay" if action == "end" else action
+            ax.set_title(f"{name}: {label}", fontsize=9)
             ax.set_xticks(range(t["width"]))
             ax.set_yticks(range(t["depth"]))
-            ax.tick_params(labelsize=6)
-    fig.colorbar(im, ax=axes, shrink=0.7, label="fraction 'good' (grey: none)")
-    fig.suptitle(f"Survey ({len(doc['surveys'])} participants, top) and feedback in the sessions "
-                 f"({len(doc['participants'])}, bottom); north is up, the goal outlined", fontsize=9)
+            ax.tick_params(labelsize=8)
+    fig.colorbar(im, ax=axes, shrink=0.7, label="(good - bad) / answers: -1 bad, 0 neutral, +1 good; grey: none")
+    fig.suptitle(f"Fig. 5: the survey ({len(doc['surveys'])} participants, top) and the feedback given in the sessions "
+                 f"({len(doc['participants'])}, bottom) per action; x east, y north, the goal outlined", fontsize=10)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     plt.close(fig)
@@ -432,12 +492,18 @@ def heatmaps_figure(doc: dict[str, Any], path: Path) -> Path:
 
 
 def write(doc: dict[str, Any], out: Path) -> list[Path]:
+    """The results, the summary and the paper's figures (FIGURES) of an analysis into `out`; a
+    figure with nothing to draw (no participant) is removed, not left from an earlier analysis."""
     out.mkdir(parents=True, exist_ok=True)
+    data = figure_data(doc)
     (out / "results.json").write_text(json.dumps(doc, indent=1))
+    (out / "figures.json").write_text(json.dumps(data, indent=1))
     (out / "summary.md").write_text(summary_markdown(doc))
-    paths = [out / "results.json", out / "summary.md", heatmaps_figure(doc, out / "heatmaps.png")]
-    if doc["participants"]:
-        paths.insert(2, rewards_figure(doc, out / "rewards.png"))
-    else:  # no rewards to draw: a figure of an earlier analysis must not stay beside these results
-        (out / "rewards.png").unlink(missing_ok=True)
+    paths = [out / "results.json", out / "figures.json", out / "summary.md"]
+    for key, draw in (("6a", rewards_figure), ("6b", first20_figure), ("7", feedback_auc_figure)):
+        if doc["participants"]:
+            paths.append(draw(doc, data, out / FIGURES[key]))
+        else:
+            (out / FIGURES[key]).unlink(missing_ok=True)
+    paths.append(heatmaps_figure(doc, out / FIGURES["5"]))
     return paths

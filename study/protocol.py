@@ -54,6 +54,9 @@ PAPER = {
 """The study's published results (10 participants analysed, Student's t with 8 df): mean (SD) of
 the AUC of the first 20 live episodes, and of episodes 20-149 finished in simulation."""
 
+PAGE = {"show_curve": False, "show_perceived": False}
+"""What the participant's page hides by the study's protocol: the robot's learning curve and the
+attention it perceives (either could change how a person teaches: a confound)."""
 FEEDBACK_COUNT = (47, 88)
 """The feedback one participant gave over the 14 watched episodes, as the paper reports its range."""
 WATCHED_PUSHES = 72

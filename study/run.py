@@ -20,7 +20,7 @@ from amps.services.web import SURVEY_ENV
 from amps.storage import RecordingError, read
 from amps.study import survey
 from amps.study.protocol import (
-    ALGORITHMS, EPISODES, Participant, balanced_algorithm, hint, participant_id, scan, simulated_traits, study_config,
+    ALGORITHMS, EPISODES, PAGE, Participant, balanced_algorithm, hint, participant_id, scan, simulated_traits, study_config,
 )
 
 
@@ -75,7 +75,7 @@ def run_participant(folder: Path, pid: str, algorithm: str, seed: int, router: s
                     survey_host: str, survey_port: int, restarts: int, **settings) -> int:
     """One participant's live session with the web teacher, the survey served beside it."""
     pid = participant_id(pid)
-    cfg, record, what = session_of(folder, pid, algorithm, seed, teacher="web", **settings)
+    cfg, record, what = session_of(folder, pid, algorithm, seed, teacher="web", **{**PAGE, **settings})
     folder.mkdir(parents=True, exist_ok=True)
     print(f"amps study: {what}; recording to {record}", file=sys.stderr, flush=True)
     server = survey.SurveyServer(survey.path_of(folder, pid), pid, table_of(cfg), survey_host, survey_port, None,
@@ -123,6 +123,9 @@ def serve_survey(folder: Path, pid: str, host: str, port: int) -> int:
     """`amps study survey`: the survey page alone, until Ctrl-C (answers are saved as they come)."""
     pid = participant_id(pid)
     participants = _folder_state(folder)
+    if pid not in participants and not survey.path_of(folder, pid).is_file():
+        raise ConfigError(f"{pid} has neither a recording nor a survey in {folder}: the survey is of a participant who "
+                          f"taught ({hint('run', pid, folder)} records one, and serves the survey beside the session)")
     table = table_of(participants[pid].config) if pid in participants else table_of(study_config(pid, "amps", 0))
     server = survey.SurveyServer(survey.path_of(folder, pid), pid, table, host, port, None, log_for("survey"))
     try:

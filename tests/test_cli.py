@@ -269,7 +269,9 @@ def test_every_setting_that_needs_another_is_refused_without_it(rule):
     companion = {"noisy": {}, "page": {"teacher": "web"}, "oracle": {}, "web": {}}
     other = {"attention": "scheduled", "teacher": "oracle" if r.values == ("web",) else "web"}[r.field]
     for name in r.settings:
-        value = {"flicker": 2.0, "latency": 2, "silent_cell": 9}.get(name, {bool: True, float: 0.25, int: 300}[type(getattr(SessionConfig(), name))])
+        default = getattr(SessionConfig(), name)
+        value = {"flicker": 2.0, "latency": 2, "silent_cell": 9}.get(
+            name, not default if isinstance(default, bool) else {float: 0.25, int: 300}[type(default)])
         away = {r.field: other, **({"attention": "scheduled"} if r.field == "teacher" else {})}
         with pytest.raises(ConfigError, match=re.escape(f"--{name.replace('_', '-')} ") + ".*" + re.escape(r.why)):
             validate_config(SessionConfig(session="x", **away, **{name: value}))

@@ -124,7 +124,7 @@ def test_the_web_override_runs_amps_up_teacher_web(name):
     from amps.nodes import validate_config
 
     service = compose_config("docker-compose.web.yml")["services"][name]
-    cfg = validate_config(SessionConfig(session="compose", teacher="web"))
+    cfg = validate_config(SessionConfig(session="compose", teacher="web", away_pace=False))
     assert without_bus_flags(service["command"]) == service_command(name, cfg, Path("/recordings/compose.mcap"))
     if name == "teacher":
         cmd = service["command"]

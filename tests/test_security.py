@@ -12,7 +12,6 @@ import json
 import os
 import signal
 import stat
-import threading
 from pathlib import Path
 
 import pytest

@@ -75,7 +75,8 @@ def test_the_analysis_is_a_function_of_the_recordings_and_recomputes(simulated, 
     b = analyze(simulated, tmp_path / "b")
     strip = lambda d: {k: v for k, v in d.items() if not k.startswith("_")}  # noqa: E731
     assert json.dumps(strip(a), sort_keys=True) == json.dumps(strip(b), sort_keys=True)
-    assert {p.name for p in (tmp_path / "a").iterdir()} == {"results.json", "summary.md", "rewards.png", "heatmaps.png"}
+    assert {p.name for p in (tmp_path / "a").iterdir()} == {"results.json", "figures.json", "summary.md", "rewards.png",
+                                                           "first20.png", "feedback_auc.png", "heatmaps.png"}
     rows = {r["participant"]: r for r in a["participants"]}
     assert sorted(rows) == ["S01", "S02", "S03", "S04"] and not a["problems"]
 
@@ -84,6 +85,14 @@ def test_the_analysis_is_a_function_of_the_recordings_and_recomputes(simulated, 
     returns = sorted((m.header.episode, m.ret[0]) for _, m, _ in msgs if isinstance(m, LaneEpisodeEnd))
     assert [e for e, _ in returns] == list(range(20))
     assert rows["S02"]["live_auc"] == sum(r for _, r in returns)
+    # The figures draw the folder's data (figures.json is what they plot): 6(b) S02's recorded
+    # returns, 7 its feedback given as the recording holds it, 6(a) the mean over the participants.
+    fig = json.loads((tmp_path / "a" / "figures.json").read_text())
+    assert fig["6b"]["S02"]["returns"] == [r for _, r in returns]
+    assert fig["7"]["S02"]["feedback"] == sum(1 for f in given_feedback(m for _, m, _ in msgs).values() if f.value != 0)
+    assert fig["7"]["S02"]["continuation_auc"] == rows["S02"]["continuation_auc_mean"]
+    ps = [rows[p]["live_returns"] for p in rows if rows[p]["algorithm"] == "ps"]
+    assert fig["6a"]["ps"]["live_mean"] == pytest.approx(np.mean(ps, axis=0).tolist(), rel=1e-12)
     # ...and the continuation run r is `amps resume` of the recording with run r, on the default
     # reading: the simulation experiment's oracle on its two-sessions schedule.
     assert (a["teacher"], a["attention"]) == ("oracle", "two-sessions")
@@ -148,8 +157,8 @@ def test_every_reading_is_amps_resume_run_for_run_and_readings_prints_them_besid
     table = (tmp_path / "r" / "readings.md").read_text()
     assert table.count("\n| ") == len(READINGS) + 2 and "| the paper | | 11,491.252 (818.651) | 10,103.123 (1,130.163)" in table
     for (teacher, attention), row in zip(READINGS, doc["readings"]):
-        if attention not in ("never", "always", "study") and teacher != "oracle":
-            continue  # (the rest: the same function with other arguments)
+        if (teacher, attention) not in (("none", "never"), ("oracle", "study"), ("self", "always")):
+            continue  # (the default is checked above; the rest: the same function with other arguments)
         a = analyze(simulated, tmp_path / f"a-{teacher}-{attention}", "--teacher", teacher, "--attention", attention)
         assert a["comparisons"]["continuation_auc_mean"] == row["comparison"]
         resumed = resumed_as(simulated / "S03.mcap", tmp_path / f"{teacher}-{attention}.json", teacher, attention)
@@ -203,9 +212,11 @@ def test_study_flags_are_checked(tmp_path):
     assert r.returncode == 2 and "participant id" in r.stderr
     r = amps("study", "analyze", tmp_path / "nope")
     assert r.returncode == 2 and "nope" in r.stderr
+    r = amps("study", "survey", "--participant", "P99", "--folder", tmp_path)
+    assert r.returncode == 2 and "P99 has neither a recording nor a survey" in r.stderr, r.stderr
     r = amps("study", "analyze", tmp_path, "--teacher", "none", "--attention", "always")
     assert r.returncode == 2 and "--teacher none has nobody to watch" in r.stderr
-    (tmp_path / "demo.mcap").write_bytes(Path("recordings/demo.mcap").read_bytes())  # a recording, not a participant's
+    shutil.copy(Path(__file__).parent / "data" / "sample.mcap", tmp_path / "demo.mcap")  # a recording, not a participant's
     r = amps("study", "analyze", tmp_path, "--out", tmp_path / "out")
     assert r.returncode == 2 and "no participant's recording here" in r.stderr and not (tmp_path / "out").exists(), r.stderr
     r = amps("up", "--teacher", "web", "--confusion", "0.2", "--no-record")
@@ -215,19 +226,21 @@ def test_study_flags_are_checked(tmp_path):
 # --- in a real browser -------------------------------------------------------------------------
 
 
-def test_the_survey_in_a_browser(tmp_path, browser):
+def test_the_survey_in_a_browser(tmp_path, browser, simulated):
     folder = tmp_path / "study"
-    p = amps_popen("study", "survey", "--participant", "P07", "--folder", folder)
+    folder.mkdir()
+    shutil.copy(simulated / "S01.mcap", folder)  # a participant who taught: its survey is served
+    p = amps_popen("study", "survey", "--participant", "S01", "--folder", folder)
     err = Lines(p.stderr)
     try:
-        url = err.wait_for("the survey of P07 is at").split(" is at ")[1].split(";")[0].strip()
+        url = err.wait_for("the survey of S01 is at").split(" is at ")[1].split(";")[0].strip()
         base = url.split("?")[0]
         assert status(base) == 403 and status(base + "state?token=wrong") == 403
         page = browser.new_page(viewport={"width": 1000, "height": 900})
         page.goto(url)
         page.wait_for_selector(".card")
         order = page.eval_on_selector_all(".card", "cs => cs.map(c => c.dataset.cell)")
-        assert order == [f"{x},{y}" for x, y in survey.order("P07", _table())]
+        assert order == [f"{x},{y}" for x, y in survey.order("S01", _table())]
         assert page.inner_text(".card h2") == f"1 of 48: the cup is on ({order[0].replace(',', ', ')})"
         text = page.inner_text(".card")
         x, y = map(int, order[0].split(","))
@@ -264,11 +277,11 @@ def test_the_survey_in_a_browser(tmp_path, browser):
     finally:
         p.send_signal(signal.SIGINT)
         assert p.wait(30) == 0
-    s = survey.load(folder / "P07.survey.json")
+    s = survey.load(folder / "S01.survey.json")
     assert {(f"{a.x},{a.y}", a.action): a.answer for a in s.answers} == given and s.source == "web"
     import jsonschema
 
-    jsonschema.validate(json.loads((folder / "P07.survey.json").read_text()), json.loads((folder / "survey.schema.json").read_text()))
+    jsonschema.validate(json.loads((folder / "S01.survey.json").read_text()), json.loads((folder / "survey.schema.json").read_text()))
     # The analysis counts them in its survey heat map (there is no recording: it says so).
     doc = analyze(folder, tmp_path / "out")
     counts = np.array(doc["survey_counts"])
@@ -276,7 +289,7 @@ def test_the_survey_in_a_browser(tmp_path, browser):
         x, y = map(int, cell.split(","))
         assert counts[survey.ANSWERS.index(v), x, y, ACTIONS.index(action)] == 1
     assert counts.sum() == 15
-    assert "P07 has no recording in the analysis" in doc["_stderr"]
+    assert [r["participant"] for r in doc["participants"]] == ["S01"]  # its recording and its survey
 
 
 def checkpoints(path: Path) -> int:
@@ -289,12 +302,14 @@ def checkpoints(path: Path) -> int:
         return 0
 
 
-def test_the_survey_server_refuses_garbage_and_a_second_server(tmp_path):
+def test_the_survey_server_refuses_garbage_and_a_second_server(tmp_path, simulated):
     folder = tmp_path / "study"
-    p = amps_popen("study", "survey", "--participant", "P03", "--folder", folder)
+    folder.mkdir()
+    shutil.copy(simulated / "S03.mcap", folder)
+    p = amps_popen("study", "survey", "--participant", "S03", "--folder", folder)
     err = Lines(p.stderr)
     try:
-        url = err.wait_for("the survey of P03 is at").split(" is at ")[1].split(";")[0].strip()
+        url = err.wait_for("the survey of S03 is at").split(" is at ")[1].split(";")[0].strip()
         base, token = url.split("?")[0], url.split("token=")[1]
         assert status(base + "?token=%C3%A9") == 403  # any text as a token is compared, never a 500
         answer = f"{base}answer?token={token}"
@@ -306,26 +321,26 @@ def test_the_survey_server_refuses_garbage_and_a_second_server(tmp_path):
             assert status(answer, body if isinstance(body, bytes) else body.encode()) in (400, 413)
         assert status(answer, json.dumps({"x": 0, "y": 0, "action": "stay", "answer": "bad"}).encode()) == 200
         err.wait_for(f"dropped a malformed survey answer ({len(bad)} so far)")
-        second = amps("study", "survey", "--participant", "P03", "--folder", folder)
+        second = amps("study", "survey", "--participant", "S03", "--folder", folder)
         assert second.returncode == 2 and "is open in another process" in second.stderr
     finally:
         p.send_signal(signal.SIGINT)
         assert p.wait(30) == 0
     assert "refused 1 requests without the token and 6 malformed answers" in err.text()
-    s = survey.load(folder / "P03.survey.json")
+    s = survey.load(folder / "S03.survey.json")
     assert [(a.x, a.y, a.action, a.answer) for a in s.answers] == [(0, 0, "end", "bad")]
     # A survey file edited by hand: an answer off the table, or one answered twice, is one line.
-    doc = json.loads((folder / "P03.survey.json").read_text())
+    doc = json.loads((folder / "S03.survey.json").read_text())
     for answers, why in (([{"x": 100, "y": 0, "action": "north", "answer": "good"}], "off its 6x8 table"),
                          ([{"x": 1, "y": 1, "action": "north", "answer": "good"}] * 2, "answered twice")):
-        (folder / "P03.survey.json").write_text(json.dumps(doc | {"answers": answers}))
+        (folder / "S03.survey.json").write_text(json.dumps(doc | {"answers": answers}))
         out = analyze(folder, tmp_path / "out")
         assert why in out["_stderr"] and np.array(out["survey_counts"]).sum() == 0
 
 
 def test_a_participant_teaches_is_away_for_the_survey_and_a_crash_is_continued(tmp_path, browser):
     folder = tmp_path / "study"
-    flags = ("--folder", folder, "--attention", "page", "--feedback-window", 4, "--step-delay", 0)
+    flags = ("--folder", folder, "--attention", "page", "--feedback-window", 4, "--step-delay", 0, "--away-pace", "false")
 
     def start(pid):
         p = amps_popen("study", "run", "--participant", pid, "--router", f"tcp/127.0.0.1:{free_port()}", *flags,

@@ -74,7 +74,7 @@ def test_the_web_teacher_core_orders_a_persons_answers():
                             LaneObservation(header=h, lanes=[0], x=[2 + s], y=[1]),
                             LaneTrueAttention(header=h, lanes=[0], attending=[truth]), t) for a in node.handle(m)]
 
-    cfg = SessionConfig(session="w", teacher="web", episodes=3)
+    cfg = SessionConfig(session="w", teacher="web", episodes=3, away_pace=False)
     node = WebTeacherNode(cfg)
     node.present = True
     assert step(node, 0, 0, True) == [] and node.open_key == (0, 0)  # a window, for the person
@@ -88,6 +88,12 @@ def test_the_web_teacher_core_orders_a_persons_answers():
     waiting = WebTeacherNode(SessionConfig(session="w", teacher="web", episodes=3, away_wait=True))
     waiting.present = True
     assert step(waiting, 0, 0, False) == [] and waiting.pending is not None  # away, but the window is kept
+    paced = WebTeacherNode(SessionConfig(session="w", teacher="web", episodes=3))  # away_pace, the default
+    paced.present = True
+    assert step(paced, 0, 0, False) == [] and paced.paused  # away: a pause of a watched step's length
+    assert paced.answer(1) == [] and paced.open_key == (0, 0)  # nobody is there to click
+    [fb] = paced.answer(0)
+    assert fb.value == [0] and not paced.paused and paced.open_key is None
 
 
 def test_a_confused_oracle_judges_the_mirror_image_push():

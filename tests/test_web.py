@@ -20,6 +20,7 @@ def test_a_person_teaches_through_the_page(tmp_path, browser):
     rec, js = tmp_path / "web.mcap", tmp_path / "web.json"
     p = amps_popen("up", "--teacher", "web", "--session", "person", "--router", f"tcp/127.0.0.1:{free_port()}",
                    "--episodes", 10, "--schedule", "0-8", "--seed", 1, "--feedback-window", WINDOW, "--step-delay", 0.1,
+                   "--away-pace", "false",
                    "--record", rec, "--json", js, "--timeout", 170)
     err = Lines(p.stderr)
     drawn: dict[tuple[int, int], list[int]] = {}
@@ -142,7 +143,7 @@ def test_the_page_is_the_attention_sensor(tmp_path, browser):
     rec = tmp_path / "page.mcap"
     p = amps_popen("up", "--teacher", "web", "--attention", "page", "--session", "sensed", "--router",
                    f"tcp/127.0.0.1:{free_port()}", "--episodes", 12, "--schedule", "0-11", "--seed", 3,
-                   "--feedback-window", WINDOW, "--step-delay", 0.05, "--record", rec, "--timeout", 170)
+                   "--feedback-window", WINDOW, "--step-delay", 0.05, "--away-pace", "false", "--record", rec, "--timeout", 170)
     err = Lines(p.stderr)
     try:
         url = err.wait_for("amps teacher: teach at").split("teach at ")[1].strip()
@@ -173,6 +174,48 @@ def test_the_page_is_the_attention_sensor(tmp_path, browser):
     assert all(fb[k].value == 0 and fb[k].reaction_ms == -1 for k, v in truth.items() if not v)  # away: 0 at once
     out = amps("replay", "verify", rec)
     assert out.returncode == 0 and "attention from the page" in out.stdout, out.stdout + out.stderr
+
+
+def test_while_the_person_is_away_the_robot_keeps_a_watched_steps_pace(tmp_path, browser):
+    """#27 item 2: with the person away (schedule never), each step still has the announcement,
+    the push on screen and the window's length, as a pause without buttons: its feedback (0) is
+    published no sooner than that after its push; a click during the pause is refused as "away";
+    the recording verifies as any other (the pace is timing, not a value)."""
+    from amps.services.web import ANNOUNCE
+    from amps.storage import read
+
+    rec, window = tmp_path / "away.mcap", 3.0
+    p = amps_popen("up", "--teacher", "web", "--session", "away", "--router", f"tcp/127.0.0.1:{free_port()}",
+                   "--episodes", 2, "--max-pushes", 3, "--schedule", "never", "--seed", 4, "--feedback-window", window,
+                   "--step-delay", 0, "--record", rec, "--timeout", 170)
+    err = Lines(p.stderr)
+    try:
+        url = err.wait_for("amps teacher: teach at").split("teach at ")[1].strip()
+        page = browser.new_page()
+        page.goto(url)
+        page.wait_for_function("() => state && state.phase === 'away' && state.push !== null && !state.done")
+        assert page.is_disabled("#good") and page.is_disabled("#bad")
+        episode, step = page.evaluate("[state.episode, state.step]")
+        page.evaluate(f"ws.send(JSON.stringify({{type: 'click', value: 1, episode: {episode}, step: {step}}}))")
+        page.wait_for_function("() => state.last !== null")
+        assert page.evaluate("state.last.reason") == "away"
+        page.wait_for_function("() => state.done", timeout=120_000)
+        page.close()
+        p.wait(120)
+    finally:
+        stop_all({"up": p})
+    assert p.returncode == 0, err.text()[-3000:]
+    msgs = [m for _, m, _ in read_messages(rec)]
+    pushed = {(m.header.episode, m.header.step): m.header.stamp_ns for m in msgs if isinstance(m, LaneTransition)}
+    feedback = given_feedback(msgs)
+    assert set(feedback) == set(pushed) and all(f.value == 0 for f in feedback.values())
+    for key, at in pushed.items():  # a pause of at least the announcement and the window, step by step
+        assert feedback[key].header.stamp_ns - at >= (ANNOUNCE + window) * 1e9, key
+    clicks = [m for m in msgs if isinstance(m, Click)]
+    assert [(c.header.episode, c.header.step, c.accepted, c.reason) for c in clicks] == [(episode, step, False, "away")]
+    assert read(rec).session("away").config.away_pace is True
+    out = amps("replay", "verify", rec)
+    assert out.returncode == 0 and out.stdout.startswith("identical:"), out.stdout
 
 
 def test_watch_a_played_recording_in_the_browser(tmp_path, browser):

@@ -10,7 +10,7 @@ from pathlib import Path
 from amps.commands.common import RESTARTS
 from amps.errors import ConfigError
 from amps.flags import (
-    EMBEDDED_ROUTER, Parser, delay, endpoint, existing_dir, free_router, non_negative_int, output_dir, port_number, positive_float,
+    EMBEDDED_ROUTER, Parser, boolean, delay, endpoint, existing_dir, free_router, non_negative_int, output_dir, port_number, positive_float,
     positive_int, runs_arg, seed_arg,
 )
 from amps.study.protocol import (
@@ -37,6 +37,9 @@ def add(name: str, st: argparse.ArgumentParser) -> dict[str, argparse.ArgumentPa
                    help="what the learner perceives: the protocol's schedule (default), or the page (visibility, idle, toggle)")
     r.add_argument("--feedback-window", type=positive_float, help="seconds the buttons are open after each push (default 3)")
     r.add_argument("--step-delay", type=delay, help="seconds a push stays on screen before the window opens (default 0.5)")
+    r.add_argument("--away-pace", type=boolean, metavar="true|false",
+                   help="while the participant is away, keep a watched step's pace (default true: the away episodes last "
+                        "as long as watched ones, and the survey is answered then); false: full speed")
     r.add_argument("--web-host", default="127.0.0.1", help="address of the teacher's and the survey's pages (default 127.0.0.1)")
     r.add_argument("--web-port", type=port_number, help="port of the teacher's page (default 0: any free one)")
     r.add_argument("--survey-port", type=port_number, default=0, help="port of the survey page (default 0: any free one)")
@@ -85,7 +88,7 @@ def run(name: str, args, parsers) -> int:
     router = (getattr(args, "router", None) or free_router()) if args.study_command in ("run", "simulate") else None
     match args.study_command:
         case "run":
-            settings = {k: getattr(args, k) for k in ("feedback_window", "step_delay") if getattr(args, k) is not None}
+            settings = {k: getattr(args, k) for k in ("feedback_window", "step_delay", "away_pace") if getattr(args, k) is not None}
             web = ["--web-host", args.web_host] + (["--web-port", str(args.web_port)] if args.web_port is not None else [])
             return run_participant(args.folder, args.participant, args.algorithm, args.seed, router, web, args.web_host,
                                    args.survey_port, args.restart, attention=args.attention, **settings)
