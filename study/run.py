@@ -19,6 +19,7 @@ from amps.services.runtime import log_for
 from amps.services.web import SURVEY_ENV
 from amps.storage import RecordingError, read
 from amps.study import survey
+from amps.study.studyfile import StudyFile, write_schema
 from amps.study.protocol import (
     ALGORITHMS, EPISODES, PAGE, Participant, balanced_algorithm, hint, participant_id, scan, simulated_traits, study_config,
 )
@@ -72,20 +73,37 @@ def session_of(folder: Path, pid: str, algorithm: str, seed: int, **settings) ->
 
 
 def run_participant(folder: Path, pid: str, algorithm: str, seed: int, router: str, web: list[str],
-                    survey_host: str, survey_port: int, restarts: int, **settings) -> int:
-    """One participant's live session with the web teacher, the survey served beside it."""
+                    survey_host: str, survey_port: int, restarts: int, study: StudyFile | None = None, **settings) -> int:
+    """One participant's live session with the web teacher, the survey served beside it; with a
+    study file, its protocol (recorded with the answers), and its consent asked first."""
     pid = participant_id(pid)
     cfg, record, what = session_of(folder, pid, algorithm, seed, teacher="web", **{**PAGE, **settings})
     folder.mkdir(parents=True, exist_ok=True)
     print(f"amps study: {what}; recording to {record}", file=sys.stderr, flush=True)
+    if study is not None:
+        write_schema(folder)
     server = survey.SurveyServer(survey.path_of(folder, pid), pid, table_of(cfg), survey_host, survey_port, None,
-                                 log_for("survey"))
+                                 log_for("survey"), study=study)
     try:
         server.serve()
     except OSError as e:
         raise ConfigError(f"cannot serve the survey on {survey_host}:{survey_port}: {e}") from None
     print(f"amps study: the survey of {pid} is at {server.url} (the teacher's page shows it while {pid} is away)",
           file=sys.stderr, flush=True)
+    if not server.consented.is_set():
+        print(f"amps study: {pid}'s consent is asked on that page; the session starts when they agree", file=sys.stderr,
+              flush=True)
+        try:
+            while not server.consented.wait(0.2):
+                pass
+        except KeyboardInterrupt:
+            server.stop()
+            print(f"amps study: stopped before {pid} answered the consent: nothing recorded", file=sys.stderr)
+            return 1
+        if not server.survey.consent.agreed:
+            server.stop()
+            print(f"amps study: {pid} did not agree: no session (their answer is in {server.path})", file=sys.stderr)
+            return 0
     os.environ[SURVEY_ENV] = server.url  # for the teacher service (not a flag: the URL holds the token)
     try:
         code = up(cfg, router, record, None, False, restarts=restarts, web=web, prove=proven_episodes)
@@ -111,7 +129,7 @@ def finish_survey(server: survey.SurveyServer, pid: str) -> None:
         print(f"amps study: {pid}'s session is recorded; the survey stays open at {server.url} "
               f"({len(server.survey.answers)} of {survey.total(server.survey)} answered) until it is finished or Ctrl-C",
               file=sys.stderr, flush=True)
-        while not server.survey.complete:
+        while not server.survey.complete:  # every cell judged, every questionnaire item rated
             server.saved.wait(0.5)
             server.saved.clear()
     except KeyboardInterrupt:

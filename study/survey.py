@@ -27,6 +27,7 @@ from aiohttp import web
 from amps.cup import ACTIONS, Outcomes, Table
 from amps.errors import ConfigError
 from amps.services.web import MAX_MESSAGE, AppThread
+from amps.study.studyfile import StudyFile
 from amps.teacher import MIRROR, true_label
 
 ANSWERS = ("good", "bad", "neutral")
@@ -35,7 +36,8 @@ SAY = {"north": "push it north", "south": "push it south", "east": "push it east
 """How the page names each action (the learner's `end` is the survey's `stay`)."""
 SCHEMA_FILE = "survey.schema.json"
 FORMAT = "amps-survey"
-VERSION = 1
+VERSION = 2
+"""2: the study file it was answered under, the consent, the questionnaire's ratings."""
 
 
 class Answer(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -47,6 +49,21 @@ class Answer(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     answer: Literal["good", "bad", "neutral"]
     at_ms: int = 0
     """When it was given (ms since the epoch; 0 for a simulated participant)."""
+
+
+class Rating(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """One questionnaire item rated: `value` of its 1..points."""
+
+    id: str
+    value: int
+    at_ms: int = 0
+
+
+class Consent(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The participant's answer to the study file's consent text."""
+
+    agreed: bool
+    at_ms: int = 0
 
 
 class Survey(msgspec.Struct, forbid_unknown_fields=True):
@@ -62,13 +79,23 @@ class Survey(msgspec.Struct, forbid_unknown_fields=True):
     """The cells in the order the page showed them."""
     answers: list[Answer] = []
     """The latest answer per (cell, action), in the order given."""
+    study: StudyFile | None = None
+    """The study file the participant took part under (`amps study run --study`), recorded whole."""
+    consent: Consent | None = None
+    ratings: list[Rating] = []
+    """The latest rating per questionnaire item, in the order given."""
     schema: str = msgspec.field(name="$schema", default=SCHEMA_FILE)
     format: Literal["amps-survey"] = FORMAT
     version: int = VERSION
 
     @property
     def complete(self) -> bool:
-        return len(self.answers) == total(self)
+        """Every cell and action judged, and every questionnaire item rated."""
+        return len(self.answers) == total(self) and len(self.ratings) == len(self.items)
+
+    @property
+    def items(self) -> list:
+        return list(self.study.questionnaire) if self.study is not None else []
 
 
 def total(s: Survey) -> int:
@@ -112,6 +139,10 @@ def load(path: Path) -> Survey:
     off = [a for a in s.answers if (a.x, a.y) not in cells]
     if off:
         raise ConfigError(f"{path}: an answer for cell ({off[0].x}, {off[0].y}), off its {s.width}x{s.depth} table")
+    items = {q.id: q for q in s.items}
+    bad = [r for r in s.ratings if r.id not in items or not 1 <= r.value <= items[r.id].points]
+    if bad or len({r.id for r in s.ratings}) != len(s.ratings):
+        raise ConfigError(f"{path}: a rating of item {(bad or s.ratings)[0].id!r} that its study file does not allow, or twice")
     keys = [(a.x, a.y, a.action) for a in s.answers]
     if len(set(keys)) != len(keys):
         twice = next(k for k in keys if keys.count(k) > 1)
@@ -195,15 +226,27 @@ def hold(path: Path):
 class SurveyServer(AppThread):
     """The survey page of one participant; every answer is saved as it is given."""
 
-    def __init__(self, path: Path, pid: str, table: Table, host: str, port: int, token: str | None, log: logging.Logger):
+    def __init__(self, path: Path, pid: str, table: Table, host: str, port: int, token: str | None, log: logging.Logger,
+                 study: StudyFile | None = None):
         super().__init__(host, port, token, log)
         self.path, self.table = path, table
         self.survey = load(path) if path.is_file() else new(pid, table, "web")
         if self.survey.participant != pid:
             raise ConfigError(f"{path}: the survey of {self.survey.participant}, not of {pid}")
+        if study is not None:
+            if self.survey.study is not None and self.survey.study != study:
+                raise ConfigError(f"{path}: {pid} began under another study file ({self.survey.study.name!r}): "
+                                  "continue with the same --study")
+            self.survey = msgspec.structs.replace(self.survey, study=study)
+        self.consented = threading.Event()
+        """Set when the participant answered the consent (agreed or not), or there is none to answer."""
+        if self.survey.study is None or not self.survey.study.consent or self.survey.consent is not None:
+            self.consented.set()
         self.cells = {(c["x"], c["y"]): c for c in cells(table)}
         self.lock = threading.Lock()
         self._hold = hold(path)
+        if study is not None:  # the study file is recorded with the answers from the start
+            save(self.survey, self.path)
         self.malformed = 0
         self.saved = threading.Event()
         """Set after each answer saved (tests and the command wait on it)."""
@@ -216,6 +259,8 @@ class SurveyServer(AppThread):
         app.router.add_get("/", self._page)
         app.router.add_get("/state", self._state)
         app.router.add_post("/answer", self._answer)
+        app.router.add_post("/rate", self._rate)
+        app.router.add_post("/consent", self._consent)
 
     async def _page(self, request: web.Request) -> web.Response:
         if not self.allowed(request):
@@ -226,13 +271,71 @@ class SurveyServer(AppThread):
         s = self.survey
         return {"participant": s.participant, "width": s.width, "depth": s.depth, "goal": list(s.goal),
                 "start": list(s.start), "cells": [self.cells[c] for c in s.order],
-                "answers": [msgspec.to_builtins(a) for a in s.answers], "total": total(s)}
+                "answers": [msgspec.to_builtins(a) for a in s.answers], "total": total(s),
+                "name": s.study.name if s.study else "", "instructions": s.study.instructions if s.study else "",
+                "consent_text": s.study.consent if s.study else "",
+                "consent": msgspec.to_builtins(s.consent) if s.consent else None,
+                "items": [msgspec.to_builtins(q) for q in s.items], "ratings": [msgspec.to_builtins(r) for r in s.ratings]}
 
     async def _state(self, request: web.Request) -> web.Response:
         if not self.allowed(request):
             return web.Response(status=403, text="403\n")
         with self.lock:
             return web.json_response(self._doc())
+
+    async def _body(self, request: web.Request, keys: set[str]) -> dict:
+        """A page's POST body: a JSON object of exactly `keys` (ValueError otherwise)."""
+        try:
+            body = await request.text()
+        except web.HTTPRequestEntityTooLarge:
+            raise ValueError(f"more than {MAX_MESSAGE} bytes") from None
+        m = json.loads(body)
+        if not isinstance(m, dict) or set(m) != keys:
+            raise ValueError(f"expected {{{', '.join(sorted(keys))}}}")
+        return m
+
+    def _refused(self, e: Exception) -> web.Response:
+        self.malformed += 1
+        self.log.warning("dropped a malformed survey answer (%d so far): %s", self.malformed, str(e)[:120])
+        return web.Response(status=400, text=f"400: {str(e)[:120]}\n")
+
+    async def _rate(self, request: web.Request) -> web.Response:
+        if not self.allowed(request):
+            return web.Response(status=403, text="403\n")
+        try:
+            m = await self._body(request, {"id", "value"})
+            items = {q.id: q for q in self.survey.items}
+            if m["id"] not in items or type(m["value"]) is not int or not 1 <= m["value"] <= items[m["id"]].points:
+                raise ValueError(f"no item {str(m['id'])[:40]!r} with that value in this study's questionnaire")
+        except (ValueError, UnicodeDecodeError, RecursionError) as e:
+            return self._refused(e)
+        with self.lock:
+            kept = [r for r in self.survey.ratings if r.id != m["id"]]
+            self.survey = msgspec.structs.replace(self.survey, ratings=[*kept, Rating(at_ms=int(time.time() * 1000), **m)])
+            save(self.survey, self.path)
+            n = len(self.survey.ratings)
+        self.saved.set()
+        return web.json_response({"rated": n})
+
+    async def _consent(self, request: web.Request) -> web.Response:
+        if not self.allowed(request):
+            return web.Response(status=403, text="403\n")
+        try:
+            m = await self._body(request, {"agreed"})
+            if type(m["agreed"]) is not bool:
+                raise ValueError("agreed is true or false")
+            if self.survey.study is None or not self.survey.study.consent:
+                raise ValueError("this study asks for no consent")
+            if self.survey.consent is not None:
+                raise ValueError("the consent is answered already")
+        except (ValueError, UnicodeDecodeError, RecursionError) as e:
+            return self._refused(e)
+        with self.lock:
+            self.survey = msgspec.structs.replace(self.survey, consent=Consent(agreed=m["agreed"], at_ms=int(time.time() * 1000)))
+            save(self.survey, self.path)
+        self.consented.set()
+        self.saved.set()
+        return web.json_response({"agreed": m["agreed"]})
 
     async def _answer(self, request: web.Request) -> web.Response:
         if not self.allowed(request):

@@ -461,3 +461,123 @@ def test_a_silent_cell_gets_no_feedback_and_nothing_else_changes():
     b = silent.feedback(u, states, actions, np.ones(len(states), bool), lanes)
     assert (b[states == 9] == 0).all() and (a[states == 9] != 0).all()
     assert np.array_equal(a[states != 9], b[states != 9])
+
+
+STUDY_FILE = """
+name = "a test study"
+feedback_window = 4.0
+step_delay = 0.0
+away_pace = false
+consent = "Do you agree to take part?"
+instructions = "Watch the robot when asked."
+
+[[questionnaire]]
+id = "trust"
+text = "The robot was dependable."
+
+[[questionnaire]]
+id = "tlx-mental"
+text = "How mentally demanding was the task?"
+points = 21
+low = "very low"
+high = "very high"
+"""
+
+
+def test_the_study_file_is_validated_and_its_schema_is_the_committed_one(tmp_path):
+    """#27 item 3: docs/study.toml is a valid study file, docs/study.schema.json its schema as the
+    code makes it (and it validates the file); a bad file or a flag the file sets is one line."""
+    import jsonschema
+    import tomllib
+
+    from amps.study.studyfile import load, schema
+
+    root = Path(__file__).resolve().parent.parent
+    assert json.loads((root / "docs/study.schema.json").read_text()) == schema()
+    jsonschema.validate(tomllib.loads((root / "docs/study.toml").read_text()), schema())
+    assert len(load(root / "docs/study.toml").questionnaire) == 9
+    for text, why in (("colour = 1", "unknown field `colour`"), ("[[questionnaire]]\nid = 'a'\ntext = 'x'\npoints = 30", "<= 21"),
+                      ("[[questionnaire]]\nid = 'a'\ntext = 'x'\n[[questionnaire]]\nid = 'a'\ntext = 'y'", "named twice"),
+                      ("episodes = 25", "compares the paper's protocol"), ("feedback_window = ", "not TOML")):
+        bad = tmp_path / "bad.toml"
+        bad.write_text(text)
+        r = amps("study", "run", "--participant", "P1", "--folder", tmp_path / "f", "--study", bad)
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and why in r.stderr, (text, r.stderr)
+    good = tmp_path / "good.toml"
+    good.write_text(STUDY_FILE)
+    r = amps("study", "run", "--participant", "P1", "--folder", tmp_path / "f", "--study", good, "--feedback-window", 2)
+    assert r.returncode == 2 and "--feedback-window: --study" in r.stderr, r.stderr
+
+
+def test_a_study_file_asks_consent_first_and_its_questionnaire_after(tmp_path, browser):
+    """#27 item 3, in a browser: `study run --study FILE` serves the consent before any session (a
+    participant who declines: no session, the answer recorded); one who agrees teaches on the
+    file's protocol (its window, the page without the learning curve and the perceived attention),
+    then rates the questionnaire on the survey's page; the survey file records the study file, the
+    consent and the ratings, and validates against its schema."""
+    import jsonschema
+
+    from amps.storage import read
+    from amps.study.studyfile import load as load_study
+
+    folder, study = tmp_path / "study", tmp_path / "s.toml"
+    study.write_text(STUDY_FILE)
+
+    def start(pid, *extra):
+        p = amps_popen("study", "run", "--participant", pid, "--folder", folder, "--study", study, "--router",
+                       f"tcp/127.0.0.1:{free_port()}", *extra, start_new_session=True)
+        err = Lines(p.stderr)
+        url = err.wait_for(f"the survey of {pid} is at").split(" is at ")[1].split(" (")[0].strip()
+        err.wait_for(f"{pid}'s consent is asked")
+        page = browser.new_page(viewport={"width": 1000, "height": 900})
+        page.goto(url)
+        page.wait_for_selector("#consent:not([hidden])")
+        assert page.is_hidden("#cards") and "Do you agree" in page.inner_text("#consent")
+        return p, err, page
+
+    p, err, page = start("P09")
+    try:
+        page.click("#decline")
+        assert p.wait(60) == 0, err.text()[-3000:]
+    finally:
+        page.close()
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert "P09 did not agree: no session" in err.text() and not (folder / "P09.mcap").exists()
+    assert survey.load(folder / "P09.survey.json").consent.agreed is False
+
+    p, err, page = start("P01", "--attention", "page")
+    teacher = None
+    try:
+        page.click("#agree")
+        url = err.wait_for("amps teacher: teach at", timeout=90).split("teach at ")[1].strip()
+        teacher = browser.new_page(viewport={"width": 1100, "height": 800})
+        teacher.goto(url)
+        teacher.wait_for_function("() => state !== null")
+        teach(teacher, windows=1)
+        strip = teacher.evaluate("document.getElementById('timeline').textContent")
+        assert teacher.is_hidden("#curve") and "your attention" in strip and "robot" not in strip, strip
+        teacher.click("#toggle")  # away: the rest at once
+        until_page(teacher, "() => state.done", p, err)
+        err.wait_for("the survey stays open")
+        page.reload()
+        page.wait_for_selector("#questionnaire:not([hidden])")
+        page.click('button[data-item="trust"][data-value="6"]')
+        page.click('button[data-item="tlx-mental"][data-value="15"]')
+        page.locator("#progress").filter(has_text="rated 2 of 2").wait_for()
+        p.send_signal(signal.SIGINT)
+        assert p.wait(60) == 0, err.text()[-3000:]
+    finally:
+        page.close()
+        if teacher is not None:
+            teacher.close()
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    s = survey.load(folder / "P01.survey.json")
+    assert s.study == load_study(study) and s.consent.agreed is True
+    assert [(r.id, r.value) for r in s.ratings] == [("trust", 6), ("tlx-mental", 15)]
+    jsonschema.validate(json.loads((folder / "P01.survey.json").read_text()),
+                        json.loads((folder / "survey.schema.json").read_text()))
+    assert (folder / "study.schema.json").is_file()
+    cfg = read(folder / "P01.mcap").session("P01").config
+    assert (cfg.feedback_window, cfg.step_delay, cfg.away_pace, cfg.show_curve, cfg.show_perceived) == (4.0, 0.0, False, False, False)

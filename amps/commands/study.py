@@ -40,6 +40,9 @@ def add(name: str, st: argparse.ArgumentParser) -> dict[str, argparse.ArgumentPa
     r.add_argument("--away-pace", type=boolean, metavar="true|false",
                    help="while the participant is away, keep a watched step's pace (default true: the away episodes last "
                         "as long as watched ones, and the survey is answered then); false: full speed")
+    r.add_argument("--study", type=Path, metavar="FILE",
+                   help="the study's protocol as a TOML file (docs/study.toml; schema study.schema.json): the window, the "
+                        "delay, the away pace, what the page shows, consent and instructions, the questionnaire")
     r.add_argument("--web-host", default="127.0.0.1", help="address of the teacher's and the survey's pages (default 127.0.0.1)")
     r.add_argument("--web-port", type=port_number, help="port of the teacher's page (default 0: any free one)")
     r.add_argument("--survey-port", type=port_number, default=0, help="port of the survey page (default 0: any free one)")
@@ -89,9 +92,18 @@ def run(name: str, args, parsers) -> int:
     match args.study_command:
         case "run":
             settings = {k: getattr(args, k) for k in ("feedback_window", "step_delay", "away_pace") if getattr(args, k) is not None}
+            study = None
+            if args.study is not None:
+                from amps.study.studyfile import load as load_study  # lazy: only with a study file
+
+                if settings:
+                    raise ConfigError(f"{', '.join('--' + k.replace('_', '-') for k in settings)}: --study {args.study} sets "
+                                      "the protocol's settings (change them in the file)")
+                study = load_study(args.study)
+                settings = study.settings()
             web = ["--web-host", args.web_host] + (["--web-port", str(args.web_port)] if args.web_port is not None else [])
             return run_participant(args.folder, args.participant, args.algorithm, args.seed, router, web, args.web_host,
-                                   args.survey_port, args.restart, attention=args.attention, **settings)
+                                   args.survey_port, args.restart, attention=args.attention, study=study, **settings)
         case "survey":
             return serve_survey(args.folder, args.participant, args.web_host, args.web_port)
         case "simulate":
