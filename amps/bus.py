@@ -146,7 +146,7 @@ def warn_if_alone(session: zenoh.Session, log: logging.Logger, after: float = 5.
             if not list(info.routers_zid()) and not list(info.peers_zid()):
                 log.warning("not connected to any Zenoh router or peer after %.0f s; still trying (a router that "
                             "authenticates refuses a service without its --config of `amps keys`)", after)
-        except zenoh.ZError:  # the session may already be closed
+        except Exception:  # noqa: BLE001 (best effort: the session may be closing or closed under this timer)
             pass
 
     t = threading.Timer(after, check)

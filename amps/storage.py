@@ -115,6 +115,53 @@ class RecordingWriter:
 
 
 @dataclass
+class Extra:
+    """A channel to add to a copy of a recording (copy_with): its topic, schema and messages."""
+
+    topic: str
+    schema_name: str
+    schema: dict
+    messages: list[tuple[int, bytes]]
+    """(log time ns, JSON bytes), in time order."""
+
+
+def copy_with(src: Path, dst: Path, extra: list[Extra]) -> int:
+    """Write `dst`: every record of recording `src` as it is (its header, schemas, channels with their
+    metadata, messages, metadata records), then the `extra` channels (JSON with a JSON Schema of
+    the given name); `src` is only read. Returns the messages written."""
+    from mcap.reader import make_reader  # lazy: see _corrupt
+    from mcap.writer import CompressionType, Writer  # lazy: as above
+
+    if Path(src).resolve() == Path(dst).resolve():
+        raise RecordingError(f"{dst} is the recording itself: write the copy to another file")
+    n = 0
+    with open(src, "rb") as f, open(dst, "wb") as g:
+        r = make_reader(f)
+        head = r.get_header()
+        w = Writer(g, chunk_size=256 * 1024, compression=CompressionType.ZSTD)
+        w.start(profile=head.profile, library=head.library)
+        for meta in r.iter_metadata():
+            w.add_metadata(meta.name, dict(meta.metadata))
+        schemas, channels = {}, {}
+        for schema, channel, m in r.iter_messages(log_time_order=False):
+            if schema is not None and schema.id not in schemas:
+                schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = w.register_channel(channel.topic, channel.message_encoding,
+                                                          schemas.get(schema.id, 0) if schema else 0, dict(channel.metadata))
+            w.add_message(channels[channel.id], m.log_time, m.data, m.publish_time, m.sequence)
+            n += 1
+        for x in extra:
+            sid = w.register_schema(x.schema_name, "jsonschema", json.dumps(x.schema).encode())
+            cid = w.register_channel(x.topic, "json", sid)
+            for k, (t, data) in enumerate(x.messages):
+                w.add_message(cid, t, data, t, k)
+                n += 1
+        w.finish()
+    return n
+
+
+@dataclass
 class Entry:
     """One recorded message."""
 
@@ -145,6 +192,8 @@ class Recording:
     total_bytes: int = 0
     bad_messages: int = 0
     """Messages whose JSON did not decode as their channel's type (dropped)."""
+    foreign: int = 0
+    """Messages on channels outside `amps/` (another tool's, e.g. the Foxglove channels of an export): not read."""
     strays: int = 0
     """Messages left out as not their publisher's own (see own_messages)."""
     contested: list[str] = field(default_factory=list)
@@ -293,6 +342,9 @@ def read(path: str | Path) -> Recording:
                         channels[record.id] = (record.topic, record.metadata.get("login", ""))
                     case Message():
                         topic, login = channels.get(record.channel_id, ("?", ""))
+                        if not topic.startswith("amps/"):  # another tool's channel (an export's Foxglove ones): not ours
+                            rec.foreign += 1
+                            continue
                         try:
                             written = decode_recorded(topic, record.data, today=False)
                         except (msgspec.DecodeError, msgspec.ValidationError):

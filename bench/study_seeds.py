@@ -1,5 +1,7 @@
-"""The study's second table over several study seeds (#26 item 5): for each seed, `amps study
-simulate --participants N --seed S` into a folder of its own, then `amps study readings` of it.
+"""The study's second table over several study seeds (#26 item 5).
+
+For each seed, `amps study simulate --participants N --seed S` into a folder of its own, then
+`amps study readings` of it.
 
     .venv/bin/python bench/study_seeds.py [--seeds 1-5] [--participants 10] [--runs 100] [--out results/study-seeds]
 

@@ -51,7 +51,7 @@ def describe(rec: Recording) -> dict[str, Any]:
         "converted": sum(e.upgraded for e in rec.entries),
         "finished_cleanly": rec.finished, "complete": rec.complete, "truncated": rec.truncated,
         "recovered_bytes": rec.recovered_bytes, "bad_messages": rec.bad_messages, "strays": rec.strays,
-        "contested": rec.contested, "warnings": rec.warnings, "made_on": rec.metadata.get(PLATFORM_RECORD, {}),
+        "contested": rec.contested, "foreign": rec.foreign, "warnings": rec.warnings, "made_on": rec.metadata.get(PLATFORM_RECORD, {}),
         "topics": dict(sorted(topics.items())), "sessions": sessions,
     }
 
@@ -68,6 +68,9 @@ def render(doc: dict[str, Any]) -> str:
                      f"(schema {SCHEMA_VERSION}), listed under today's topics")
     if doc["truncated"]:
         lines.append(f"  recovered {doc['recovered_bytes']:,} of {doc['bytes']:,} bytes")
+    if doc["foreign"]:
+        lines.append(f"  and {doc['foreign']:,} messages on channels outside amps/ (another tool's, e.g. an export's Foxglove "
+                     "channels): not read")
     if doc["strays"]:
         lines.append(f"  left out {doc['strays']:,} stray messages (another login's, copies, past a publisher's count)")
     if doc["contested"]:

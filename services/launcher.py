@@ -74,6 +74,8 @@ class Summary:
     end_ns: int = 0
     recorded: int = -1
     """How many messages the recording holds (its recorder says so in the file, read back at the end)."""
+    besides: str = ""
+    """What readers of the recording leave out of them (read_back), for people; "" if nothing."""
     episodes: range = range(0)
     """The episodes the session plays."""
     by_episode: dict[int, tuple[float, int]] = field(default_factory=dict)
@@ -86,7 +88,7 @@ class Summary:
     """Reading the part's recording back, begun when the recorder exited (its file finished) while
     the other services may still be leaving. Not at the recorder's report on the bus: on an open bus
     anyone can send one, and a read then could find the file of an earlier session at the same path."""
-    found: list[tuple[str | None, int]] = field(default_factory=list)
+    found: list[tuple[str | None, int, str]] = field(default_factory=list)
     """What it found (read_back's answer), once done."""
 
     logins: dict[str, str] = field(default_factory=dict)
@@ -422,17 +424,21 @@ def watch_children(procs: dict[str, Child], timeout: float | None, on_exit=lambd
     return outcome or Outcome(Ending.DONE)
 
 
-def read_back(record: Path) -> tuple[str | None, int]:
+def read_back(record: Path) -> tuple[str | None, int, str]:
     """(What is wrong with a finished session's recording, read back as `amps info` would, or None
     if it is whole: finished, and the recorder saw every message each service reported sending;
-    how many messages its recorder wrote, as the file says)."""
+    how many messages its recorder wrote, as the file says; what readers leave out of them, for
+    people: strays and contested sequence numbers, "" if nothing)."""
     try:
         rec = read(record)
     except RecordingError as e:
-        return f"the recording cannot be read back: {e}", -1
+        return f"the recording cannot be read back: {e}", -1, ""
     if not rec.complete:
-        return f"the recording {record} is incomplete ({'; '.join(rec.warnings) or 'the recorder says so'})", -1
-    return None, int(rec.metadata["recorder"]["messages"])
+        return f"the recording {record} is incomplete ({'; '.join(rec.warnings) or 'the recorder says so'})", -1, ""
+    besides = ", ".join(x for x in (f"{rec.strays:,} strays left out" if rec.strays else "",
+                                    f"CONTESTED: {len(rec.contested)} sequence numbers recorded twice with other content"
+                                    if rec.contested else "") if x)
+    return None, int(rec.metadata["recorder"]["messages"]), besides
 
 
 def up(cfg: SessionConfig, router: str, record: Path | None, json_path: Path | None, pin: bool,
@@ -695,7 +701,7 @@ def finish(parts: list[Part], json_path: Path | None) -> int:
         early = last.summary.read_back  # begun when the recorder exited
         if early is not None:
             early.join()
-        problem, last.summary.recorded = last.summary.found[0] if last.summary.found else read_back(last.record)
+        problem, last.summary.recorded, last.summary.besides = last.summary.found[0] if last.summary.found else read_back(last.record)
         if problem:
             print(f"amps up: error: {problem}", file=sys.stderr)
             return 1
@@ -743,7 +749,8 @@ def finish(parts: list[Part], json_path: Path | None) -> int:
     for r in doc["restarts"]:
         print(f"  restarted after {r['failure']}: continued from episode {r['continued_from_episode']} into {r['recording']}")
     if last.record:
-        print(f"  {summary.recorded} messages recorded to {last.record} (read back: complete)")
+        print(f"  {summary.recorded} messages recorded to {last.record} (read back: complete"
+              + (f"; {summary.besides}" if summary.besides else "") + ")")
     if json_path:
         json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(json.dumps(doc))

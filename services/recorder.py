@@ -48,6 +48,8 @@ it could not finish its file before `amps up` gave up on it."""
 SIGNAL_DRAIN = 4.0
 """Seconds the recorder keeps taking messages after SIGINT/SIGTERM, until it has the report of every
 service still up, before it finishes the file (the services wait RECORDER_WAIT_STOPPED for it)."""
+STRAYS_SAID = 5
+"""Strays the recorder logs one by one; after these, one line every 1,000 and the total at the end."""
 LEAVE_GRACE = 4.0
 """Seconds at most the recorder keeps taking messages after a service left before the session
 ended, until it has the reports of the services still up (a lagging recorder also hears of the
@@ -88,6 +90,8 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
     ended, left = threading.Event(), threading.Event()
     failed: list[OSError] = []
     expected = [s for s in cfg.services if s != "recorder"]
+    strays = [0]
+    """Messages on a service's key from another login (recorded, counted for nothing)."""
     last_end = [cfg.first_episode - 1]
     """The last episode end recorded."""
     started: list[SessionStart | None] = [None]
@@ -118,9 +122,12 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
             want = started[0].logins.get(publisher) if started[0] is not None else None
             if (want is not None and login != want) or (isinstance(msg, ServiceReport) and msg.service != publisher):
                 inbox.dropped += 1
-                log.warning("a %s on %s's key from %s, not its login %s: recorded as a stray, counted for nothing",
-                            type(msg).__name__, publisher, f"login {login}" if login else "an unattributed sender",
-                            want or "(not declared)")
+                strays[0] += 1
+                if strays[0] <= STRAYS_SAID or strays[0] % 1000 == 0:  # counted each, said a few times (a flood is not logged whole)
+                    log.warning("a %s on %s's key from %s, not its login %s: recorded as a stray, counted for nothing "
+                                "(%d so far%s)", type(msg).__name__, publisher,
+                                f"login {login}" if login else "an unattributed sender", want or "(not declared)", strays[0],
+                                "; more are said every 1,000" if strays[0] == STRAYS_SAID else "")
                 return
             match msg:
                 case ServiceReport():
@@ -204,6 +211,9 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
         complete = ended.is_set() and not missing
         if missing:
             log.warning("incomplete: per service, messages reported sent but not recorded: %s", missing)
+        if strays[0]:
+            log.warning("recorded %d stray messages from other logins of the session's services (readers leave them out)",
+                        strays[0])
         rec.metadata("recorder", {
             "messages": str(rec.count), "dropped_inputs": str(inbox.dropped),
             "complete": "true" if complete else "false",

@@ -555,7 +555,8 @@ class WebTeacher(PageServer):
                   "late" if key in self.closed or (showing and self.state["phase"] is Phase.CLOSING) else
                   "early" if showing and self.state["phase"] is Phase.SHOWING else "stale")
         self.log.info("refused a click for episode %d, step %d (%s)", *key, reason)
-        self.state["last"] = {"episode": episode, "step": step, "value": value, "accepted": False, "reason": reason}
+        self.state["last"] = {"episode": episode, "step": step, "value": value, "accepted": False, "reason": reason,
+                              "during": self.state["window"]}
         self._publish(Click(header=self._header(*key), value=value, accepted=False, reason=reason,
                             reaction_ms=max(-1, min(reaction, 3_600_000))))
         self._changed()
@@ -566,7 +567,7 @@ class WebTeacher(PageServer):
         for c in (a for a in self.submit(take) if isinstance(a, Click)):
             h = c.header
             self.state["last"] = {"episode": h.episode, "step": h.step, "value": c.value, "accepted": c.accepted,
-                                  "reason": c.reason}
+                                  "reason": c.reason, "during": self.state["window"]}
         self._changed()
 
     def _move(self, phase: Phase, window: tuple[int, int] | None = None) -> None:

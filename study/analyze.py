@@ -111,7 +111,7 @@ def participant_numbers(p: Participant, runs: int, to_episode: int, teacher: str
     return {
         "participant": p.pid, "algorithm": cfg.algorithm, "teacher": cfg.teacher, "seed": cfg.seed,
         "continuation_seed": doc["seed"], "continuation_teacher": teacher, "continuation_attention": attention,
-        "continuation_oracle": dataclasses.asdict(oracle or oracle_of(cfg)),
+        "continuation_oracle": dataclasses.asdict(oracle) if oracle is not None else None,
         "recordings": [str(r.path.name) for r in p.parts],
         "traits": {k: getattr(cfg, k) for k in ORACLE_FIELDS} if cfg.teacher == "oracle" else None,
         "live_returns": live, "live_auc": float(sum(live)),
@@ -303,8 +303,8 @@ def readings_markdown(doc: dict[str, Any]) -> str:
     lines = [f"# Readings of the continuation: {doc['folder']}", "",
              f"{_n(len(doc['participants']), 'participant')}; episodes {EPISODES}-{doc['to_episode'] - 1} in simulation, "
              f"{_n(doc['runs'], 'run')} per participant; the default reading is marked *.", "",
-             "| teacher | attention | AMPS M (SD) | PS M (SD) | Student t (df), p | Welch t (df), p | direction | "
-             f"significance (p < {doc['significance']:g}) | feedback per continuation, AMPS / PS |",
+             "| teacher | attention | AMPS M (SD) | PS M (SD) | Student t (df), p | Welch t (df), p | the paper's direction | "
+             f"the paper's non-significance (p >= {doc['significance']:g}) | feedback per continuation, AMPS / PS |",
              "|---|---|---|---|---|---|---|---|---|"]
 
     def yes(v) -> str:
@@ -358,10 +358,14 @@ def summary_markdown(doc: dict[str, Any]) -> str:
         lines.append(f"| {name} | {cell['amps']} | {cell['ps']} | {tests['student']} | {tests['welch']} | "
                      f"{paper['amps'][0]:,} ({paper['amps'][1]:,}) | {paper['ps'][0]:,} ({paper['ps'][1]:,}) | "
                      f"{paper['t']}, p={paper['p']} |")
-    lines += ["", "| participant | algorithm | teacher | traits | live AUC | continuation AUC M (SD) |", "|---|---|---|---|---|---|"]
+    lines += ["", "| participant | algorithm | live teacher | its traits | live AUC | continuation teacher | "
+              "continuation AUC M (SD) |", "|---|---|---|---|---|---|---|"]
     for r in rows:
         traits = ", ".join(f"{k} {v:g}" for k, v in r["traits"].items()) if r["traits"] else "a person"
-        lines.append(f"| {r['participant']} | {r['algorithm']} | {r['teacher']} | {traits} | {r['live_auc']:.1f} | "
+        o = r["continuation_oracle"]
+        then = ("none" if o is None else f"{r['continuation_teacher']} (feedback {o['feedback_prob']:g}, accuracy "
+                f"{o['accuracy']:g}, confusion {o['confusion']:g})")
+        lines.append(f"| {r['participant']} | {r['algorithm']} | {r['teacher']} | {traits} | {r['live_auc']:.1f} | {then} | "
                      f"{r['continuation_auc_mean']:.1f} ({_fmt(r['continuation_auc_sd'])}) |")
     if doc["problems"]:
         lines += ["", "Left out or noted:", ""] + [f"- {p}" for p in doc["problems"]]
@@ -379,9 +383,13 @@ def figure_data(doc: dict[str, Any]) -> dict[str, Any]:
     figures.json, so a reader can check a figure's numbers)."""
     rows = doc["participants"]
     by = {a: [r for r in rows if r["algorithm"] == a] for a in ALGORITHMS}
-    sv = np.array(doc["survey_counts"], dtype=float)
-    n = sv.sum(axis=0)
-    score = np.where(n > 0, (sv[0] - sv[1]) / np.maximum(n, 1), np.nan)  # good minus bad, over the answers
+    def net(counts) -> dict:  # good minus bad over the answers, per cell and action (None: nobody judged)
+        c = np.array(counts, dtype=float)
+        n = c.sum(axis=0)
+        score = np.where(n > 0, (c[0] - c[1]) / np.maximum(n, 1), np.nan)
+        return {"score": [[[None if np.isnan(v) else float(v) for v in col] for col in plane] for plane in score],
+                "answers": n.astype(int).tolist()}
+
     return {
         "6a": {a: {"live_mean": np.mean([r["live_returns"] for r in rs], axis=0).tolist(),
                    "continuation_mean": np.mean([r["continuation_mean_return"] for r in rs], axis=0).tolist()}
@@ -389,8 +397,7 @@ def figure_data(doc: dict[str, Any]) -> dict[str, Any]:
         "6b": {r["participant"]: {"algorithm": r["algorithm"], "returns": r["live_returns"]} for r in rows},
         "7": {r["participant"]: {"algorithm": r["algorithm"], "feedback": r["live_feedback"], "live_auc": r["live_auc"],
                                  "continuation_auc": r["continuation_auc_mean"]} for r in rows},
-        "5": {"score": [[[None if np.isnan(v) else float(v) for v in col] for col in plane] for plane in score],
-              "answers": n.astype(int).tolist()},
+        "5": {"survey": net(doc["survey_counts"]), "feedback_given": net(doc["feedback_counts"])},
     }
 
 
@@ -429,9 +436,10 @@ def first20_figure(doc: dict[str, Any], data: dict[str, Any], path: Path) -> Pat
         ax.set_title(f"Fig. 6(b): {LABELS[a]}, {_n(len(mine), 'participant')}", fontsize=10)
         ax.set_xlabel("live episode", fontsize=10)
         ax.set_xlim(-0.5, EPISODES - 0.5)
+        ax.set_xticks(range(0, EPISODES, 2))
         ax.tick_params(labelsize=9)
         if mine:
-            ax.legend(loc="lower right", fontsize=7, ncol=2, framealpha=0.9)
+            ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=7, framealpha=0.9)
     axes[0][0].set_ylabel("return", fontsize=10)
     return save(fig, path)
 
@@ -464,14 +472,14 @@ def heatmaps_figure(doc: dict[str, Any], path: Path) -> Path:
     given in the sessions below; the goal outlined."""
     plt = _pyplot()
     t = doc["table"]
-    sv, fb = np.array(doc["survey_counts"], dtype=float), np.array(doc["feedback_counts"], dtype=float)
-    rows = (("survey", sv[0] - sv[1], sv.sum(axis=0)), ("feedback given", fb[0] - fb[1], fb.sum(axis=0)))
+    data = figure_data(doc)["5"]
+    rows = (("survey", data["survey"]), ("feedback given", data["feedback_given"]))
     fig, axes = plt.subplots(2, len(ACTIONS), figsize=(2.5 * len(ACTIONS) + 1.2, 6.8), dpi=110, squeeze=False)
     cmap = plt.get_cmap("RdYlGn").copy()
     cmap.set_bad("0.8")
     im = None
-    for i, (name, net, n) in enumerate(rows):
-        score = np.where(n > 0, net / np.maximum(n, 1), np.nan)
+    for i, (name, d) in enumerate(rows):
+        score = np.array(d["score"], dtype=float)  # (None: nobody judged) as NaN
         for a, action in enumerate(ACTIONS):
             ax = axes[i, a]
             im = ax.imshow(np.ma.masked_invalid(score[:, :, a].T), origin="lower", cmap=cmap, vmin=-1, vmax=1,

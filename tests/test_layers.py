@@ -140,7 +140,8 @@ def test_one_installed_import_name():
 def test_the_experiment_command_loads_neither_zenoh_nor_mcap(command):
     code = ("import sys; from amps.cli import main\n"
             f"try:\n    main({command!r})\nexcept SystemExit:\n    pass\n"
-            "print(sorted(m for m in ('zenoh', 'mcap', 'pandas', 'scipy', 'matplotlib', 'tqdm') if m in sys.modules))")
+            "print(sorted(m for m in ('zenoh', 'mcap', 'pandas', 'scipy', 'matplotlib', 'tqdm', 'minari', 'h5py', 'foxglove') "
+            "if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout

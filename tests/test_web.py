@@ -24,6 +24,7 @@ def test_a_person_teaches_through_the_page(tmp_path, browser):
                    "--record", rec, "--json", js, "--timeout", 170)
     err = Lines(p.stderr)
     drawn: dict[tuple[int, int], list[int]] = {}
+    shown: dict[tuple[int, int], tuple[str, str, str]] = {}
     try:
         url = err.wait_for("amps teacher: teach at").split("teach at ")[1].strip()
         base = url.split("?")[0]
@@ -33,6 +34,7 @@ def test_a_person_teaches_through_the_page(tmp_path, browser):
         def judge(s):
             key = tuple(s["window"])
             drawn[key] = [int(page.get_attribute("#cup", "data-x")), int(page.get_attribute("#cup", "data-y"))]
+            shown[key] = (page.inner_text("#episode"), page.inner_text("#pushes"), page.inner_text("#ret"))
             if key == (0, 0):  # silence: the window closes with 0; a click for it after that is refused as late
                 page.wait_for_function("() => state.phase !== 'open' || JSON.stringify(state.window) !== '[0,0]'")
                 page.evaluate("ws.send(JSON.stringify({type: 'click', value: 1, episode: 0, step: 0}))")
@@ -45,6 +47,7 @@ def test_a_person_teaches_through_the_page(tmp_path, browser):
 
         clicked = teach(page, judge)
         seen = page.evaluate("seen")
+        page_returns = page.evaluate("state.returns")
         page.close()
         p.wait(120)
     finally:
@@ -61,6 +64,14 @@ def test_a_person_teaches_through_the_page(tmp_path, browser):
     assert len(feedback) == len(transitions)  # exactly one feedback per transition
     for key, cell in drawn.items():  # the cup is drawn in the cell the bus says
         assert cell == [transitions[key].next_x, transitions[key].next_y]
+    # The page's counters at each window are the episode's, as recorded (#27 item 1): the episode,
+    # the pushes so far of the 20, the return so far; and its curve is the recorded returns.
+    for (e, t), (episode, pushes, ret) in shown.items():
+        so_far = sum(transitions[(e, k)].reward for k in range(t + 1))
+        assert (episode, pushes, ret) == (f"{e + 1} of 10", f"{t + 1} of 20", f"{so_far:.0f}"), ((e, t), episode, pushes, ret)
+    from amps.schemas.messages import LaneEpisodeEnd
+
+    assert page_returns == [m.ret[0] for m in msgs if isinstance(m, LaneEpisodeEnd)]
     clicks = [m for m in msgs if isinstance(m, Click)]
     assert sum(c.accepted for c in clicks) == len(clicked)
     assert [(c.header.episode, c.header.step, c.reason) for c in clicks if not c.accepted] == [(0, 0, "late")]

@@ -1,0 +1,103 @@
+"""Recordings for Foxglove (#28 items 1-2): `amps export REC --foxglove OUT.mcap` adds the channels
+Foxglove draws without an extension; every message of them validates against Foxglove's own JSON
+Schema (amps/foxglove/, from @foxglove/schemas 2.1.0), the schema names are exact, times never go
+back, the file reads whole by its index, the cup is drawn in the recorded cell at every step, and
+the source is never changed."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import jsonschema
+import pytest
+
+from amps.replay.foxglove import FOXGLOVE, TOPICS, foxglove_schema
+from amps.schemas.messages import LaneTransition
+from amps.storage import read
+from helpers import amps, free_port
+
+DATA = Path(__file__).resolve().parent / "data"
+
+
+def channels_of(path: Path) -> dict[str, dict]:
+    """Per topic of the file: its schema name and encoding, and its messages (log time, decoded)."""
+    from mcap.reader import make_reader
+
+    out: dict[str, dict] = {}
+    with open(path, "rb") as f:
+        r = make_reader(f)
+        summary = r.get_summary()
+        for schema, channel, m in r.iter_messages(log_time_order=False):
+            c = out.setdefault(channel.topic, {"schema": schema.name if schema else "", "encoding": schema.encoding if schema else "",
+                                               "messages": []})
+            c["messages"].append((m.log_time, m.data))
+    assert summary is not None and summary.statistics.message_count == sum(len(c["messages"]) for c in out.values())
+    return out
+
+
+@pytest.mark.parametrize("source, lane", [("sample.mcap", None), ("lanes", 1)])
+def test_a_foxglove_export_draws_the_recording(tmp_path, source, lane):
+    if source == "lanes":
+        rec = tmp_path / "lanes.mcap"
+        up = amps("up", "--session", "fx", "--runs", 3, "--episodes", 5, "--record", rec, "--router", f"tcp/127.0.0.1:{free_port()}",
+                  timeout=300)
+        assert up.returncode == 0, up.stderr[-2000:]
+    else:
+        rec = DATA / source
+    before = hashlib.sha256(rec.read_bytes()).hexdigest()
+    out = tmp_path / "fx.mcap"
+    args = ["--lane", lane] if lane is not None else []
+    r = amps("export", rec, "--foxglove", out, *args)
+    assert r.returncode == 0, r.stderr
+    assert hashlib.sha256(rec.read_bytes()).hexdigest() == before  # the source is only read
+    got, src = channels_of(out), channels_of(rec)
+    for topic, c in src.items():  # the recording's own messages, as they were
+        assert got[topic]["messages"] == c["messages"] and got[topic]["schema"] == c["schema"]
+    kinds = {v: k for k, v in TOPICS.items()}
+    for topic in TOPICS.values():
+        c = got[topic]
+        kind = kinds[topic]
+        assert c["encoding"] == "jsonschema"
+        times = [t for t, _ in c["messages"]]
+        assert times == sorted(times) and c["messages"], topic
+        if kind in FOXGLOVE:
+            assert c["schema"] == FOXGLOVE[kind]  # the name Foxglove draws by
+            schema = foxglove_schema(FOXGLOVE[kind])
+            for _, data in c["messages"]:
+                jsonschema.validate(json.loads(data), schema)
+    # The cup is drawn, after every push, in the cell the recorded transition says.
+    recording = read(rec)
+    k = lane or 0
+    pushes = sorted((e.log_time, m.next_x[m.lanes.index(k)], m.next_y[m.lanes.index(k)]) for e in recording.entries
+                    if isinstance(m := e.msg, LaneTransition) and k in m.lanes)
+    drawn = {}
+    for t, data in got["/scene"]["messages"]:
+        for ent in json.loads(data)["entities"]:
+            if ent["id"] == "cup":
+                p = ent["spheres"][0]["pose"]["position"]
+                drawn[t] = (p["x"] - 0.5, p["y"] - 0.5)
+    assert [drawn[t] for t, _, _ in pushes] == [(float(x), float(y)) for _, x, y in pushes]
+    # amps reads the copy as the recording: the same session, verified bit for bit.
+    v, v0 = amps("replay", "verify", out), amps("replay", "verify", rec)
+    assert v.returncode == v0.returncode == 0 and v.stdout.split(" (verified")[0] == v0.stdout.split(" (verified")[0], v.stdout
+    assert "messages on channels outside amps/" in amps("info", out).stdout
+
+
+def test_bad_foxglove_exports_are_one_line(tmp_path):
+    rec = DATA / "sample.mcap"
+    for args, why in ((["--foxglove", rec], "is the recording itself"), (["--foxglove", tmp_path / "x.txt"], ".mcap"),
+                      (["--foxglove", tmp_path / "x.mcap", "--lane", 1], "holds one lane"),
+                      (["--foxglove", tmp_path / "x.mcap", "--out", tmp_path / "o"], "not tables"),
+                      (["--foxglove", tmp_path / "x.mcap", "--minari", "a/b-v0"], "one export at a time")):
+        r = amps("export", rec, *args)
+        assert r.returncode == 2 and why in r.stderr and len(r.stderr.strip().splitlines()) <= 2, (args, r.stderr)
+
+
+def test_the_layout_names_the_channels_an_export_writes():
+    layout = json.loads((Path(__file__).resolve().parent.parent / "docs" / "foxglove-layout.json").read_text())
+    text = json.dumps(layout)
+    for topic in TOPICS.values():
+        assert topic in text, topic
+    assert set(layout) >= {"configById", "layout"}
