@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || python3 -m venv $(VENV)
-	$(PY) -m pip install --quiet --disable-pip-version-check -c constraints.txt -e '.[test,datasets]'
+	$(PY) -m pip install --quiet --disable-pip-version-check -c constraints.txt -e '.[test,datasets,foxglove]'
 	$(PY) -m compileall -q amps schemas services replay study  # each of a session's six processes starts ~40 ms sooner
 	touch $(STAMP)
 

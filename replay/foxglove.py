@@ -1,169 +1,29 @@
-"""`amps export REC --foxglove OUT.mcap`: the recording's own messages plus channels Foxglove (or
-Lichtblick) draws without an extension: the table as a `foxglove.Grid`, the cup and the announced
-push as a `foxglove.SceneUpdate`, the frame as a `foxglove.FrameTransform`, feedback, clicks,
-attention changes and episode ends in a `foxglove.Log`, and the return per episode and the reward
-per step as JSON for the Plot panel. Each channel is JSON with a JSON Schema named as the Foxglove
-type, the schema itself Foxglove's own (from @foxglove/schemas 2.1.0, in amps/foxglove/; the tests
-check every message against it). Times are the recording's log times. The source is only read.
-
-Coordinates: the table's frame `table`, cell (x, y) the unit square from (x, y) (north is +y, east
-+x), the cup drawn at the cell's centre; a cup that fell is drawn where it fell, off the table.
-"""
+"""`amps export REC --foxglove OUT.mcap`: the recording's own messages, copied as they are, plus the
+channels Foxglove draws (amps.scene), at the recording's log times. The source is only read."""
 
 from __future__ import annotations
 
-import base64
 import json
-from importlib import resources
 from pathlib import Path
 
-from amps.cup import ACTIONS
-from amps.nodes import table_of
-from amps.schemas.messages import Click, LaneAction, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition, LaneTrueAttention
+from amps.scene import TOPICS, Drawer, schemas
 from amps.storage import Extra, Recording, copy_with
-
-FRAME, WORLD = "table", "world"
-TOPICS = {"grid": "/table", "tf": "/tf", "scene": "/scene", "log": "/log", "return": "/plot/return", "reward": "/plot/reward"}
-"""The Foxglove channels an export adds (docs/foxglove-layout.json shows them)."""
-COLORS = {"cell": (245, 245, 240), "goal": (255, 214, 90), "start": (190, 214, 240)}
-STEP = {"north": (0, 1), "south": (0, -1), "east": (1, 0), "west": (-1, 0), "end": (0, 0)}
-LEVEL = {"info": 2, "warning": 3}
-
-
-def stamp(ns: int) -> dict:
-    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
-
-
-def _pose(x: float, y: float, z: float = 0.0, yaw: tuple[float, float] = (0.0, 1.0)) -> dict:
-    """A pose at (x, y, z), turned about z by the angle whose (sin, cos) of half is `yaw`."""
-    return {"position": {"x": x, "y": y, "z": z}, "orientation": {"x": 0.0, "y": 0.0, "z": yaw[0], "w": yaw[1]}}
-
-
-def _rgba(r: int, g: int, b: int, a: float = 1.0) -> dict:
-    return {"r": r / 255, "g": g / 255, "b": b / 255, "a": a}
-
-
-def grid(cfg, t: int) -> dict:
-    """The table as a foxglove.Grid of RGBA cells: the goal gold, the start blue."""
-    table = table_of(cfg)
-    data = bytearray()
-    for y in range(table.depth):
-        for x in range(table.width):
-            c = COLORS["goal" if (x, y) == tuple(table.goal) else "start" if (x, y) == tuple(table.start) else "cell"]
-            data += bytes((*c, 255))
-    return {"timestamp": stamp(t), "frame_id": FRAME, "pose": _pose(0.0, 0.0), "column_count": table.width,
-            "cell_size": {"x": 1.0, "y": 1.0}, "row_stride": 4 * table.width, "cell_stride": 4,
-            "fields": [{"name": n, "offset": i, "type": 1} for i, n in enumerate(("red", "green", "blue", "alpha"))],
-            "data": base64.b64encode(bytes(data)).decode()}
-
-
-def _entity(t: int, eid: str, **shapes) -> dict:
-    """A foxglove.SceneEntity with every list the schema requires (empty but for `shapes`)."""
-    e = {"timestamp": stamp(t), "frame_id": FRAME, "id": eid, "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": True,
-         "metadata": [], "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [], "triangles": [],
-         "texts": [], "models": []}
-    e.update(shapes)
-    return e
-
-
-def cup(t: int, x: int, y: int, fell: bool = False) -> dict:
-    color = _rgba(192, 57, 43) if fell else _rgba(139, 90, 43)
-    return {"deletions": [], "entities": [_entity(t, "cup", spheres=[{"pose": _pose(x + 0.5, y + 0.5, 0.3),
-                                                                          "size": {"x": 0.6, "y": 0.6, "z": 0.6}, "color": color}])]}
-
-
-def arrow(t: int, x: int, y: int, action: str) -> dict:
-    """The announced push from the cup's cell, or for `end` (stay) none: its entity deleted."""
-    if action == "end":
-        return {"deletions": [{"timestamp": stamp(t), "type": 0, "id": "push"}], "entities": []}
-    dx, dy = STEP[action]
-    half = {(1, 0): (0.0, 1.0), (0, 1): (0.7071067811865476, 0.7071067811865476),
-            (-1, 0): (1.0, 0.0), (0, -1): (-0.7071067811865476, 0.7071067811865476)}[(dx, dy)]
-    a = {"pose": _pose(x + 0.5, y + 0.5, 0.7, half), "shaft_length": 0.6, "shaft_diameter": 0.08, "head_length": 0.3,
-         "head_diameter": 0.2, "color": _rgba(59, 111, 182, 0.9)}
-    return {"deletions": [], "entities": [_entity(t, "push", arrows=[a])]}
-
-
-def log(t: int, level: str, name: str, text: str) -> dict:
-    return {"timestamp": stamp(t), "level": LEVEL[level], "message": text, "name": name, "file": "", "line": 0}
-
-
-def _lane(msg, lane: int):
-    """Index of `lane` in a lane message, or None."""
-    return msg.lanes.index(lane) if lane in msg.lanes else None
 
 
 def channels(rec: Recording, session: str | None = None, lane: int = 0) -> list[Extra]:
     """The Foxglove channels of one lane of a session, from its recorded messages."""
     start = rec.session(session)
-    cfg, sid = start.config, start.config.session
-    t0 = min(e.log_time for e in rec.entries if e.msg.header.session == sid)
-    out = {k: [] for k in TOPICS}
-    out["grid"].append((t0, grid(cfg, t0)))
-    out["tf"].append((t0, {"timestamp": stamp(t0), "parent_frame_id": WORLD, "child_frame_id": FRAME,
-                           "translation": {"x": 0.0, "y": 0.0, "z": 0.0}, "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}))
-    watching = None
-    for e in sorted((e for e in rec.entries if e.msg.header.session == sid), key=lambda e: e.log_time):
-        m, t, h = e.msg, e.log_time, e.msg.header
-        i = _lane(m, lane) if hasattr(m, "lanes") else None
-        match m:
-            case LaneObservation() if i is not None and h.step == 0:  # an episode begins: the cup at the start
-                out["scene"].append((t, cup(t, m.x[i], m.y[i])))
-            case LaneAction() if i is not None:  # announced from where the cup is drawn
-                out["scene"].append((t, arrow(t, *_where(out, cfg), ACTIONS[m.action[i]])))
-            case LaneTransition() if i is not None:
-                out["scene"].append((t, cup(t, m.next_x[i], m.next_y[i], m.fell[i])))
-                out["reward"].append((t, {"episode": h.episode, "step": h.step, "reward": m.reward[i]}))
-            case LaneFeedback() if i is not None and m.value[i] != 0:
-                who = "a person" if m.source == "web" else "the oracle"
-                out["log"].append((t, log(t, "info", "amps.teacher", f"episode {h.episode} step {h.step}: "
-                                          f"{'Good (+1)' if m.value[i] > 0 else 'Bad (-1)'} from {who}")))
-            case LaneTrueAttention() if i is not None and m.attending[i] != watching:
-                watching = m.attending[i]
-                out["log"].append((t, log(t, "info", "amps.attention", f"episode {h.episode} step {h.step}: the teacher "
-                                          + ("watches" if watching else "is away"))))
-            case Click() if lane == 0:
-                what = f"click {'Good' if m.value > 0 else 'Bad'} " + (f"taken ({m.reaction_ms} ms)" if m.accepted
-                                                                     else f"refused ({m.reason})")
-                out["log"].append((t, log(t, "info" if m.accepted else "warning", "amps.page",
-                                          f"episode {h.episode} step {h.step}: {what}")))
-            case LaneEpisodeEnd() if i is not None:
-                out["return"].append((t, {"episode": h.episode, "return": m.ret[i]}))
-                out["log"].append((t, log(t, "info", "amps.environment", f"episode {h.episode} ended: return {m.ret[i]:g}"
-                                          + (", the cup fell" if m.dropped[i] else ""))))
+    sid = start.config.session
+    mine = sorted((e for e in rec.entries if e.msg.header.session == sid), key=lambda e: e.log_time)
+    draw = Drawer(start.config, lane)
+    out: dict[str, list] = {k: [] for k in TOPICS}
+    for kind, m in draw.begin(mine[0].log_time):
+        out[kind].append((mine[0].log_time, m))
+    for e in mine:
+        for kind, m in draw.on(e.msg, e.log_time):
+            out[kind].append((e.log_time, m))
     return [Extra(TOPICS[k], name, schema, [(t, json.dumps(v, separators=(",", ":")).encode()) for t, v in out[k]])
             for k, (name, schema) in schemas().items()]
-
-
-def _where(out, cfg) -> tuple[int, int]:
-    """The cup's cell as last drawn (an action carries no cell)."""
-    for _, u in reversed(out["scene"]):
-        for ent in u["entities"]:
-            if ent["id"] == "cup":
-                p = ent["spheres"][0]["pose"]["position"]
-                return int(p["x"] - 0.5), int(p["y"] - 0.5)
-    return tuple(table_of(cfg).start)
-
-
-def foxglove_schema(name: str) -> dict:
-    """Foxglove's own JSON Schema of type `name` (foxglove.Grid...), shipped in amps/foxglove/ from
-    the pinned @foxglove/schemas (deploy/foxglove-schemas.sh; amps/foxglove/SOURCE names it)."""
-    return json.loads(resources.files("amps").joinpath(f"foxglove/{name.removeprefix('foxglove.')}.json").read_text())
-
-
-PLOT = {
-    "return": ("amps.plot.Return", {"title": "amps.plot.Return", "type": "object", "required": ["episode", "return"],
-                                    "properties": {"episode": {"type": "integer"}, "return": {"type": "number"}}}),
-    "reward": ("amps.plot.Reward", {"title": "amps.plot.Reward", "type": "object", "required": ["episode", "step", "reward"],
-                                    "properties": {"episode": {"type": "integer"}, "step": {"type": "integer"},
-                                                   "reward": {"type": "number"}}}),
-}
-FOXGLOVE = {"grid": "foxglove.Grid", "tf": "foxglove.FrameTransform", "scene": "foxglove.SceneUpdate", "log": "foxglove.Log"}
-
-
-def schemas() -> dict[str, tuple[str, dict]]:
-    """Per channel kind: the schema's name and the schema (Foxglove's own for its types)."""
-    return {**{k: (n, foxglove_schema(n)) for k, n in FOXGLOVE.items()}, **PLOT}
 
 
 def export(rec: Recording, out: Path, session: str | None = None, lane: int = 0) -> int:

@@ -13,7 +13,7 @@ from pathlib import Path
 import jsonschema
 import pytest
 
-from amps.replay.foxglove import FOXGLOVE, TOPICS, foxglove_schema
+from amps.scene import FOXGLOVE, TOPICS, foxglove_schema
 from amps.schemas.messages import LaneTransition
 from amps.storage import read
 from helpers import amps, free_port
@@ -101,3 +101,67 @@ def test_the_layout_names_the_channels_an_export_writes():
     for topic in TOPICS.values():
         assert topic in text, topic
     assert set(layout) >= {"configById", "layout"}
+
+
+def test_a_played_recording_is_served_live_to_a_foxglove_client():
+    """#28 item 3: `amps watch --foxglove` serves the session over the Foxglove WebSocket protocol
+    (the SDK's server); a client speaking it (its subprotocol foxglove.sdk.v1: serverInfo, advertise,
+    subscribe, binary messageData) receives, for each step of a recording `amps replay play` puts
+    on the bus, the cup's scene in the recorded cell; the server advertises no client publishing."""
+    import asyncio
+    import struct
+
+    import aiohttp
+
+    from helpers import Lines, amps_popen, standalone_router
+
+    sample = DATA / "sample.mcap"
+    recording = read(sample)
+    pushes = {(m.header.episode, m.header.step): (m.next_x[0], m.next_y[0]) for m in recording.of(LaneTransition)}
+    with standalone_router() as (_, bus):
+        w = amps_popen("watch", "--foxglove", "--session", "shown", *bus)
+        try:
+            err = Lines(w.stderr)
+            url = err.wait_for("for Foxglove at ws://").split(" at ")[1].split(" ")[0]
+
+            async def client() -> tuple[dict, list[dict], dict]:
+                async with aiohttp.ClientSession() as http, http.ws_connect(url, protocols=["foxglove.sdk.v1"]) as ws:
+                    info, channels = None, {}
+                    while info is None or "/scene" not in channels:  # serverInfo, then the advertised channels
+                        m = json.loads((await ws.receive(timeout=60)).data)
+                        if m["op"] == "serverInfo":
+                            info = m
+                        elif m["op"] == "advertise":
+                            channels.update({c["topic"]: c for c in m["channels"]})
+                    await ws.send_str(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channels["/scene"]["id"]}]}))
+                    play = await asyncio.create_subprocess_exec(*amps_args("replay", "play", sample, "--as-fast-as-possible",
+                                                                           "--session", "shown", *bus, "--wait-for", "watch"))
+                    drawn: dict = {}
+                    while len(drawn) < len(pushes):
+                        frame = await ws.receive(timeout=60)
+                        if frame.type != aiohttp.WSMsgType.BINARY or frame.data[0] != 1:
+                            continue
+                        sub, _ = struct.unpack_from("<IQ", frame.data, 1)
+                        assert sub == 7
+                        for ent in json.loads(frame.data[13:])["entities"]:
+                            meta = {kv["key"]: int(kv["value"]) for kv in ent["metadata"]}
+                            if ent["id"] == "cup" and meta["step"] >= 0:
+                                p = ent["spheres"][0]["pose"]["position"]
+                                drawn[(meta["episode"], meta["step"])] = (p["x"] - 0.5, p["y"] - 0.5)
+                    assert await play.wait() == 0
+                    return info, channels, drawn
+
+            info, channels, drawn = asyncio.run(client())
+        finally:
+            w.terminate()
+            w.wait(30)
+    assert drawn == {k: (float(x), float(y)) for k, (x, y) in pushes.items()}
+    assert "clientPublish" not in info.get("capabilities", [])  # read-only
+    assert {channels[t]["schemaName"] for t in ("/table", "/scene", "/log", "/tf")} == {
+        "foxglove.Grid", "foxglove.SceneUpdate", "foxglove.Log", "foxglove.FrameTransform"}
+
+
+def amps_args(*args) -> list[str]:
+    import sys
+
+    return [sys.executable, "-m", "amps.cli", *map(str, args)]

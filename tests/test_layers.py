@@ -18,7 +18,7 @@ FLOORS = [
               "amps.attention", "amps.sensor", "amps.lanes", "amps.simulation", "amps.experiment", "amps.sweep",
               "amps.plots", "amps.stats", "amps.gym", "amps.progress", "amps.flags"}),
     ("schemas", {"amps.schemas", "amps.schemas.messages"}),
-    ("nodes, storage, bus", {"amps.nodes", "amps.cores", "amps.topology", "amps.storage", "amps.bus"}),
+    ("nodes, storage, bus", {"amps.nodes", "amps.cores", "amps.topology", "amps.storage", "amps.bus", "amps.scene"}),
     ("services and replay", None),  # every module of amps.services and amps.replay
     ("study", "amps.study"),  # every module of amps.study
     ("commands", "amps.commands"),  # every module of amps.commands: one a command of the CLI

@@ -581,3 +581,23 @@ def test_a_study_file_asks_consent_first_and_its_questionnaire_after(tmp_path, b
     assert (folder / "study.schema.json").is_file()
     cfg = read(folder / "P01.mcap").session("P01").config
     assert (cfg.feedback_window, cfg.step_delay, cfg.away_pace, cfg.show_curve, cfg.show_perceived) == (4.0, 0.0, False, False, False)
+
+
+def test_a_study_folder_is_one_minari_dataset_of_its_participants(simulated, tmp_path, monkeypatch):
+    """#28 item 4: `amps export FOLDER --minari ID`: every participant's live episodes, in one
+    dataset, each episode naming its participant (in the order the description lists)."""
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    out = amps("export", simulated, "--minari", "amps/study-v0")
+    assert out.returncode == 0, out.stderr
+    import minari
+
+    ds = minari.load_dataset("amps/study-v0")
+    assert ds.total_episodes == 4 * 20 and "S01, S02, S03, S04" in ds.storage.metadata["description"]
+    per = {}
+    for ep in ds.iterate_episodes():
+        per.setdefault(int(ep.infos["participant"][0]), []).append(float(ep.rewards.sum()))
+    for k in range(4):
+        msgs = read_messages(simulated / f"S0{k + 1}.mcap")
+        returns = [m.ret[0] for _, m in sorted(((m.header.episode, m) for _, m, _ in msgs if isinstance(m, LaneEpisodeEnd)),
+                                               key=lambda em: em[0])]
+        assert per[k] == returns
