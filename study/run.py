@@ -73,9 +73,11 @@ def session_of(folder: Path, pid: str, algorithm: str, seed: int, **settings) ->
 
 
 def run_participant(folder: Path, pid: str, algorithm: str, seed: int, router: str, web: list[str],
-                    survey_host: str, survey_port: int, restarts: int, study: StudyFile | None = None, **settings) -> int:
+                    survey_host: str, survey_port: int, restarts: int, study: StudyFile | None = None,
+                    connect: str | None = None, credentials: Path | None = None, **settings) -> int:
     """One participant's live session with the web teacher, the survey served beside it; with a
-    study file, its protocol (recorded with the answers), and its consent asked first."""
+    study file, its protocol (recorded with the answers), and its consent asked first; with
+    `connect`, on that router with the session's `credentials` (amps study serve's)."""
     pid = participant_id(pid)
     cfg, record, what = session_of(folder, pid, algorithm, seed, teacher="web", **{**PAGE, **settings})
     folder.mkdir(parents=True, exist_ok=True)
@@ -106,7 +108,8 @@ def run_participant(folder: Path, pid: str, algorithm: str, seed: int, router: s
             return 0
     os.environ[SURVEY_ENV] = server.url  # for the teacher service (not a flag: the URL holds the token)
     try:
-        code = up(cfg, router, record, None, False, restarts=restarts, web=web, prove=proven_episodes)
+        code = up(cfg, connect or router, record, None, False, restarts=restarts, web=web, prove=proven_episodes,
+                  external=connect is not None, credentials=credentials)
         if code == 0 and not server.survey.complete:
             finish_survey(server, pid)
     finally:

@@ -601,3 +601,82 @@ def test_a_study_folder_is_one_minari_dataset_of_its_participants(simulated, tmp
         returns = [m.ret[0] for _, m in sorted(((m.header.episode, m) for _, m, _ in msgs if isinstance(m, LaneEpisodeEnd)),
                                                key=lambda em: em[0])]
         assert per[k] == returns
+
+
+def test_four_participants_at_once_with_the_experimenters_dashboard(tmp_path, browser):
+    """#27 item 4: `amps study serve` runs four participants on one router, each with its own
+    invitation (token, session, recording); four headless pages teach at once. Nothing crosses
+    between them (each recording holds its own session and exactly its page's clicks); every
+    finished recording verifies; the dashboard's numbers equal the recordings'; an aborted
+    participant's recording says it is incomplete, and the analysis leaves it out."""
+    import urllib.request
+
+    from amps.schemas.messages import Click, LaneFeedback
+    from amps.storage import read
+
+    folder, study = tmp_path / "study", tmp_path / "s.toml"
+    study.write_text('feedback_window = 4.0\nstep_delay = 0.0\naway_pace = false\n')
+    pids = ["P01", "P02", "P03", "P04"]
+    p = amps_popen("study", "serve", "--participants", ",".join(pids), "--folder", folder, "--study", study,
+                   "--attention", "page", "--router", f"tcp/127.0.0.1:{free_port()}", start_new_session=True)
+    err = Lines(p.stderr)
+    pages = {}
+    try:
+        dash = err.wait_for("the experimenter's dashboard is at", timeout=120).split(" is at ")[1].strip()
+        base, token = dash.split("?")[0], dash.split("token=")[1]
+
+        def board() -> dict:
+            with urllib.request.urlopen(f"{base}state?token={token}", timeout=30) as r:
+                return {row["participant"]: row for row in json.loads(r.read())["participants"]}
+
+        for pid in pids:  # each invitation, as the dashboard lists it
+            line = err.wait_for(f"[{pid}] amps teacher: teach at", timeout=120)
+            url = line.split("teach at ")[1].strip()
+            assert board()[pid]["invitation"] == url
+            pages[pid] = browser.new_page(viewport={"width": 1000, "height": 700})
+            pages[pid].goto(url)
+        for pid, page in pages.items():
+            page.wait_for_function("() => state !== null")
+            assert page.evaluate("state.session") == pid  # its own session
+        clicked = {pid: teach(page, windows=1) for pid, page in pages.items()}
+        req = urllib.request.Request(f"{base}abort?token={token}", data=json.dumps({"participant": "P04"}).encode(), method="POST")
+        with urllib.request.urlopen(req, timeout=30) as r:
+            assert json.loads(r.read()) == {"participant": "P04", "aborted": True}
+        for pid in pids[:3]:
+            pages[pid].click("#toggle")  # away: the rest at once
+            until_page(pages[pid], "() => state.done", p, err)
+        for pid in pids[:3]:
+            err.wait_for(f"[{pid}] amps study: {pid}'s session is recorded; the survey stays open", timeout=120)
+        err.wait_for("[P04] ", "stopped", timeout=120)
+        final = board()
+        view = browser.new_page(viewport={"width": 1200, "height": 360})
+        view.goto(dash)
+        view.wait_for_selector('tr[data-participant="P04"]')
+        view.screenshot(path=str(tmp_path / "dashboard.png"))
+        view.close()
+        keep(tmp_path / "dashboard.png")
+        p.send_signal(signal.SIGINT)
+        assert p.wait(120) == 0, err.text()[-4000:]
+    finally:
+        for page in pages.values():
+            page.close()
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert final["P04"]["phase"] in ("aborting", "aborted") and final["P04"]["aborted"]
+    for pid in pids:
+        rec = read(folder / f"{pid}.mcap")
+        assert set(rec.sessions) == {pid}  # nothing crossed
+        clicks = [m for m in rec.of(Click) if m.accepted]
+        assert {(c.header.episode, c.header.step): c.value for c in clicks} == clicked[pid]
+        row = final[pid]
+        assert row["taken"] == len(clicks) and row["clicks"] == len(rec.of(Click))
+        assert row["feedback"] == sum(1 for m in rec.of(LaneFeedback) if m.value[0] != 0)
+        assert row["episodes_done"] == len(rec.episode_ends(pid))
+        assert sorted(row["reaction_ms"]) == sorted(c.reaction_ms for c in clicks)
+        if pid != "P04":
+            v = amps("replay", "verify", folder / f"{pid}.mcap")
+            assert v.returncode == 0 and v.stdout.startswith("identical:"), (pid, v.stdout)
+    assert not read(folder / "P04.mcap").complete
+    doc = analyze(folder, tmp_path / "out")
+    assert sorted(r["participant"] for r in doc["participants"]) == ["P01", "P02", "P03"]
+    assert any("P04" in line and "left out" in line for line in doc["problems"])

@@ -47,6 +47,9 @@ def add(name: str, st: argparse.ArgumentParser) -> dict[str, argparse.ArgumentPa
     r.add_argument("--web-port", type=port_number, help="port of the teacher's page (default 0: any free one)")
     r.add_argument("--survey-port", type=port_number, default=0, help="port of the survey page (default 0: any free one)")
     r.add_argument("--router", type=endpoint, help=f"endpoint of the embedded router (default: {EMBEDDED_ROUTER})")
+    r.add_argument("--connect", type=endpoint, metavar="ENDPOINT",
+                   help="join this router instead of embedding one (amps study serve runs several participants on one)")
+    r.add_argument("--credentials", type=existing_dir, metavar="DIR", help="with --connect: the session's folder of `amps keys`")
     r.add_argument("--restart", type=non_negative_int, default=RESTARTS, metavar="N",
                    help=f"recover from a service that dies up to N times (default {RESTARTS})")
     v = ss.add_parser("survey", help="the survey page of a participant alone (answers saved as given; Ctrl-C to stop)")
@@ -61,6 +64,16 @@ def add(name: str, st: argparse.ArgumentParser) -> dict[str, argparse.ArgumentPa
     m.add_argument("--router", type=endpoint, help=f"endpoint of the embedded router (default: {EMBEDDED_ROUTER})")
     m.add_argument("--restart", type=non_negative_int, default=RESTARTS, metavar="N",
                    help=f"recover from a service that dies up to N times (default {RESTARTS})")
+    sv = ss.add_parser("serve", help="several participants at once on one router, with the experimenter's dashboard")
+    sv.add_argument("--participants", type=lambda t: [pid(x.strip()) for x in t.split(",") if x.strip()], required=True,
+                    metavar="P01,P02,...", help="the participants (each its own session, token and recording)")
+    sv.add_argument("--folder", type=Path, default=DEFAULT_FOLDER, help=f"the study folder (default {DEFAULT_FOLDER})")
+    sv.add_argument("--seed", type=seed_arg, default=0, help="the study's seed")
+    sv.add_argument("--study", type=Path, metavar="FILE", help="the study's protocol file (as for study run)")
+    sv.add_argument("--attention", choices=("scheduled", "page"), default="scheduled", help="as for study run")
+    sv.add_argument("--web-host", default="127.0.0.1", help="address of every page (default 127.0.0.1)")
+    sv.add_argument("--dashboard-port", type=port_number, default=0, help="port of the dashboard (default 0: any free one)")
+    sv.add_argument("--router", type=endpoint, help=f"endpoint of the study's router (default: {EMBEDDED_ROUTER})")
     a = ss.add_parser("analyze", help="the study's analysis of a folder: live AUC, continuation in simulation, t tests, figures")
     a.add_argument("folder", type=existing_dir)
     a.add_argument("--runs", type=runs_arg, default=RUNS, help=f"simulated continuations per participant (default {RUNS})")
@@ -82,15 +95,26 @@ def add(name: str, st: argparse.ArgumentParser) -> dict[str, argparse.ArgumentPa
     g.add_argument("--seed", type=seed_arg, help="seed of the continuations (default: each recording's own)")
     g.add_argument("--out", type=output_dir, default=Path("results/study"),
                    help="folder for readings.json and readings.md (default results/study)")
-    return {"study": st, "run": r, "survey": v, "simulate": m, "analyze": a, "readings": g}
+    return {"study": st, "run": r, "survey": v, "simulate": m, "serve": sv, "analyze": a, "readings": g}
 
 
 def run(name: str, args, parsers) -> int:
     from amps.study.run import run_participant, serve_survey, simulate  # lazy: Zenoh and aiohttp, only here
 
-    router = (getattr(args, "router", None) or free_router()) if args.study_command in ("run", "simulate") else None
+    router = (getattr(args, "router", None) or free_router()) if args.study_command in ("run", "simulate", "serve") else None
     match args.study_command:
+        case "serve":
+            from amps.study.serve import serve_study  # lazy: as above
+
+            flags = ["--attention", args.attention, "--web-host", args.web_host]
+            if args.study is not None:
+                flags += ["--study", str(args.study)]
+            return serve_study(args.folder, args.participants, args.seed, router, flags, args.web_host, args.dashboard_port)
         case "run":
+            if (args.connect is None) != (args.credentials is None):
+                raise ConfigError("--connect and --credentials go together (the router's, and the session's keys)")
+            if args.connect is not None and args.router is not None:
+                raise ConfigError("--router (an embedded one) or --connect (another's), not both")
             settings = {k: getattr(args, k) for k in ("feedback_window", "step_delay", "away_pace") if getattr(args, k) is not None}
             study = None
             if args.study is not None:
@@ -103,7 +127,8 @@ def run(name: str, args, parsers) -> int:
                 settings = study.settings()
             web = ["--web-host", args.web_host] + (["--web-port", str(args.web_port)] if args.web_port is not None else [])
             return run_participant(args.folder, args.participant, args.algorithm, args.seed, router, web, args.web_host,
-                                   args.survey_port, args.restart, attention=args.attention, study=study, **settings)
+                                   args.survey_port, args.restart, attention=args.attention, study=study,
+                                   connect=args.connect, credentials=args.credentials, **settings)
         case "survey":
             return serve_survey(args.folder, args.participant, args.web_host, args.web_port)
         case "simulate":
