@@ -30,7 +30,7 @@ from amps.nodes import (
 )
 from amps.schemas.messages import (
     LANE_CHECKPOINTS, LaneAction, LaneAttention, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition,
-    LaneTrueAttention, Message, PageSignal, SessionConfig, SessionEnd, SessionStart,
+    LaneTrueAttention, Message, PageSignal, Pause, SessionConfig, SessionEnd, SessionStart,
 )
 from amps.simulation import Condition, SimConfig, lanes_of
 
@@ -469,6 +469,8 @@ class WebTeacherNode(TeacherNode):
         """Whether a page is open (the service sets it): with none, there is nobody to give feedback."""
         self.paused = False
         """The open window is a pause: the person is away, the robot keeps a watched step's pace."""
+        self.held = False
+        """The experimenter paused the session: a step that comes waits, its window not opened."""
 
     def on(self, msg: Message) -> list[Message]:
         if isinstance(msg, SessionStart):
@@ -482,6 +484,16 @@ class WebTeacherNode(TeacherNode):
             return LaneFeedback(header=self.header(e, t), lanes=[0], value=[0], source="web", reaction_ms=[-1])
         self.pending, self.paused = lane_view(found[LaneTransition]), away
         return None
+
+    def pause(self, value: bool) -> list[Message]:
+        """The experimenter pauses (True) or goes on (False): the Pause message, once per change."""
+        if value == self.held:
+            return []
+        self.held = value
+        if hasattr(self, "set_paused"):  # the runtime's watchdog (this service hears none of its own messages)
+            self.set_paused(value)
+        e, t = self.open_key or (self.cfg.first_episode, 0)
+        return [Pause(header=self.header(e, t), paused=value)]
 
     @property
     def open_key(self) -> tuple[int, int] | None:

@@ -16,7 +16,7 @@ from amps.cores import (
     AttentionNode, EnvironmentNode, LearnerNode, PageAttentionNode, TeacherNode, WebTeacherNode, warm_lanes,
 )
 from amps.nodes import OWNED, SERVICES, Node
-from amps.schemas.messages import MESSAGE_TYPES, Message, ServiceReport, SessionConfig, SessionEnd
+from amps.schemas.messages import MESSAGE_TYPES, Message, Pause, ServiceReport, SessionConfig, SessionEnd
 
 
 @dataclass(frozen=True)
@@ -41,10 +41,12 @@ class Service:
 
     @property
     def inputs(self) -> tuple[type[Message], ...]:
-        """What it consumes (any of its cores), and the session's end; the recorder: everything."""
+        """What it consumes (any of its cores), the session's end and a pause (its runtime's: the
+        watchdog waits while paused); the recorder: everything."""
         if not self.cores:
             return MESSAGE_TYPES
-        return tuple(dict.fromkeys(t for core in self.cores.values() for t in (*core.inputs, SessionEnd)))
+        pause = () if self.name == Pause.topic[0] else (Pause,)  # (the teacher pauses itself: it hears no own message)
+        return tuple(dict.fromkeys(t for core in self.cores.values() for t in (*core.inputs, SessionEnd, *pause)))
 
     @property
     def outputs(self) -> tuple[type[Message], ...]:

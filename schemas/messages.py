@@ -55,7 +55,7 @@ on the action: an older reader would take the perception ahead for a missing ste
 count (refusals summed). 6: attribution: SessionStart's logins (each service's Zenoh session id,
 from the ready handshake), and a channel per (key, login) with the login in its metadata (readers
 leave out what came from another login of a service); the oracle's silent cell; the web teacher's
-away pace and what its page shows."""
+away pace and what its page shows; Pause."""
 
 
 class Header(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -218,6 +218,14 @@ class PageEvent(Message, frozen=True):
     """How many it stands for: refused requests and dropped page messages are summed, one event of
     each kind a second at most (`detail` says their kinds: token, host, origin, sockets; malformed,
     binary)."""
+
+
+class Pause(Message, frozen=True):
+    """The experimenter paused (or went on with) a person's session: the web teacher opens no new
+    window while paused, and every service's watchdog waits rather than stopping the session."""
+
+    topic = ("teacher", "pause")
+    paused: bool
 
 
 class SessionEnd(Message, frozen=True):
@@ -475,11 +483,11 @@ LANE_TYPES = (LaneObservation, LaneAttention, LaneTrueAttention, LaneAction, Lan
 
 
 MESSAGE_TYPES: tuple[type[Message], ...] = (
-    SessionStart, Click, PageEvent, PageSignal,
+    SessionStart, Click, PageEvent, PageSignal, Pause,
     SessionEnd, ServiceReport, *LANE_TYPES,
 )
 AnyMessage = Union[
-    SessionStart, Click, PageEvent, PageSignal,
+    SessionStart, Click, PageEvent, PageSignal, Pause,
     SessionEnd, ServiceReport, LaneObservation, LaneAttention, LaneTrueAttention, LaneAction,
     LaneTransition, LaneFeedback, LaneEpisodeEnd, LaneCheckpoint,
 ]

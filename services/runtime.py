@@ -17,7 +17,9 @@ import msgspec
 import zenoh
 
 from amps.nodes import OWNED, Node, config_differences, lane_count
-from amps.schemas.messages import Header, Message, ServiceReport, SessionConfig, SessionEnd, decode, encode, key_expr, type_for_key
+from amps.schemas.messages import (
+    Header, Message, Pause, ServiceReport, SessionConfig, SessionEnd, decode, encode, key_expr, type_for_key,
+)
 from amps.bus import (
     LIVELINESS, READY, BusError, declare_ready, open_session, publisher, stop_on_signals, wait_for_services, warn_if_alone,
 )
@@ -157,6 +159,11 @@ class Inbox:
         return msg
 
 
+def name_hears_pause(node: Node) -> bool:
+    """Whether a service hears the experimenter's pause (every one but its publisher, the teacher)."""
+    return node.name != Pause.topic[0]
+
+
 def service_config(session: zenoh.Session, sid: str, service: str, timeout: float = 5.0) -> tuple[SessionConfig, str]:
     """Ask a running service for its own SessionConfig: that, and the Zenoh session id it came from
     (the replier's, which Zenoh gives: the service's login, recorded in the session start). Two
@@ -284,7 +291,28 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
                 done.set()
             return answers
 
+        paused = [False]
+        """The experimenter paused the session (a Pause message): the watchdog waits."""
+        decode_pause = inbox.typed(Pause)
+
+        def on_pause(sample: zenoh.Sample) -> None:
+            msg = decode_pause(sample)
+            if msg is not None and msg.header.session == sid:
+                with lock:
+                    set_paused(msg.paused)
+
+        def set_paused(value: bool) -> None:
+            """Under the lock: pause the watchdog, or start its clock anew."""
+            if value != paused[0]:
+                paused[0] = value
+                log.info("paused by the experimenter: the watchdog waits" if value else "going on after a pause")
+                if progress[0] is not None:
+                    progress[0] = time.monotonic()
+
+        node.set_paused = set_paused  # (the web teacher pauses itself: it hears none of its own messages)
         subs = [session.declare_subscriber(key_expr(sid, t), on_sample_of(t)) for t in (*node.inputs, SessionEnd)]
+        if name_hears_pause(node):
+            subs.append(session.declare_subscriber(key_expr(sid, Pause), on_pause))
         own = msgspec.json.encode(node.cfg)
         queryable = session.declare_queryable(CONFIG.format(session=sid, service=node.name),
                                               lambda q: q.reply(q.key_expr, own))
@@ -344,7 +372,8 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
                 progress[0] = time.monotonic()
         while not done.wait(0.2):
             with lock:
-                stalled = progress[0] is not None and time.monotonic() - progress[0] > node.cfg.stall_timeout
+                stalled = (not paused[0] and progress[0] is not None
+                           and time.monotonic() - progress[0] > node.cfg.stall_timeout)
                 if stalled and not node.finished:
                     log.error("stalled: no step for %g s (--stall-timeout); waiting for %s", node.cfg.stall_timeout,
                               node.waiting_for())

@@ -51,7 +51,7 @@ TIMELINE = 200
 """Steps of true vs perceived attention the page shows."""
 PACE = 0.05
 """Seconds between two states a page is sent when only the robot's progress changed (KEPT did not)."""
-KEPT = ("phase", "window", "asked", "done", "stopped", "last", "page_attention", "watching", "attending", "session")
+KEPT = ("phase", "window", "asked", "done", "stopped", "last", "page_attention", "watching", "attending", "session", "paused")
 """The page state's keys a person acts on: a change of any is sent at once, never merged with the next."""
 class Phase(str, Enum):
     """Where the page is in a step, as the person sees it (the page's `phase`, its JSON a string)."""
@@ -68,15 +68,18 @@ class Phase(str, Enum):
     """The window was answered; the robot goes on."""
     AWAY = "away"
     """A push answered at once, without a window: the person is away, or no page was open."""
+    PAUSED = "paused"
+    """The experimenter paused the session: the next window waits (amps study serve's dashboard)."""
 
 
 MOVES = {
-    Phase.WAITING: {Phase.SHOWING, Phase.AWAY, Phase.CLOSED},
+    Phase.WAITING: {Phase.SHOWING, Phase.AWAY, Phase.CLOSED, Phase.PAUSED},
     Phase.SHOWING: {Phase.OPEN, Phase.CLOSED},
     Phase.OPEN: {Phase.CLOSING, Phase.CLOSED},
     Phase.CLOSING: {Phase.CLOSED},
-    Phase.CLOSED: {Phase.SHOWING, Phase.AWAY, Phase.CLOSED},
-    Phase.AWAY: {Phase.SHOWING, Phase.AWAY, Phase.CLOSED},
+    Phase.CLOSED: {Phase.SHOWING, Phase.AWAY, Phase.CLOSED, Phase.PAUSED},
+    Phase.AWAY: {Phase.SHOWING, Phase.AWAY, Phase.CLOSED, Phase.PAUSED},
+    Phase.PAUSED: {Phase.SHOWING, Phase.AWAY, Phase.CLOSED},
 }
 """The moves a teacher's page makes; any other is a defect, logged (the session goes on). The core
 (amps.cores.WebTeacherNode) owns the open window: the page only shows it."""
@@ -279,7 +282,7 @@ class PageServer(AppThread):
             "attending": True, "done": False, "last": None, "watching": True, "asked": True,
             "page_attention": False, "watch": watch, "timeline": [], "stopped": False,
             "survey": "" if watch else os.environ.get(SURVEY_ENV, ""),
-            "show_curve": watch or t.show_curve, "show_perceived": watch or t.show_perceived,
+            "show_curve": watch or t.show_curve, "show_perceived": watch or t.show_perceived, "paused": False,
         }
         self.asked = attended_episodes(t.schedule, t.episodes)
         """The schedule: in which episodes the person is asked to watch (the page says when to look away)."""
@@ -486,6 +489,27 @@ class WebTeacher(PageServer):
 
     # --- the service side (Zenoh threads, under the node's lock) ---------------------------------
 
+    def routes(self, app: web.Application) -> None:
+        super().routes(app)
+        app.router.add_post("/pause", self._pause_request)
+
+    async def _pause_request(self, request: web.Request) -> web.Response:
+        """POST {"paused": true|false} with the page's token (the experimenter's dashboard): the
+        session pauses before its next window, or goes on."""
+        if not self.allowed(request):
+            return web.Response(status=403, text="403\n")
+        try:
+            body = await request.text()
+            m = json.loads(body) if len(body) <= MAX_MESSAGE else None
+            if not isinstance(m, dict) or set(m) != {"paused"} or type(m["paused"]) is not bool:
+                raise ValueError("expected {paused: true|false}")
+        except (ValueError, UnicodeDecodeError) as e:
+            self._malformed(str(e))
+            return web.Response(status=400, text=f"400: {str(e)[:120]}\n")
+        self.submit(lambda: self.node.pause(m["paused"]))
+        self._update(None, [], self.node.open_key, self.node.pending)  # a held window opens now, on going on
+        return web.json_response({"paused": self.node.held})
+
     def start(self, submit) -> None:
         """Serve the page (raises OSError if the address is taken); `submit` gives the node input."""
         self.submit = submit
@@ -597,7 +621,11 @@ class WebTeacher(PageServer):
             self.apply(msg)
         # A window opens when the core has both the push and the true attention of its step, in
         # whichever order they came: the person watches the announcement, the push, the window.
-        if opened is not None and pending is not None and list(opened) != s["window"] and opened not in self.closed:
+        s["paused"] = self.node.held
+        if opened is not None and pending is not None and self.node.held and list(opened) != s["window"] and opened not in self.closed:
+            if s["phase"] is not Phase.PAUSED:  # the experimenter paused: the window waits
+                self._move(Phase.PAUSED)
+        elif opened is not None and pending is not None and list(opened) != s["window"] and opened not in self.closed:
             if self.node.paused:  # the person is away: the step's pace, no window on screen
                 if opened != self.pausing:
                     self.pausing = opened

@@ -27,7 +27,9 @@ from aiohttp import web
 
 from amps.bus import bus_config, clients_only, open_session, raise_open_files, stop_on_signals
 from amps.errors import ConfigError
-from amps.schemas.messages import Click, LaneAction, LaneEpisodeEnd, LaneFeedback, LaneTrueAttention, SessionEnd, SessionStart, decode
+from amps.schemas.messages import (
+    Click, LaneAction, LaneEpisodeEnd, LaneFeedback, LaneTrueAttention, Pause, SessionEnd, SessionStart, decode,
+)
 from amps.services.access import write_keys
 from amps.services.runtime import log_for, login_of
 from amps.services.web import MAX_MESSAGE, AppThread
@@ -46,7 +48,7 @@ class Board:
         self.lock = threading.Lock()
         self.rows = {p: {"participant": p, "phase": "starting", "invitation": "", "survey": "", "episode": None, "episodes": EPISODES,
                          "step": None, "episodes_done": 0, "clicks": 0, "taken": 0, "reaction_ms": [],
-                         "median_reaction_ms": None, "feedback": 0, "watching": None, "exit": None, "aborted": False}
+                         "median_reaction_ms": None, "feedback": 0, "watching": None, "exit": None, "aborted": False, "paused": False}
                      for p in pids}
         self.logins: dict[str, dict[str, str]] = {}
 
@@ -101,6 +103,8 @@ class Board:
                         row["median_reaction_ms"] = statistics.median(row["reaction_ms"])
                 case LaneEpisodeEnd():
                     row["episodes_done"] += 1
+                case Pause():
+                    row["paused"] = msg.paused
                 case SessionEnd():
                     row["episode"], row["phase"] = EPISODES - 1, "survey" if row["phase"] == "teaching" else row["phase"]
 
@@ -120,6 +124,29 @@ class Dashboard(AppThread):
         app.router.add_get("/", self._page)
         app.router.add_get("/state", self._state)
         app.router.add_post("/abort", self._abort)
+        app.router.add_post("/pause", self._pause)
+
+    async def _pause(self, request: web.Request) -> web.Response:
+        """POST {participant, paused}: asks the participant's teacher page to pause or go on (with
+        its token, from the invitation); the board shows it when the session's Pause is heard."""
+        if not self.allowed(request):
+            return web.Response(status=403, text="403\n")
+        import aiohttp  # lazy: only to pass the request on
+
+        try:
+            body = await request.text()
+            m = json.loads(body) if len(body) <= MAX_MESSAGE else None
+            if (not isinstance(m, dict) or set(m) != {"participant", "paused"} or m["participant"] not in self.board.rows
+                    or type(m["paused"]) is not bool):
+                raise ValueError("expected {participant of this study, paused: true|false}")
+            invitation = self.board.rows[m["participant"]]["invitation"]
+            if not invitation:
+                raise ValueError(f"{m['participant']} has no teacher's page yet")
+        except (ValueError, UnicodeDecodeError) as e:
+            return web.Response(status=400, text=f"400: {str(e)[:120]}\n")
+        base, token = invitation.split("?", 1)[0], invitation.split("token=", 1)[1]
+        async with aiohttp.ClientSession() as http, http.post(f"{base}pause?token={token}", json={"paused": m["paused"]}) as r:
+            return web.json_response({"participant": m["participant"], "paused": (await r.json())["paused"]}, status=r.status)
 
     async def _page(self, request: web.Request) -> web.Response:
         if not self.allowed(request):
@@ -224,7 +251,7 @@ PAGE = """<!doctype html>
 <h1>The study, live</h1>
 <p id="error"></p>
 <table><thead><tr><th>participant</th><th>phase</th><th>episode</th><th>episodes done</th><th>watching</th><th>clicks</th>
-<th>taken</th><th>median reaction (ms)</th><th>feedback given</th><th>invitation</th><th>survey</th><th></th></tr></thead>
+<th>taken</th><th>median reaction (ms)</th><th>feedback given</th><th>invitation</th><th>survey</th><th></th><th></th></tr></thead>
 <tbody id="rows"></tbody></table>
 <script>
 "use strict";
@@ -238,7 +265,7 @@ async function refresh() {
     for (const p of doc.participants) {
       const tr = document.createElement("tr");
       tr.dataset.participant = p.participant;
-      const cells = [p.participant, p.phase, p.episode === null ? "-" : `${p.episode + 1} of ${p.episodes}`, p.episodes_done,
+      const cells = [p.participant, p.paused ? `${p.phase} (paused)` : p.phase, p.episode === null ? "-" : `${p.episode + 1} of ${p.episodes}`, p.episodes_done,
                      p.watching === null ? "-" : p.watching ? "watching" : "away", p.clicks, p.taken,
                      p.median_reaction_ms === null ? "-" : Math.round(p.median_reaction_ms), p.feedback];
       for (const [i, c] of cells.entries()) {
@@ -253,6 +280,14 @@ async function refresh() {
         if (link) { const a = document.createElement("a"); a.href = link; a.textContent = "open"; a.target = "_blank"; td.appendChild(a); }
         tr.appendChild(td);
       }
+      const tp = document.createElement("td"), pb = document.createElement("button");
+      pb.textContent = p.paused ? "go on" : "pause"; pb.disabled = p.exit !== null || p.aborted || !p.invitation;
+      pb.onclick = async () => {
+        await fetch(`/pause?token=${encodeURIComponent(token)}`, {method: "POST",
+                    body: JSON.stringify({participant: p.participant, paused: !p.paused})});
+        refresh();
+      };
+      tp.appendChild(pb); tr.appendChild(tp);
       const td = document.createElement("td"), b = document.createElement("button");
       b.textContent = "abort"; b.disabled = p.exit !== null || p.aborted;
       b.onclick = async () => {

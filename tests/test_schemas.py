@@ -5,7 +5,7 @@ import msgspec
 import pytest
 
 from amps.schemas.messages import (
-    LEGACY_TYPES, MESSAGE_TYPES, Action, Attention, Checkpoint, Click, EpisodeEnd, Feedback, Header, Observation, PageEvent, PageSignal, ServiceReport,
+    LEGACY_TYPES, MESSAGE_TYPES, Action, Attention, Checkpoint, Click, EpisodeEnd, Feedback, Header, Observation, PageEvent, PageSignal, Pause, ServiceReport,
     SessionConfig, SessionEnd, SessionStart, Transition, TrueAttention, decode, encode, json_schema, key_expr,
     type_for_key, upgrade, LaneAction, LaneAttention, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition,
     LaneTrueAttention,
@@ -17,6 +17,7 @@ SAMPLES = {
     Click: Click(header=H, value=1, accepted=False, reason="late", reaction_ms=3456),
     PageEvent: PageEvent(header=H, event="connect", pages=1),
     PageSignal: PageSignal(header=H, visible=True, focused=False, idle_ms=1234, watching=True),
+    Pause: Pause(header=H, paused=True),
     SessionEnd: SessionEnd(header=H, episodes=100, steps=1234),
     ServiceReport: ServiceReport(header=H, service="learner", sent={"amps/s1/learner/lane_action": 10}, dropped=1),
     LaneObservation: LaneObservation(header=H, lanes=[0, 3], x=[2, 4], y=[1, 1]),

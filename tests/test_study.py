@@ -8,6 +8,7 @@ import json
 import os
 import shutil
 import signal
+import time
 from pathlib import Path
 
 import numpy as np
@@ -639,9 +640,23 @@ def test_four_participants_at_once_with_the_experimenters_dashboard(tmp_path, br
             page.wait_for_function("() => state !== null")
             assert page.evaluate("state.session") == pid  # its own session
         clicked = {pid: teach(page, windows=1) for pid, page in pages.items()}
-        req = urllib.request.Request(f"{base}abort?token={token}", data=json.dumps({"participant": "P04"}).encode(), method="POST")
-        with urllib.request.urlopen(req, timeout=30) as r:
-            assert json.loads(r.read()) == {"participant": "P04", "aborted": True}
+
+        def post(path: str, body: dict) -> dict:
+            req = urllib.request.Request(f"{base}{path}?token={token}", data=json.dumps(body).encode(), method="POST")
+            with urllib.request.urlopen(req, timeout=30) as r:
+                return json.loads(r.read())
+
+        assert post("abort", {"participant": "P04"}) == {"participant": "P04", "aborted": True}
+        # P02 is paused: its next window waits, its page says so, and no watchdog stops the session
+        # while the pause lasts longer than the watchdogs' --stall-timeout (10 s): the scenario's
+        # input, as a link-down's length is.
+        assert post("pause", {"participant": "P02", "paused": True}) == {"participant": "P02", "paused": True}
+        pages["P02"].wait_for_function("() => state.paused && state.phase === 'paused'", timeout=60_000)
+        assert "paused the session" in pages["P02"].inner_text("#attention")
+        time.sleep(12)
+        assert board()["P02"]["paused"] and p.poll() is None and board()["P02"]["exit"] is None
+        assert post("pause", {"participant": "P02", "paused": False}) == {"participant": "P02", "paused": False}
+        pages["P02"].wait_for_function("() => !state.paused && state.phase !== 'paused'", timeout=60_000)
         for pid in pids[:3]:
             pages[pid].click("#toggle")  # away: the rest at once
             until_page(pages[pid], "() => state.done", p, err)
@@ -677,6 +692,9 @@ def test_four_participants_at_once_with_the_experimenters_dashboard(tmp_path, br
             v = amps("replay", "verify", folder / f"{pid}.mcap")
             assert v.returncode == 0 and v.stdout.startswith("identical:"), (pid, v.stdout)
     assert not read(folder / "P04.mcap").complete
+    from amps.schemas.messages import Pause
+
+    assert [m.paused for m in read(folder / "P02.mcap").of(Pause)] == [True, False]
     doc = analyze(folder, tmp_path / "out")
     assert sorted(r["participant"] for r in doc["participants"]) == ["P01", "P02", "P03"]
     assert any("P04" in line and "left out" in line for line in doc["problems"])
