@@ -80,7 +80,7 @@ system-deps:
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; fi
 
 test: $(STAMP) system-deps
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=15
 
 # The fast tier for your own loop (the tests that run in process: `-m unit`); `make test` runs all.
 test-fast: $(STAMP)

@@ -128,7 +128,8 @@ class Extra:
 def copy_with(src: Path, dst: Path, extra: list[Extra]) -> int:
     """Write `dst`: every record of recording `src` as it is (its header, schemas, channels with their
     metadata, messages, metadata records), then the `extra` channels (JSON with a JSON Schema of
-    the given name); `src` is only read. Returns the messages written."""
+    the given name), which replace any of `src`'s on the same topics; `src` is only read. Returns
+    the messages written."""
     from mcap.reader import make_reader  # lazy: see _corrupt
     from mcap.writer import CompressionType, Writer  # lazy: as above
 
@@ -143,7 +144,10 @@ def copy_with(src: Path, dst: Path, extra: list[Extra]) -> int:
         for meta in r.iter_metadata():
             w.add_metadata(meta.name, dict(meta.metadata))
         schemas, channels = {}, {}
+        replaced = {x.topic for x in extra}  # (a copy of a copy: its old extra channels give way to the new)
         for schema, channel, m in r.iter_messages(log_time_order=False):
+            if channel.topic in replaced:
+                continue
             if schema is not None and schema.id not in schemas:
                 schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
             if channel.id not in channels:

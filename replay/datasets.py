@@ -16,6 +16,7 @@ every other command load neither).
 from __future__ import annotations
 
 import os
+import re
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -132,6 +133,8 @@ def write(dataset_id: str, buffers: list[dict], cfg: SessionConfig, description:
         raise ConfigError("--minari needs Minari: pip install -c constraints.txt -e '.[datasets]' (make installs it)") from None
     from gymnasium import spaces  # lazy: as minari
 
+    if not re.fullmatch(r"([A-Za-z0-9_.-]+/)*[A-Za-z0-9_.-]+-v[0-9]+", dataset_id):
+        raise ConfigError(f"--minari {dataset_id}: a Minari dataset id is [namespace/]name-vN, e.g. amps/demo-v0")
     if not buffers:
         raise ConfigError("no episode recorded to its end: nothing to export as a dataset")
     if dataset_id in minari.list_local_datasets():

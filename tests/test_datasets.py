@@ -112,7 +112,7 @@ def test_a_lanes_recording_gives_every_lane_or_one(minari_root, tmp_path):
 def test_bad_dataset_requests_are_one_line(minari_root, tmp_path):
     rec = DATA / "sample.mcap"
     assert amps("export", rec, "--minari", "amps/x-v0", "--minari-root", minari_root).returncode == 0
-    for args, why in ((["--minari", "amps/x-v0"], "a dataset of that id exists"),
+    for args, why in ((["--minari", "amps/x-v0"], "a dataset of that id exists"), (["--minari", "badid"], "name-vN"),
                       (["--minari", "amps/y-v0", "--lane", 2], "holds one lane"),
                       (["--minari", "amps/y-v0", "--out", tmp_path / "o"], "--minari writes a dataset, not tables"),
                       (["--lane", 1, "--out", tmp_path / "o"], "these go with --minari")):

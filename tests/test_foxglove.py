@@ -83,12 +83,16 @@ def test_a_foxglove_export_draws_the_recording(tmp_path, source, lane):
     v, v0 = amps("replay", "verify", out), amps("replay", "verify", rec)
     assert v.returncode == v0.returncode == 0 and v.stdout.split(" (verified")[0] == v0.stdout.split(" (verified")[0], v.stdout
     assert "messages on channels outside amps/" in amps("info", out).stdout
+    again = tmp_path / "again.mcap"  # a copy of the copy: its Foxglove channels replaced, not doubled
+    assert amps("export", out, "--foxglove", again, *args).returncode == 0
+    twice = channels_of(again)
+    assert {t: len(c["messages"]) for t, c in twice.items()} == {t: len(c["messages"]) for t, c in got.items()}
 
 
 def test_bad_foxglove_exports_are_one_line(tmp_path):
     rec = DATA / "sample.mcap"
     for args, why in ((["--foxglove", rec], "is the recording itself"), (["--foxglove", tmp_path / "x.txt"], ".mcap"),
-                      (["--foxglove", tmp_path / "x.mcap", "--lane", 1], "holds one lane"),
+                      (["--foxglove", tmp_path / "x.mcap", "--lane", 0], "holds one lane"),
                       (["--foxglove", tmp_path / "x.mcap", "--out", tmp_path / "o"], "not tables"),
                       (["--foxglove", tmp_path / "x.mcap", "--minari", "a/b-v0"], "one export at a time")):
         r = amps("export", rec, *args)

@@ -168,7 +168,7 @@ def test_amps_up_reads_its_recording_back(tmp_path):
     """`amps up` exits 0 only when its file reads back whole: a cut one is named."""
     from amps.services.launcher import read_back
 
-    assert read_back(SAMPLE) == (None, int(read(SAMPLE).metadata["recorder"]["messages"]))
+    assert read_back(SAMPLE) == (None, int(read(SAMPLE).metadata["recorder"]["messages"]), "")
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(SAMPLE.read_bytes()[:20_000])
     assert "is incomplete" in read_back(cut)[0] and "truncated or corrupt" in read_back(cut)[0]

@@ -158,7 +158,7 @@ def test_every_reading_is_amps_resume_run_for_run_and_readings_prints_them_besid
     table = (tmp_path / "r" / "readings.md").read_text()
     assert table.count("\n| ") == len(READINGS) + 2 and "| the paper | | 11,491.252 (818.651) | 10,103.123 (1,130.163)" in table
     for (teacher, attention), row in zip(READINGS, doc["readings"]):
-        if (teacher, attention) not in (("none", "never"), ("oracle", "study"), ("self", "always")):
+        if (teacher, attention) not in (("none", "never"), ("self", "always")):
             continue  # (the default is checked above; the rest: the same function with other arguments)
         a = analyze(simulated, tmp_path / f"a-{teacher}-{attention}", "--teacher", teacher, "--attention", attention)
         assert a["comparisons"]["continuation_auc_mean"] == row["comparison"]

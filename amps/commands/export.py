@@ -95,7 +95,7 @@ def cmd_foxglove(args) -> int:
         n = len(start.config.conditions or (None,)) * start.config.runs
         if lane >= n:
             raise ConfigError(f"--lane {lane}: the session has lanes 0..{n - 1}")
-    elif args.lane:
+    elif args.lane is not None:
         raise ConfigError(f"--lane: {args.recording} holds one lane")
     n = export_foxglove(rec, args.foxglove, args.session, args.lane or 0)
     print(f"wrote {args.foxglove}: {n:,} messages, the recording's and Foxglove's /table, /tf, /scene, /log, /plot/return, "
@@ -115,5 +115,5 @@ def run(name: str, args, parsers) -> int:
         return cmd_minari(args)
     refuse(p, given(args, "minari_root", "lane"), "these go with --minari")
     if args.out is None:
-        p.error("--out is required (or --minari DATASET_ID)")
+        p.error("--out is required (or --minari DATASET_ID, or --foxglove OUT.mcap)")
     return cmd_export(args)
