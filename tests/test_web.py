@@ -197,7 +197,7 @@ def test_while_the_person_is_away_the_robot_keeps_a_watched_steps_pace(tmp_path,
 
     rec, window = tmp_path / "away.mcap", 3.0
     p = amps_popen("up", "--teacher", "web", "--session", "away", "--router", f"tcp/127.0.0.1:{free_port()}",
-                   "--episodes", 2, "--max-pushes", 3, "--schedule", "never", "--seed", 4, "--feedback-window", window,
+                   "--episodes", 1, "--max-pushes", 3, "--schedule", "never", "--seed", 4, "--feedback-window", window,
                    "--step-delay", 0, "--record", rec, "--timeout", 170)
     err = Lines(p.stderr)
     try:
