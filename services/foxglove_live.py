@@ -16,7 +16,7 @@ import zenoh
 from amps.bus import LIVELINESS, open_session, stop_on_signals
 from amps.errors import ConfigError
 from amps.scene import TOPICS, Drawer, schemas
-from amps.schemas.messages import SessionStart
+from amps.schemas.messages import SessionConfig, SessionStart
 from amps.services.runtime import Inbox, log_for
 
 AGAIN = 2.0
@@ -59,8 +59,13 @@ def serve(sid: str, conf: zenoh.Config, host: str, port: int, lane: int = 0) -> 
                 if isinstance(msg, SessionStart):
                     drawer[0] = Drawer(msg.config, lane)
                     emit(drawer[0].begin(t), t)
-                elif drawer[0] is not None:
-                    emit(drawer[0].on(msg, t), t)
+                    return
+                if drawer[0] is None:  # joined a session under way: its start is past, so the default table
+                    log.warning("joined session %s under way: drawing it on the default table (its start, which "
+                                "names the table, came before this watcher)", sid)
+                    drawer[0] = Drawer(SessionConfig(session=sid), lane)
+                    emit(drawer[0].begin(t), t)
+                emit(drawer[0].on(msg, t), t)
 
         sub = session.declare_subscriber(f"amps/{sid}/**", on_sample)
         token = session.liveliness().declare_token(LIVELINESS.format(session=sid, service="watch"))

@@ -169,3 +169,56 @@ def amps_args(*args) -> list[str]:
     import sys
 
     return [sys.executable, "-m", "amps.cli", *map(str, args)]
+
+
+def test_a_live_session_on_a_secured_router_is_drawn_for_a_watcher_that_joins_under_way(tmp_path):
+    """`amps watch --foxglove` as the observer of a secured `amps up` (its monitor credentials),
+    joining after the session started: every step it draws has the cup in the recorded cell."""
+    import asyncio
+    import struct
+
+    import aiohttp
+
+    from helpers import Lines, amps_popen
+
+    rec = tmp_path / "sec.mcap"
+    port = free_port()
+    up = amps_popen("up", "--session", "sec", "--episodes", 600, "--router", f"tcp/127.0.0.1:{port}", "--record", rec)
+    err = Lines(up.stderr)
+    w = None
+    try:
+        config = err.wait_for("observe with").split("--config ")[1].split()[0]
+        w = amps_popen("watch", "--foxglove", "--session", "sec", "--mode", "client", "--connect", f"tcp/127.0.0.1:{port}",
+                       "--config", config)
+        url = Lines(w.stderr).wait_for("for Foxglove at ws://").split(" at ")[1].split(" ")[0]
+
+        async def client() -> dict:
+            async with aiohttp.ClientSession() as http, http.ws_connect(url, protocols=["foxglove.sdk.v1"]) as ws:
+                channels = {}
+                while "/scene" not in channels:
+                    m = json.loads((await ws.receive(timeout=60)).data)
+                    if m["op"] == "advertise":
+                        channels.update({c["topic"]: c for c in m["channels"]})
+                await ws.send_str(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": channels["/scene"]["id"]}]}))
+                drawn = {}
+                while len(drawn) < 20:
+                    frame = await ws.receive(timeout=60)
+                    if frame.type != aiohttp.WSMsgType.BINARY or frame.data[0] != 1:
+                        continue
+                    assert struct.unpack_from("<I", frame.data, 1)[0] == 1
+                    for ent in json.loads(frame.data[13:])["entities"]:
+                        meta = {kv["key"]: int(kv["value"]) for kv in ent["metadata"]}
+                        if ent["id"] == "cup" and meta["step"] >= 0:
+                            p = ent["spheres"][0]["pose"]["position"]
+                            drawn[(meta["episode"], meta["step"])] = (p["x"] - 0.5, p["y"] - 0.5)
+                return drawn
+
+        drawn = asyncio.run(client())
+        assert up.wait(300) == 0, err.text()[-3000:]
+    finally:
+        for p in (w, up):
+            if p is not None and p.poll() is None:
+                p.terminate()
+                p.wait(30)
+    pushes = {(m.header.episode, m.header.step): (float(m.next_x[0]), float(m.next_y[0])) for m in read(rec).of(LaneTransition)}
+    assert len(drawn) >= 20 and all(pushes[k] == v for k, v in drawn.items())
