@@ -527,13 +527,17 @@ def test_a_study_file_asks_consent_first_and_its_questionnaire_after(tmp_path, b
     def start(pid, *extra):
         p = amps_popen("study", "run", "--participant", pid, "--folder", folder, "--study", study, "--router",
                        f"tcp/127.0.0.1:{free_port()}", *extra, start_new_session=True)
-        err = Lines(p.stderr)
-        url = err.wait_for(f"the survey of {pid} is at").split(" is at ")[1].split(" (")[0].strip()
-        err.wait_for(f"{pid}'s consent is asked")
-        page = browser.new_page(viewport={"width": 1000, "height": 900})
-        page.goto(url)
-        page.wait_for_selector("#consent:not([hidden])")
-        assert page.is_hidden("#cards") and "Do you agree" in page.inner_text("#consent")
+        try:
+            err = Lines(p.stderr)
+            url = err.wait_for(f"the survey of {pid} is at").split(" is at ")[1].split(" (")[0].strip()
+            err.wait_for(f"{pid}'s consent is asked")
+            page = browser.new_page(viewport={"width": 1000, "height": 900})
+            page.goto(url)
+            page.wait_for_selector("#consent:not([hidden])")
+            assert page.is_hidden("#cards") and "Do you agree" in page.inner_text("#consent")
+        except BaseException:  # the caller never gets `p`: stop it here
+            os.killpg(p.pid, signal.SIGKILL)
+            raise
         return p, err, page
 
     p, err, page = start("P09")
