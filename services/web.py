@@ -37,6 +37,8 @@ from amps.schemas.messages import (
     PageSignal, SessionConfig, SessionEnd, SessionStart,
 )
 
+NEXT_ENV = "AMPS_WEB_NEXT"
+"""Environment variable: another session follows on this page (a study's practice): the page reconnects after the end."""
 TOKEN_ENV = "AMPS_WEB_TOKEN"
 """Environment variable: the page's token (else the service makes one). Never a command-line flag."""
 DIRECTIONS = {"north": "north", "south": "south", "east": "east", "west": "west", "end": "end"}
@@ -283,6 +285,7 @@ class PageServer(AppThread):
             "page_attention": False, "watch": watch, "timeline": [], "stopped": False,
             "survey": "" if watch else os.environ.get(SURVEY_ENV, ""),
             "show_curve": watch or t.show_curve, "show_perceived": watch or t.show_perceived, "paused": False,
+            "next": not watch and bool(os.environ.get(NEXT_ENV)),
         }
         self.asked = attended_episodes(t.schedule, t.episodes)
         """The schedule: in which episodes the person is asked to watch (the page says when to look away)."""

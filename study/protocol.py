@@ -54,6 +54,9 @@ PAPER = {
 """The study's published results (10 participants analysed, Student's t with 8 df): mean (SD) of
 the AUC of the first 20 live episodes, and of episodes 20-149 finished in simulation."""
 
+PRACTICE_SUFFIX = ".practice.mcap"
+"""A participant's practice session's recording (`P.practice.mcap`, session `P-practice`): the
+study file's practice episodes, never analysed."""
 PAGE = {"show_curve": False, "show_perceived": False}
 """What the participant's page hides by the study's protocol: the robot's learning curve and the
 attention it perceives (either could change how a person teaches: a confound)."""
@@ -183,6 +186,8 @@ def scan(folder: Path) -> tuple[dict[str, Participant], list[str]]:
     roots: dict[str, list[Recording]] = {}
     children: dict[Path, list[Recording]] = {}
     for path in sorted(folder.glob("*.mcap")):
+        if path.name.endswith(PRACTICE_SUFFIX):  # a participant's practice: never analysed
+            continue
         try:
             rec = read(path)
             sessions = rec.sessions

@@ -10,18 +10,20 @@ import sys
 import threading
 from pathlib import Path
 
+import msgspec
+
 from amps.errors import ConfigError
 from amps.nodes import table_of, validate_config
 from amps.schemas.messages import SessionConfig
 from amps.replay.resume import proven_episodes
 from amps.services.launcher import Part, restart_from, up
 from amps.services.runtime import log_for
-from amps.services.web import SURVEY_ENV
+from amps.services.web import NEXT_ENV, SURVEY_ENV, TOKEN_ENV
 from amps.storage import RecordingError, read
 from amps.study import survey
 from amps.study.studyfile import StudyFile, write_schema
 from amps.study.protocol import (
-    ALGORITHMS, EPISODES, PAGE, Participant, balanced_algorithm, hint, participant_id, scan, simulated_traits, study_config,
+    ALGORITHMS, EPISODES, PAGE, PRACTICE_SUFFIX, Participant, balanced_algorithm, hint, participant_id, scan, simulated_traits, study_config,
 )
 
 
@@ -108,6 +110,10 @@ def run_participant(folder: Path, pid: str, algorithm: str, seed: int, router: s
             return 0
     os.environ[SURVEY_ENV] = server.url  # for the teacher service (not a flag: the URL holds the token)
     try:
+        if study is not None and study.practice_episodes and cfg.first_episode == 0:
+            web = practice(folder, pid, cfg, study.practice_episodes, connect or router, web, restarts, connect, credentials)
+            if web is None:
+                return 1
         code = up(cfg, connect or router, record, None, False, restarts=restarts, web=web, prove=proven_episodes,
                   external=connect is not None, credentials=credentials)
         if code == 0 and not server.survey.complete:
@@ -118,6 +124,40 @@ def run_participant(folder: Path, pid: str, algorithm: str, seed: int, router: s
     print(f"amps study: {pid}: session {'recorded' if code == 0 else 'stopped (exit %d)' % code} in {record}; "
           f"survey: {answered(server)}", file=sys.stderr)
     return code
+
+
+def practice(folder: Path, pid: str, cfg: SessionConfig, episodes: int, router: str, web: list[str], restarts: int,
+             connect: str | None, credentials: Path | None) -> list[str] | None:
+    """The practice session before participant `pid`'s study session: `episodes` episodes, always
+    watched, recorded to P.practice.mcap (never analysed), on a teacher page of a fixed port and
+    token, which the study's session then serves again (the page reconnects to it). Returns the
+    page flags for the study's session, or None if the practice failed."""
+    import secrets  # lazy: only with a practice
+    import socket  # lazy: as secrets
+
+    host = web[web.index("--web-host") + 1] if "--web-host" in web else "127.0.0.1"
+    if "--web-port" in web:
+        port = int(web[web.index("--web-port") + 1])
+    else:
+        with socket.socket() as s:
+            s.bind((host, 0))
+            port = s.getsockname()[1]
+    page = ["--web-host", host, "--web-port", str(port)]
+    os.environ.setdefault(TOKEN_ENV, secrets.token_urlsafe(16))
+    trial = validate_config(msgspec.structs.replace(cfg, session=f"{pid}-practice", episodes=episodes, schedule="always"))
+    print(f"amps study: {pid} practises first: {episodes} episode(s), always watched, not analysed "
+          f"(recorded to {folder / (pid + PRACTICE_SUFFIX)})", file=sys.stderr, flush=True)
+    os.environ[NEXT_ENV] = "1"
+    try:
+        code = up(trial, router, folder / f"{pid}{PRACTICE_SUFFIX}", None, False, restarts=restarts, web=page,
+                  prove=proven_episodes, external=connect is not None, credentials=credentials)
+    finally:
+        os.environ.pop(NEXT_ENV, None)
+    if code != 0:
+        print(f"amps study: {pid}'s practice stopped (exit {code}): no study session", file=sys.stderr)
+        return None
+    print(f"amps study: {pid}'s practice is over; the study's session starts on the same page", file=sys.stderr, flush=True)
+    return page
 
 
 def answered(server: survey.SurveyServer) -> str:

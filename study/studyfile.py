@@ -52,6 +52,9 @@ class StudyFile(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """The participant's page shows the robot's return per episode."""
     show_perceived: bool = False
     """The participant's page shows the attention the robot perceives."""
+    practice_episodes: Annotated[int, msgspec.Meta(ge=0, le=20)] = 0
+    """Episodes of a practice session before the study's (always watched, on the same page), recorded
+    as P.practice.mcap and never analysed."""
     consent: Text = ""
     """Shown before the session; the participant agrees (recorded) or the session does not start."""
     instructions: Text = ""

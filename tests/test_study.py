@@ -466,6 +466,7 @@ def test_a_silent_cell_gets_no_feedback_and_nothing_else_changes():
 
 STUDY_FILE = """
 name = "a test study"
+practice_episodes = 1
 feedback_window = 4.0
 step_delay = 0.0
 away_pace = false
@@ -558,7 +559,10 @@ def test_a_study_file_asks_consent_first_and_its_questionnaire_after(tmp_path, b
         url = err.wait_for("amps teacher: teach at", timeout=90).split("teach at ")[1].strip()
         teacher = browser.new_page(viewport={"width": 1100, "height": 800})
         teacher.goto(url)
-        teacher.wait_for_function("() => state !== null")
+        teacher.wait_for_function("() => state !== null && state.session === 'P01-practice'")
+        teach(teacher)  # the practice, to its end; then the same page goes on with the study's session
+        err.wait_for("P01's practice is over")
+        teacher.wait_for_function("() => state.session === 'P01' && !state.done", timeout=60_000)
         teach(teacher, windows=1)
         strip = teacher.evaluate("document.getElementById('timeline').textContent")
         assert teacher.is_hidden("#curve") and "your attention" in strip and "robot" not in strip, strip
@@ -586,6 +590,13 @@ def test_a_study_file_asks_consent_first_and_its_questionnaire_after(tmp_path, b
     assert (folder / "study.schema.json").is_file()
     cfg = read(folder / "P01.mcap").session("P01").config
     assert (cfg.feedback_window, cfg.step_delay, cfg.away_pace, cfg.show_curve, cfg.show_perceived) == (4.0, 0.0, False, False, False)
+    trial = read(folder / "P01.practice.mcap")  # the practice: its own session, recorded, verified, never analysed
+    assert trial.complete and set(trial.sessions) == {"P01-practice"} and len(trial.episode_ends("P01-practice")) == 1
+    assert amps("replay", "verify", folder / "P01.practice.mcap").returncode == 0
+    from amps.study.protocol import scan
+
+    found, problems = scan(folder)
+    assert "P01" in found and not any("practice" in line for line in problems), problems
 
 
 def test_a_study_folder_is_one_minari_dataset_of_its_participants(simulated, tmp_path, monkeypatch):
