@@ -17,7 +17,7 @@ from amps.nodes import table_of, validate_config
 from amps.schemas.messages import SessionConfig
 from amps.replay.resume import proven_episodes
 from amps.services.launcher import Part, restart_from, up
-from amps.services.runtime import log_for
+from amps.services.runtime import die_with_parent, log_for
 from amps.services.web import NEXT_ENV, SURVEY_ENV, TOKEN_ENV
 from amps.storage import RecordingError, read
 from amps.study import survey
@@ -81,6 +81,7 @@ def run_participant(folder: Path, pid: str, algorithm: str, seed: int, router: s
     study file, its protocol (recorded with the answers), and its consent asked first; with
     `connect`, on that router with the session's `credentials` (amps study serve's)."""
     pid = participant_id(pid)
+    die_with_parent()  # started by `amps study serve`: stop (SIGTERM, a clean stop) if it dies
     cfg, record, what = session_of(folder, pid, algorithm, seed, teacher="web", **{**PAGE, **settings})
     folder.mkdir(parents=True, exist_ok=True)
     print(f"amps study: {what}; recording to {record}", file=sys.stderr, flush=True)

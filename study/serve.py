@@ -31,7 +31,7 @@ from amps.schemas.messages import (
     Click, LaneAction, LaneEpisodeEnd, LaneFeedback, LaneTrueAttention, Pause, SessionEnd, SessionStart, decode,
 )
 from amps.services.access import write_keys
-from amps.services.runtime import log_for, login_of
+from amps.services.runtime import LAUNCHER_PID, log_for, login_of
 from amps.services.web import MAX_MESSAGE, AppThread
 from amps.study.protocol import EPISODES, participant_id
 
@@ -194,7 +194,8 @@ def serve_study(folder: Path, pids: list[str], seed: int, router: str, run_flags
             children[pid] = subprocess.Popen(
                 [sys.executable, "-m", "amps.cli", "study", "run", "--participant", pid, "--folder", str(folder), "--seed",
                  str(seed), "--connect", router, "--credentials", str(keys.session(pid).folder), *run_flags],
-                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                env={**os.environ, LAUNCHER_PID: str(os.getpid())})  # (each stops if this process dies: die_with_parent)
 
         def read_lines(pid: str, p: subprocess.Popen) -> None:
             for text in p.stderr:
