@@ -27,6 +27,7 @@ import zenoh
 from aiohttp import WSMsgType, web
 
 from amps.cup import ACTIONS
+from amps.errors import ConfigError
 from amps.cores import WebTeacherNode
 from amps.nodes import lane_view
 from amps.services.runtime import Inbox, log_for
@@ -168,6 +169,13 @@ class AppThread:
         if self.error:
             raise self.error
         self.url = f"http://{self.host}:{self.port}/?token={self.token}"
+
+    def serve_as(self, what: str) -> None:
+        """serve(), an address that cannot be taken a ConfigError naming `what` (the survey, the dashboard)."""
+        try:
+            self.serve()
+        except OSError as e:
+            raise ConfigError(f"cannot serve {what} on {self.host}:{self.port}: {e}") from None
 
     def stop(self) -> None:
         if self.loop is not None:

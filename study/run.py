@@ -89,10 +89,7 @@ def run_participant(folder: Path, pid: str, algorithm: str, seed: int, router: s
         write_schema(folder)
     server = survey.SurveyServer(survey.path_of(folder, pid), pid, table_of(cfg), survey_host, survey_port, None,
                                  log_for("survey"), study=study)
-    try:
-        server.serve()
-    except OSError as e:
-        raise ConfigError(f"cannot serve the survey on {survey_host}:{survey_port}: {e}") from None
+    server.serve_as("the survey")
     print(f"amps study: the survey of {pid} is at {server.url} (the teacher's page shows it while {pid} is away)",
           file=sys.stderr, flush=True)
     if not server.consented.is_set():
@@ -190,10 +187,7 @@ def serve_survey(folder: Path, pid: str, host: str, port: int) -> int:
                           f"taught ({hint('run', pid, folder)} records one, and serves the survey beside the session)")
     table = table_of(participants[pid].config) if pid in participants else table_of(study_config(pid, "amps", 0))
     server = survey.SurveyServer(survey.path_of(folder, pid), pid, table, host, port, None, log_for("survey"))
-    try:
-        server.serve()
-    except OSError as e:
-        raise ConfigError(f"cannot serve the survey on {host}:{port}: {e}") from None
+    server.serve_as("the survey")
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

@@ -219,10 +219,7 @@ def serve_study(folder: Path, pids: list[str], seed: int, router: str, run_flags
             return True
 
         dash = Dashboard(board, abort, host, port, log)
-        try:
-            dash.serve()
-        except OSError as e:
-            raise ConfigError(f"cannot serve the dashboard on {host}:{port}: {e}") from None
+        dash.serve_as("the dashboard")
         print(f"amps study: {len(pids)} participants on {router}; the experimenter's dashboard is at {dash.url}",
               file=sys.stderr, flush=True)
         while not done.wait(0.2) and any(p.poll() is None for p in children.values()):
