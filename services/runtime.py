@@ -370,10 +370,14 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
                 for m in node.start():
                     out.publish(m)
                 progress[0] = time.monotonic()
+        held = False  # the watchdog's deadline passed during this pause (said once a pause)
         while not done.wait(0.2):
             with lock:
-                stalled = (not paused[0] and progress[0] is not None
-                           and time.monotonic() - progress[0] > node.cfg.stall_timeout)
+                late = progress[0] is not None and time.monotonic() - progress[0] > node.cfg.stall_timeout
+                if paused[0] and late and not held:
+                    log.info("paused past --stall-timeout (%g s): the watchdog holds", node.cfg.stall_timeout)
+                held = paused[0] and (held or late)
+                stalled = not paused[0] and late
                 if stalled and not node.finished:
                     log.error("stalled: no step for %g s (--stall-timeout); waiting for %s", node.cfg.stall_timeout,
                               node.waiting_for())

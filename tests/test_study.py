@@ -8,7 +8,6 @@ import json
 import os
 import shutil
 import signal
-import time
 from pathlib import Path
 
 import numpy as np
@@ -668,7 +667,8 @@ def test_four_participants_at_once_with_the_experimenters_dashboard(tmp_path, br
         assert post("pause", {"participant": "P02", "paused": True}) == {"participant": "P02", "paused": True}
         pages["P02"].wait_for_function("() => state.paused && state.phase === 'paused'", timeout=60_000)
         assert "paused the session" in pages["P02"].inner_text("#attention")
-        time.sleep(12)
+        for service in ("environment", "learner", "attention", "teacher"):  # each watchdog's deadline passes, held
+            err.wait_for("[P02] ", f"amps {service}", "paused past --stall-timeout", timeout=120)
         assert board()["P02"]["paused"] and p.poll() is None and board()["P02"]["exit"] is None
         assert post("pause", {"participant": "P02", "paused": False}) == {"participant": "P02", "paused": False}
         pages["P02"].wait_for_function("() => !state.paused && state.phase !== 'paused'", timeout=60_000)
