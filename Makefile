@@ -102,7 +102,7 @@ bench-bus: $(STAMP)
 bench-replay: $(STAMP)
 	$(PY) bench/bench_replay.py
 
-# What CPU-independent exp and log cost: the --paper set with amps.ieeemath against numpy's own kernels.
+# What CPU-independent exp and log cost: the --paper set with amps.core.ieeemath against numpy's own kernels.
 bench-math: $(STAMP)
 	$(PY) bench/bench_math.py
 

@@ -28,11 +28,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import zenoh  # noqa: E402
 
-from amps.bus import bus_config  # noqa: E402
+from amps.core.simulation import Condition, SimConfig, simulate  # noqa: E402
+from amps.engine.bus import bus_config  # noqa: E402
+from amps.engine.storage import decode_recorded, read  # noqa: E402
 from amps.schemas.messages import Header, LaneEpisodeEnd, LaneFeedback, ServiceReport, decode, encode  # noqa: E402
-from amps.simulation import Condition, SimConfig, simulate  # noqa: E402
 from amps.services.launcher import service_pids  # noqa: E402
-from amps.storage import decode_recorded, read  # noqa: E402
 
 AMPS = [sys.executable, "-m", "amps.cli"]
 

@@ -102,7 +102,7 @@ TARGET = 1500.0
 def plot(got: dict[str, list[float]], path: Path, subtitle: str) -> Path:
     """Horizontal bars of the median steps/s per case, every run as a dot, the target as a line;
     the axis stops at 3,000; each bar says its median."""
-    from amps.plots import _pyplot, save  # lazy: only --plot draws
+    from amps.lab.plots import _pyplot, save  # lazy: only --plot draws
 
     plt = _pyplot()
     names = list(got)[::-1]

@@ -10,8 +10,8 @@ import argparse
 import statistics
 import time
 
-from amps.experiment import PAPER_ALGORITHMS, PAPER_SCHEDULES, run_schedules
-from amps.simulation import Condition, SimConfig, simulate
+from amps.core.simulation import Condition, SimConfig, simulate
+from amps.lab.experiment import PAPER_ALGORITHMS, PAPER_SCHEDULES, run_schedules
 
 
 def main() -> None:

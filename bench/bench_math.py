@@ -1,7 +1,7 @@
-"""Benchmark: what CPU-independent exp and log cost (amps.ieeemath against numpy's own kernels).
+"""Benchmark: what CPU-independent exp and log cost (amps.core.ieeemath against numpy's own kernels).
 
 The `--paper` set in process (6 conditions x 100 runs x 100 episodes), interleaved: once with the
-decision path as it is (amps.ieeemath), once with numpy's exp, log and logaddexp put back in its
+decision path as it is (amps.core.ieeemath), once with numpy's exp, log and logaddexp put back in its
 place (the baseline: what the project computed before, whose bits depend on the CPU), and one
 exp call on a (600, 5) array, the size of the paper set's action choice.
 
@@ -19,8 +19,8 @@ import types
 import numpy as np
 
 from amps import ieeemath, shaping
-from amps.experiment import PAPER_ALGORITHMS, PAPER_SCHEDULES, run_schedules
-from amps.simulation import SimConfig
+from amps.core.simulation import SimConfig
+from amps.lab.experiment import PAPER_ALGORITHMS, PAPER_SCHEDULES, run_schedules
 
 NUMPY_MATH = types.SimpleNamespace(exp=np.exp, log=np.log, logaddexp0=lambda y: np.logaddexp(0.0, y))
 

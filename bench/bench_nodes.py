@@ -1,4 +1,4 @@
-"""Benchmark: the work of a step without the bus: the four pure cores of amps.nodes fed each
+"""Benchmark: the work of a step without the bus: the four pure cores of amps.engine.nodes fed each
 other's messages in one process, each message encoded, decoded and stamped as the services do.
 
     .venv/bin/python bench/bench_nodes.py [--episodes 300] [--repeats 5]
@@ -15,10 +15,10 @@ from collections import deque
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from amps.nodes import routes  # noqa: E402
+from amps.engine.nodes import routes  # noqa: E402
+from amps.engine.topology import TOPOLOGY  # noqa: E402
 from amps.schemas.messages import LaneTransition, SessionConfig, decode, encode  # noqa: E402
 from amps.services.runtime import stamped  # noqa: E402
-from amps.topology import TOPOLOGY  # noqa: E402
 
 CORES = ("environment", "attention", "teacher", "learner")
 

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from amps.storage import read  # noqa: E402
+from amps.engine.storage import read  # noqa: E402
 from amps.replay.steps import steps_of  # noqa: E402
 from amps.replay.verify import verify  # noqa: E402
 

@@ -22,7 +22,7 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 from hosts import PLACES, hosts, why_not  # noqa: E402
 from test_security import make_certificates  # noqa: E402
 
-from amps.storage import read  # noqa: E402
+from amps.engine.storage import read  # noqa: E402
 
 
 def session(h, tmp: Path, sid: str, flags: list[str], delay: float) -> tuple[float, int]:

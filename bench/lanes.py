@@ -60,8 +60,8 @@ def cores_in_one_process(runs: int, episodes: int, seed: int) -> tuple[float, in
     """(seconds, bus steps) of the four lane cores of `amps up --runs N` passing the session's
     messages in one process, every message encoded and decoded as on the bus: the work of a session
     without Zenoh, the processes and the recorder."""
-    from amps.topology import TOPOLOGY
-    from amps.nodes import routes
+    from amps.engine.nodes import routes
+    from amps.engine.topology import TOPOLOGY
     from amps.schemas.messages import LaneFeedback, SessionConfig, SessionEnd, decode, encode
 
     cfg = SessionConfig(session="bench", runs=runs, episodes=episodes, seed=seed)

@@ -18,9 +18,9 @@ import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from amps.engine.storage import RecordingError, read  # noqa: E402
 from amps.replay.steps import steps_of  # noqa: E402
 from amps.replay.verify import verify  # noqa: E402
-from amps.storage import RecordingError, read  # noqa: E402
 
 
 def free_port() -> int:

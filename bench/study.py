@@ -23,8 +23,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from amps.engine.storage import read  # noqa: E402
 from amps.schemas.messages import LaneTransition  # noqa: E402
-from amps.storage import read  # noqa: E402
 
 AMPS = [sys.executable, "-m", "amps.cli"]
 

@@ -27,12 +27,14 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from amps.cup import Table  # noqa: E402
-from amps.simulation import Condition, SimConfig, simulate  # noqa: E402
+from amps.core.simulation import Condition, SimConfig, simulate  # noqa: E402
+from amps.core.tasks.cup import (
+    Outcomes,  # noqa: E402
+    Table,  # noqa: E402
+)
+from amps.core.teacher import OracleConfig, true_label  # noqa: E402
 from amps.study.analyze import continuation_schedule  # noqa: E402
 from amps.study.protocol import EPISODES, path_cells, simulated_traits  # noqa: E402
-from amps.teacher import OracleConfig, true_label  # noqa: E402
-from amps.cup import Outcomes  # noqa: E402
 
 TO = 150
 

@@ -19,7 +19,6 @@ import sys
 import time
 from pathlib import Path
 
-
 ROOT = Path(__file__).resolve().parent.parent
 AMPS = [sys.executable, "-m", "amps.cli"]
 

@@ -26,7 +26,7 @@ import time
 import zenoh
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from amps.bus import bus_config, publisher  # noqa: E402
+from amps.engine.bus import bus_config, publisher  # noqa: E402
 
 NEXT = {"a": "b", "b": "c", "c": "a"}
 STEP_ROLES = ("learner", "environment", "attention", "teacher")

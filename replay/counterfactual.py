@@ -11,16 +11,24 @@ from typing import Any
 
 import msgspec
 
-from amps.errors import ConfigError
-from amps.cores import AttentionNode, EnvironmentNode, LearnerNode, TeacherNode, warm_lanes
-from amps.nodes import SENSOR_FIELDS, routes, validate_config
-from amps.storage import Recording
+from amps.core.errors import ConfigError
+from amps.engine.cores import AttentionNode, EnvironmentNode, LearnerNode, TeacherNode, warm_lanes
+from amps.engine.nodes import ORACLE_FIELDS, SENSOR_FIELDS, routes
+from amps.engine.storage import Recording
+from amps.engine.topology import validate_config
 from amps.schemas.messages import (
-    LaneAction, LaneAttention, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition, LaneTrueAttention, Message, SessionConfig,
+    LaneAction,
+    LaneAttention,
+    LaneEpisodeEnd,
+    LaneFeedback,
+    LaneObservation,
+    LaneTransition,
+    LaneTrueAttention,
+    Message,
+    SessionConfig,
     SessionEnd,
 )
 
-ORACLE_FIELDS = ("feedback_prob", "accuracy")
 _RANK = {LaneObservation: 0, LaneTrueAttention: 1, LaneAttention: 1, LaneAction: 2, LaneTransition: 3, LaneFeedback: 4}
 
 
@@ -61,7 +69,7 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
     """Re-drive the recording with `changes` applied to its SessionConfig (a resumed session's
     learner starts from its `parent` recording's checkpoint).
 
-    The four nodes are wired by their declared inputs (amps.nodes.routes). Each recorded message goes
+    The four nodes are wired by their declared inputs (amps.engine.nodes.routes). Each recorded message goes
     to its consumers, except those of a source the change replaces: another sensor or schedule
     perceives for the learner itself, another schedule also decides what the teacher truly sees, and
     a changed oracle (or schedule) gives its own feedback; those sources' own messages stand in. The

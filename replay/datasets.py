@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from amps.errors import ConfigError
-from amps.nodes import table_of
+from amps.core.errors import ConfigError
+from amps.engine.nodes import table_of
 from amps.replay.lanes import LaneSteps
 from amps.replay.steps import Steps
 from amps.schemas.messages import SessionConfig
@@ -113,10 +113,10 @@ def env_spec(cfg: SessionConfig):
     """The cup table the recording was made on, as a Gymnasium EnvSpec (recover_environment makes it)."""
     from gymnasium.envs.registration import EnvSpec  # lazy: only for a dataset
 
-    from amps.gym import ENV_ID  # lazy: Gymnasium, only for a dataset
+    from amps.core.tasks.gym import ENV_ID  # lazy: Gymnasium, only for a dataset
 
     t = table_of(cfg)
-    return EnvSpec(id=ENV_ID, entry_point="amps.gym:CupTableEnv", max_episode_steps=None,
+    return EnvSpec(id=ENV_ID, entry_point="amps.core.tasks.gym:CupTableEnv", max_episode_steps=None,
                    kwargs={"width": t.width, "depth": t.depth, "start": tuple(t.start), "goal": tuple(t.goal),
                            "max_pushes": t.max_pushes})
 

@@ -6,13 +6,12 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-
-from amps.cup import ACTIONS, MOVES
 from matplotlib.colors import LinearSegmentedColormap, TwoSlopeNorm
 from matplotlib.patches import Circle, Polygon
 
-from amps.nodes import table_of
-from amps.plots import _pyplot, save
+from amps.core.tasks.cup import ACTIONS, MOVES
+from amps.engine.nodes import table_of
+from amps.lab.plots import _pyplot, save
 from amps.replay.steps import Steps
 
 

@@ -1,13 +1,13 @@
 """`amps export REC --foxglove OUT.mcap`: the recording's own messages, copied as they are, plus the
-channels Foxglove draws (amps.scene), at the recording's log times. The source is only read."""
+channels Foxglove draws (amps.engine.scene), at the recording's log times. The source is only read."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-from amps.scene import TOPICS, Drawer, schemas
-from amps.storage import Extra, Recording, copy_with
+from amps.engine.scene import TOPICS, Drawer, schemas
+from amps.engine.storage import Extra, Recording, copy_with
 
 
 def channels(rec: Recording, session: str | None = None, lane: int = 0) -> list[Extra]:

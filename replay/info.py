@@ -8,10 +8,10 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from amps.cores import conditions_of
-from amps.nodes import SENSOR_FIELDS, lane_count
-from amps.ieeemath import describe as describe_machine
-from amps.storage import PLATFORM_RECORD, Recording
+from amps.core.ieeemath import describe as describe_machine
+from amps.engine.cores import conditions_of
+from amps.engine.nodes import SENSOR_SETTINGS, lane_count
+from amps.engine.storage import PLATFORM_RECORD, Recording
 from amps.schemas.messages import SCHEMA_VERSION, LaneEpisodeEnd, LaneFeedback, LaneTransition, SessionEnd
 
 
@@ -30,7 +30,7 @@ def describe(rec: Recording) -> dict[str, Any]:
         sessions.append({
             "session": sid, "algorithm": cfg.algorithm, "schedule": cfg.schedule, "seed": cfg.seed, "run": cfg.run,
             "attention": cfg.attention, "teacher": cfg.teacher,
-            "sensor": ({f: getattr(cfg, f) for f in SENSOR_FIELDS[1:]} if cfg.attention != "scheduled" else None),
+            "sensor": ({f: getattr(cfg, f) for f in SENSOR_SETTINGS} if cfg.attention != "scheduled" else None),
             "episodes_configured": cfg.episodes, "episodes_recorded": len(ends),
             "steps": sum(len(m.lanes) for m in mine if isinstance(m, LaneTransition)),
             "auc": float(per.mean()), "cups_dropped": int(sum(sum(m.dropped) for m in ends.values())),

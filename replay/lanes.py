@@ -15,16 +15,25 @@ import msgspec
 import numpy as np
 import pandas as pd
 
-from amps.cup import ACTIONS, push
-from amps.cores import conditions_of, warm_lanes
-from amps.nodes import aligned, checkpoint_of, lane_count, learner_config_of, learner_state, oracle_of, table_of
-from amps.schemas.messages import (
-    Header, LaneAction, LaneAttention, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition,
-    LaneTrueAttention, SessionConfig, SessionStart,
-)
-from amps.simulation import SimConfig, simulate
+from amps.core.simulation import SimConfig, simulate
+from amps.core.tasks.cup import ACTIONS, push
+from amps.engine.cores import conditions_of, warm_lanes
+from amps.engine.nodes import aligned, checkpoint_of, lane_count, learner_config_of, learner_state, oracle_of, table_of
+from amps.engine.storage import PLATFORM_RECORD, Entry, Recording, RecordingError
 from amps.replay.verify import provenance
-from amps.storage import PLATFORM_RECORD, Entry, Recording, RecordingError
+from amps.schemas.messages import (
+    Header,
+    LaneAction,
+    LaneAttention,
+    LaneCheckpoint,
+    LaneEpisodeEnd,
+    LaneFeedback,
+    LaneObservation,
+    LaneTransition,
+    LaneTrueAttention,
+    SessionConfig,
+    SessionStart,
+)
 
 
 def is_lanes(start: SessionStart) -> bool:
@@ -126,7 +135,7 @@ def lane_steps(rec: Recording, session: str | None = None) -> LaneSteps:
                     bad += 1
             case LaneCheckpoint():
                 checkpoints[h.episode] = m
-    # The tracker perceives a step ahead, for the lanes of the step before (amps.cores.AttentionNode):
+    # The tracker perceives a step ahead, for the lanes of the step before (amps.engine.cores.AttentionNode):
     # a lane's perception counts where the step's observation shows the lane runs.
     present["attention"] &= present["observation"]
     return LaneSteps(start=start, returns=returns, ends=ends, checkpoints=checkpoints, present=present, bad=bad,

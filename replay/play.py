@@ -10,10 +10,11 @@ from typing import Sequence
 
 import msgspec
 import zenoh
-from amps.bus import open_session, publisher, stop_on_signals, wait_for_services
-from amps.progress import progress_bar
+
+from amps.core.progress import progress_bar
+from amps.engine.bus import open_session, publisher, stop_on_signals, wait_for_services
+from amps.engine.storage import Entry, Recording
 from amps.schemas.messages import Message, SessionStart, encode, key_expr
-from amps.storage import Entry, Recording
 
 log = logging.getLogger("amps.play")
 

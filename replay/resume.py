@@ -9,15 +9,15 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from amps.attention import attended_episodes
-from amps.plots import COLORS, _pyplot, mean_band, save, shade_attended
-from amps.nodes import continuation, lane_count, learner_state, learner_config_of, oracle_of, sensor_of, table_of
+from amps.core.attention.schedules import attended_episodes
+from amps.core.simulation import Condition, SimConfig, SimResult, simulate
+from amps.core.teacher import OracleConfig
+from amps.engine.nodes import continuation, lane_count, learner_config_of, learner_state, oracle_of, sensor_of, table_of
+from amps.engine.storage import Recording, RecordingError, read_parent
+from amps.lab.plots import COLORS, _pyplot, mean_band, save, shade_attended
 from amps.replay.lanes import lane_steps, verify_lanes
 from amps.replay.verify import proven_checkpoints
 from amps.schemas.messages import LaneCheckpoint, SessionConfig
-from amps.simulation import Condition, SimConfig, SimResult, simulate
-from amps.teacher import OracleConfig
-from amps.storage import Recording, RecordingError, read_parent
 
 
 def resume(rec: Recording, from_episode: int, episodes: int, runs: int, schedule: str | None = None,

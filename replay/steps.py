@@ -7,10 +7,20 @@ from dataclasses import dataclass, field
 import msgspec
 import numpy as np
 
-from amps.storage import PLATFORM_RECORD, Recording
+from amps.engine.storage import PLATFORM_RECORD, Recording
 from amps.schemas.messages import (
-    Action, LaneAction, LaneAttention, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition, LaneTrueAttention,
-    SessionConfig, SessionEnd, SessionStart,
+    Action,
+    LaneAction,
+    LaneAttention,
+    LaneCheckpoint,
+    LaneEpisodeEnd,
+    LaneFeedback,
+    LaneObservation,
+    LaneTransition,
+    LaneTrueAttention,
+    SessionConfig,
+    SessionEnd,
+    SessionStart,
 )
 
 PER_STEP = (LaneAction, LaneTransition, LaneFeedback, LaneAttention, LaneTrueAttention)
@@ -75,7 +85,7 @@ def steps_of(rec: Recording, session: str | None = None) -> Steps:
     for e in rec.entries:
         m = e.msg
         t = type(m)
-        if t in by and m.header.session == sid and m.header.run == run:  # lane 0's alone (amps.storage.one_lane_only)
+        if t in by and m.header.session == sid and m.header.run == run:  # lane 0's alone (amps.engine.storage.one_lane_only)
             key = (m.header.episode, m.header.step)
             if key not in by[t] and e.upgraded and t is LaneAction:
                 old = msgspec.json.decode(e.data, type=Action)

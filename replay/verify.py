@@ -9,18 +9,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from amps.cup import Push, push
-from amps.ieeemath import MATH_VERSION, describe, machine, ulps
-from amps.lanes import COIN, DRAW, Agent, Oracle, Tracker
-from amps.learner import Learner
-from amps.nodes import LANE0, checkpoint_of, lane_of, learner_config_of, learner_state, table_of
+from amps.core.ieeemath import MATH_VERSION, describe, machine, ulps
+from amps.core.lanes import COIN, DRAW, Agent, Oracle, Tracker
+from amps.core.learner import Learner
+from amps.core.shaping import algorithm_code, sample
+from amps.core.tasks.cup import Push, push
+from amps.engine.nodes import LANE0, checkpoint_of, lane_of, learner_config_of, learner_state, table_of
+from amps.engine.storage import Recording
 from amps.replay.steps import Steps, steps_of
-from amps.shaping import algorithm_code, sample
-from amps.storage import Recording
-
 
 OLD_MATH_ULPS = 16
-"""A recording made with numpy's own exp and log (before amps.ieeemath) verifies with its
+"""A recording made with numpy's own exp and log (before amps.core.ieeemath) verifies with its
 decisions exact and its action probabilities within this many units in the last place."""
 DECISIONS = ("action", "action candidates", "feedback")
 NEVER_PLAYED = "none: the session never played"

@@ -6,17 +6,19 @@ Key expressions are `amps/<session>/<service>/<topic>`; each message type has ex
 
 from __future__ import annotations
 
+import re
 from typing import Annotated, ClassVar, Literal, Union
 
 import msgspec
 
-from amps.flags import SESSION_ID, SESSION_PATTERN, validate_session_id  # noqa: F401 - the one session id rule, here for the messages' users
-
-from amps.cup import MAX_PUSHES, MAX_SIDE, Table as _T
-from amps.learner import MAX_EPISODES, TAU_FLOOR, LearnerConfig as _L
-from amps.randomness import MAX_SEED
-from amps.sensor import SensorConfig as _S
-from amps.teacher import OracleConfig as _O
+from amps.core.attention.sensor import SensorConfig as _S
+from amps.core.errors import ConfigError
+from amps.core.learner import MAX_EPISODES, TAU_FLOOR
+from amps.core.learner import LearnerConfig as _L
+from amps.core.randomness import MAX_SEED
+from amps.core.tasks.cup import MAX_PUSHES, MAX_SIDE
+from amps.core.tasks.cup import Table as _T
+from amps.core.teacher import OracleConfig as _O
 
 # Value ranges, checked when a message is decoded (and stated in the JSON Schemas): an out-of-range
 # value is malformed input, dropped and counted, never handed to a core.
@@ -26,6 +28,18 @@ Index = Annotated[int, msgspec.Meta(ge=-1)]
 Probability = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 Cell = Annotated[int, msgspec.Meta(ge=0, lt=MAX_SIDE)]
 Temperature = Annotated[float, msgspec.Meta(gt=0.0)]
+SESSION_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
+"""A session id: one key-expression segment (the bus keys, file names); the one rule."""
+SESSION_ID = re.compile(SESSION_PATTERN)
+
+
+def validate_session_id(session: str) -> str:
+    """A session id usable as one key-expression segment, or ConfigError."""
+    if not SESSION_ID.fullmatch(session):
+        raise ConfigError(f"session id {session!r} must be 1-64 characters of letters, digits, '_' or '-'")
+    return session
+
+
 # Every string and array is bounded: a forged 10 MB string is malformed input, not a recorded field.
 SessionId = Annotated[str, msgspec.Meta(pattern=SESSION_PATTERN)]
 Name = Annotated[str, msgspec.Meta(max_length=64)]
@@ -42,7 +56,7 @@ SeenTable = Annotated[list[bool], msgspec.Meta(max_length=TABLE_ENTRIES)]
 """A checkpoint's tables, (state, action) row-major (many lanes: lane-major first)."""
 
 SCHEMA_VERSION = 6
-"""Version of the message definitions below; recorded in every file (amps.storage).
+"""Version of the message definitions below; recorded in every file (amps.engine.storage).
 Raise it when a change would make an older reader misread a message. 2: the web teacher (Feedback's
 reaction time, Click, PageEvent, the session's feedback window). 3: lanes (the session's runs,
 conditions and checkpoint period, the Lane messages) and the parent session's start. 4: one
@@ -72,8 +86,8 @@ class Header(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 
 MAX_RUN = 2**31 - 1
-"""A session's limits on its counts (MAX_EPISODES: amps.learner's; MAX_SEED: amps.randomness's;
-MAX_SIDE and MAX_PUSHES: amps.cup's): every index fits its arrays and files."""
+"""A session's limits on its counts (MAX_EPISODES: amps.core.learner's; MAX_SEED: amps.core.randomness's;
+MAX_SIDE and MAX_PUSHES: amps.core.tasks.cup's): every index fits its arrays and files."""
 Probability = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 Cell = Annotated[int, msgspec.Meta(ge=0, lt=MAX_SIDE)]
 
@@ -94,7 +108,7 @@ class SessionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     episodes: Annotated[int, msgspec.Meta(ge=1, le=MAX_EPISODES)] = 100
     """Episodes in the session."""
     # The table, learner and oracle settings; defaults come from the cores (one source of truth),
-    # each field documented there (amps.cup.Table, amps.learner.LearnerConfig, amps.teacher.OracleConfig).
+    # each field documented there (amps.core.tasks.cup.Table, amps.core.learner.LearnerConfig, amps.core.teacher.OracleConfig).
     width: Annotated[int, msgspec.Meta(ge=1, le=MAX_SIDE)] = _T.width
     depth: Annotated[int, msgspec.Meta(ge=1, le=MAX_SIDE)] = _T.depth
     start: tuple[Cell, Cell] = _T.start
@@ -116,7 +130,7 @@ class SessionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     attention: Name = "scheduled"
     """Attention service kind: scheduled (perceived = true), noisy (the sensor below), or page (the web
     teacher's page: perceived from what it shows of the person, true from their toggle)."""
-    # Noisy sensor settings (amps.sensor.SensorConfig), used when attention is "noisy".
+    # Noisy sensor settings (amps.core.attention.sensor.SensorConfig), used when attention is "noisy".
     false_negative: Annotated[float, msgspec.Meta(ge=0.0, lt=1.0)] = _S.false_negative
     false_positive: Annotated[float, msgspec.Meta(ge=0.0, lt=1.0)] = _S.false_positive
     latency: Annotated[int, msgspec.Meta(ge=0, le=10_000)] = _S.latency
@@ -486,11 +500,9 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     SessionStart, Click, PageEvent, PageSignal, Pause,
     SessionEnd, ServiceReport, *LANE_TYPES,
 )
-AnyMessage = Union[
-    SessionStart, Click, PageEvent, PageSignal, Pause,
-    SessionEnd, ServiceReport, LaneObservation, LaneAttention, LaneTrueAttention, LaneAction,
-    LaneTransition, LaneFeedback, LaneEpisodeEnd, LaneCheckpoint,
-]
+"""Every message today's bus carries, the one list: the decoder's union and the topics follow from it."""
+AnyMessage = Union[MESSAGE_TYPES]  # noqa: UP007 - the union of the one list above
+
 
 ENCODER = msgspec.json.Encoder()
 DECODER = msgspec.json.Decoder(AnyMessage)

@@ -22,11 +22,10 @@ import secrets
 from dataclasses import dataclass
 from pathlib import Path
 
-from amps.errors import ConfigError
-from amps.nodes import SERVICES
+from amps.core.errors import ConfigError
+from amps.engine.bus import LIVELINESS, READY, ROUTER_LIMITS
+from amps.engine.topology import SERVICES, TOPOLOGY
 from amps.schemas.messages import ServiceReport, key_expr
-from amps.topology import TOPOLOGY
-from amps.bus import LIVELINESS, READY, ROUTER_LIMITS
 from amps.services.runtime import CONFIG
 
 MONITOR = "monitor"
@@ -54,14 +53,14 @@ def check_identity(user: str | None, name: str, sid: str) -> None:
 
 
 def publishes(sid: str, name: str) -> list[str]:
-    """The keys service `name` puts on: its outputs (amps.topology), its report under its own name."""
+    """The keys service `name` puts on: its outputs (amps.engine.topology), its report under its own name."""
     if name == MONITOR:
         return []
     return [key_expr(sid, t, name) if t is ServiceReport else key_expr(sid, t) for t in TOPOLOGY[name].outputs]
 
 
 def subscribes(sid: str, name: str) -> list[str]:
-    """The keys service `name` subscribes to: the inputs of every core it may run (amps.topology),
+    """The keys service `name` subscribes to: the inputs of every core it may run (amps.engine.topology),
     and the session's end; the recorder all of the session."""
     if name == MONITOR or name == "recorder":  # an observer (amps up's summary, amps watch) may hear all of its session
         return [f"amps/{sid}/**"]

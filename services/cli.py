@@ -9,16 +9,15 @@ import os
 import sys
 from pathlib import Path
 
-from amps.bus import BusError, config_from_args, refused
-from amps.errors import AmpsError, ConfigError
-from amps.flags import Parser, add_bus_flags, output_file, port_number, seconds
-from amps.nodes import SERVICES
+from amps.core.errors import AmpsError, ConfigError
+from amps.engine.bus import BusError, config_from_args, refused
+from amps.engine.flags import Parser, add_bus_flags, output_file, port_number, seconds
+from amps.engine.storage import holds_start, read
+from amps.engine.topology import SERVICES, TOPOLOGY
 from amps.services.access import check_identity
 from amps.services.recorder import record
 from amps.services.runtime import die_with_parent, log_for, serve, versions
 from amps.services.session import add_session_flags, session_config
-from amps.storage import holds_start, read
-from amps.topology import TOPOLOGY
 
 READY_TIMEOUT = 60.0
 """Seconds the environment waits for the other services of its session (--ready-timeout)."""
@@ -58,7 +57,7 @@ def run_service(name: str, argv: list[str]) -> int:
             check_identity(json.loads(conf.get_json("transport/auth/usrpwd/user")), name, cfg.session)
         if name == "recorder":
             return record(cfg, conf, args.record)
-        service = TOPOLOGY[name]  # its core, by the session's kind and lanes (amps.topology)
+        service = TOPOLOGY[name]  # its core, by the session's kind and lanes (amps.engine.topology)
         if name == "environment":
             others = [s for s in cfg.services if s != "environment"]
             return serve(service.core(cfg, versions=versions()), conf, wait_for=others, ready_timeout=args.ready_timeout)

@@ -1,6 +1,6 @@
 """`amps watch --foxglove`: a live session (or a played recording) served over the Foxglove
 WebSocket protocol with the Foxglove SDK's own server, on 127.0.0.1 by default: the channels of
-amps.scene, drawn as the session's messages come, read-only (the server offers clients nothing to
+amps.engine.scene, drawn as the session's messages come, read-only (the server offers clients nothing to
 publish). On a secured router it joins with the observer identity, which may hear all of its
 session and say nothing but that it watches (its liveliness token, for `replay play --wait-for watch`)."""
 
@@ -13,9 +13,9 @@ import time
 
 import zenoh
 
-from amps.bus import LIVELINESS, open_session, stop_on_signals
-from amps.errors import ConfigError
-from amps.scene import TOPICS, Drawer, schemas
+from amps.core.errors import ConfigError
+from amps.engine.bus import LIVELINESS, open_session, stop_on_signals
+from amps.engine.scene import TOPICS, Drawer, schemas
 from amps.schemas.messages import SessionConfig, SessionStart
 from amps.services.runtime import Inbox, log_for
 

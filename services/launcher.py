@@ -23,22 +23,42 @@ import msgspec
 import numpy as np
 import zenoh
 
-from amps.cores import conditions_of
-from amps.nodes import SERVICES, continuation, lane_count
-from amps.schemas.messages import (
-    LaneEpisodeEnd, SessionConfig, SessionEnd, SessionStart, decode, key_expr,
+from amps.core.progress import progress_bar
+from amps.engine.bus import (
+    BusError,
+    bus_config,
+    clients_only,
+    open_session,
+    raise_open_files,
+    refused,
+    stop_on_signals,
+    zenoh_started,
 )
-from amps.bus import BusError, bus_config, clients_only, open_session, raise_open_files, refused, stop_on_signals, zenoh_started
-from amps.flags import DEFAULT_ROUTER
-from amps.progress import progress_bar
+from amps.engine.cores import conditions_of
+from amps.engine.flags import DEFAULT_ROUTER
+from amps.engine.nodes import continuation, lane_count
+from amps.engine.storage import RecordingError, read
+from amps.engine.topology import SERVICES, TOPOLOGY
+from amps.schemas.messages import (
+    LaneEpisodeEnd,
+    SessionConfig,
+    SessionEnd,
+    SessionStart,
+    decode,
+    key_expr,
+)
 from amps.services.access import MONITOR, Credentials, write_keys
 from amps.services.cli import leave, run_service
 from amps.services.runtime import (
-    EXIT_CANNOT_WRITE, EXIT_INTERRUPTED, EXIT_PEER_LEFT, EXIT_STALLED, LAUNCHER_PID, die_with_parent, login_of,
+    EXIT_CANNOT_WRITE,
+    EXIT_INTERRUPTED,
+    EXIT_PEER_LEFT,
+    EXIT_STALLED,
+    LAUNCHER_PID,
+    die_with_parent,
+    login_of,
 )
 from amps.services.session import session_argv
-from amps.storage import RecordingError, read
-from amps.topology import TOPOLOGY
 
 PEER_LISTEN = "tcp/127.0.0.1:0"
 STOP_GRACE = 30.0

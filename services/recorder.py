@@ -21,15 +21,28 @@ from pathlib import Path
 import msgspec
 import zenoh
 
-from amps.bus import LIVELINESS, READY, open_session, stop_on_signals, warn_if_alone
-from amps.nodes import own_end
+from amps.engine.bus import LIVELINESS, READY, open_session, stop_on_signals, warn_if_alone
+from amps.engine.nodes import own_end
+from amps.engine.storage import RecordingWriter, parent_reference
 from amps.schemas.messages import (
-    LaneCheckpoint, LaneEpisodeEnd, ServiceReport, SessionConfig, SessionEnd, SessionStart,
+    LaneCheckpoint,
+    LaneEpisodeEnd,
+    ServiceReport,
+    SessionConfig,
+    SessionEnd,
+    SessionStart,
 )
 from amps.services.runtime import (
-    EXIT_CANNOT_WRITE, EXIT_INTERRUPTED, EXIT_PEER_LEFT, Inbox, Outbox, Watch, cpu_seconds, log_for, login_of,
+    EXIT_CANNOT_WRITE,
+    EXIT_INTERRUPTED,
+    EXIT_PEER_LEFT,
+    Inbox,
+    Outbox,
+    Watch,
+    cpu_seconds,
+    log_for,
+    login_of,
 )
-from amps.storage import RecordingWriter, parent_reference
 
 POLL = 0.005
 """Seconds the recorder sleeps when its queue is empty: it takes what arrived in one burst rather
@@ -118,7 +131,7 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
                 return
             publisher = key.split("/")[2]
             # What came from another login of the key's service is recorded (on a channel of that
-            # login: amps.storage.own_messages leaves it out) but counts for nothing here.
+            # login: amps.engine.storage.own_messages leaves it out) but counts for nothing here.
             want = started[0].logins.get(publisher) if started[0] is not None else None
             if (want is not None and login != want) or (isinstance(msg, ServiceReport) and msg.service != publisher):
                 inbox.dropped += 1
@@ -176,7 +189,7 @@ def record(cfg: SessionConfig, conf: zenoh.Config, path: Path, report_timeout: f
             return all(s in reports or s in watch.gone for s in expected)
 
         while not failed:
-            if ready is None and set(expected) <= watch.seen:  # see amps.bus.READY
+            if ready is None and set(expected) <= watch.seen:  # see amps.engine.bus.READY
                 ready = session.liveliness().declare_token(READY.format(session=sid, service="recorder"))
             sample = sub.try_recv()
             if sample is not None:

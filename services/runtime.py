@@ -16,14 +16,32 @@ from collections import Counter
 import msgspec
 import zenoh
 
-from amps.nodes import OWNED, Node, config_differences, lane_count
+from amps.core.errors import AmpsError, ConfigError
+from amps.engine.bus import (
+    LIVELINESS,
+    READY,
+    BusError,
+    declare_ready,
+    open_session,
+    publisher,
+    stop_on_signals,
+    wait_for_services,
+    warn_if_alone,
+)
+from amps.engine.nodes import Node, lane_count
+from amps.engine.topology import OWNED, config_differences
 from amps.schemas.messages import (
-    Header, Message, Pause, ServiceReport, SessionConfig, SessionEnd, decode, encode, key_expr, type_for_key,
+    Header,
+    Message,
+    Pause,
+    ServiceReport,
+    SessionConfig,
+    SessionEnd,
+    decode,
+    encode,
+    key_expr,
+    type_for_key,
 )
-from amps.bus import (
-    LIVELINESS, READY, BusError, declare_ready, open_session, publisher, stop_on_signals, wait_for_services, warn_if_alone,
-)
-from amps.errors import AmpsError, ConfigError
 
 CONFIG = "amps/{session}/{service}/config"
 """Queryable: a service's own SessionConfig (the environment adopts what the attention service owns)."""
@@ -114,7 +132,7 @@ class Outbox:
             pub, key = self.pubs[t]
             seq = next(self.seq)
             # Zenoh's source info: the publisher's id (this session's Zenoh id and the publisher's
-            # number), by which the recorder attributes the message to this login (amps.storage).
+            # number), by which the recorder attributes the message to this login (amps.engine.storage).
             pub.put(encode(stamped(msg, seq)), source_info=zenoh.SourceInfo(pub.id, seq))
             self.sent[key] += 1
 
@@ -358,7 +376,7 @@ def serve(node: Node, conf: zenoh.Config, wait_for: list[str] | None = None, rea
                         raise ConfigError(f"service {name} runs another session config ({'; '.join(differ)}); "
                                           "start every service with the same session flags")
                     if name in OWNED:
-                        node.adopt(name, theirs)
+                        node.adopt(OWNED[name], theirs)
                 node.logins = logins
             except ConfigError as e:
                 log.error("%s", e)

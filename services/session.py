@@ -9,13 +9,14 @@ import textwrap
 
 import msgspec
 
-from amps.cup import Table
-from amps.flags import boolean
-from amps.learner import LearnerConfig
-from amps.nodes import validate_config
+from amps.core.attention.sensor import SensorConfig
+from amps.core.learner import LearnerConfig
+from amps.core.tasks.cup import Table
+from amps.core.teacher import OracleConfig
+from amps.engine.flags import boolean
+from amps.engine.topology import validate_config
 from amps.schemas.messages import SessionConfig
-from amps.sensor import SensorConfig
-from amps.teacher import OracleConfig
+
 
 def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")

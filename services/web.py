@@ -20,23 +20,35 @@ import threading
 import time
 from collections import Counter
 from enum import Enum
-from urllib.parse import urlsplit
 from importlib import resources
+from urllib.parse import urlsplit
 
 import zenoh
 from aiohttp import WSMsgType, web
 
-from amps.cup import ACTIONS
-from amps.errors import ConfigError
-from amps.cores import WebTeacherNode
-from amps.nodes import lane_view
-from amps.services.runtime import Inbox, log_for
-from amps.attention import attended_episodes
-from amps.bus import LIVELINESS, open_session, stop_on_signals
+from amps.core.attention.schedules import attended_episodes
+from amps.core.errors import ConfigError
+from amps.core.tasks.cup import ACTIONS
+from amps.engine.bus import LIVELINESS, open_session, stop_on_signals
+from amps.engine.cores import WebTeacherNode
+from amps.engine.nodes import lane_view
 from amps.schemas.messages import (
-    Click, Header, LaneAction, LaneAttention, LaneFeedback, LaneObservation, LaneTransition, LaneTrueAttention, Message, PageEvent,
-    PageSignal, SessionConfig, SessionEnd, SessionStart,
+    Click,
+    Header,
+    LaneAction,
+    LaneAttention,
+    LaneFeedback,
+    LaneObservation,
+    LaneTransition,
+    LaneTrueAttention,
+    Message,
+    PageEvent,
+    PageSignal,
+    SessionConfig,
+    SessionEnd,
+    SessionStart,
 )
+from amps.services.runtime import Inbox, log_for
 
 NEXT_ENV = "AMPS_WEB_NEXT"
 """Environment variable: another session follows on this page (a study's practice): the page reconnects after the end."""
@@ -85,7 +97,7 @@ MOVES = {
     Phase.PAUSED: {Phase.SHOWING, Phase.AWAY, Phase.CLOSED},
 }
 """The moves a teacher's page makes; any other is a defect, logged (the session goes on). The core
-(amps.cores.WebTeacherNode) owns the open window: the page only shows it."""
+(amps.engine.cores.WebTeacherNode) owns the open window: the page only shows it."""
 
 MAX_MESSAGE = 4096
 """Bytes a page message may have; a longer one is malformed."""

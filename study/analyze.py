@@ -17,21 +17,33 @@ from typing import Any
 
 import numpy as np
 
-from amps.attention import attended_episodes
-from amps.cup import ACTIONS
-from amps.errors import ConfigError
-from amps.nodes import ORACLE_FIELDS, oracle_of, table_of
-from amps.plots import COLORS, LABELS, _pyplot, save, shade_attended
-from amps.progress import progress_bar
+from amps.core.attention.schedules import attended_episodes
+from amps.core.errors import ConfigError
+from amps.core.progress import progress_bar
+from amps.core.tasks.cup import ACTIONS
+from amps.core.teacher import OracleConfig, true_label
+from amps.engine.nodes import ORACLE_FIELDS, oracle_of, table_of
+from amps.lab.plots import COLORS, LABELS, _pyplot, save, shade_attended
+from amps.lab.stats import student, welch
 from amps.replay.resume import resume
 from amps.replay.steps import steps_of
-from amps.stats import student, welch
 from amps.study import survey
-from amps.teacher import OracleConfig, true_label
 from amps.study.protocol import (
-    ALGORITHMS, ATTENTIONS, CONTINUE_TO, DEFAULT_READING, EPISODES, PAPER, READINGS, SCHEDULE, TEACHERS, Participant, hint,
-    participant_seed, scan,
+    ALGORITHMS,
+    ATTENTIONS,
+    CONTINUE_TO,
+    DEFAULT_READING,
+    EPISODES,
+    PAPER,
+    READINGS,
+    SCHEDULE,
+    TEACHERS,
+    Participant,
+    hint,
+    participant_seed,
+    scan,
 )
+
 
 def check_reading(teacher: str, attention: str) -> None:
     """A reading of the continuation must be one of READINGS; ConfigError saying why not."""

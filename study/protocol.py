@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from amps.cup import Table
-from amps.errors import ConfigError
+from amps.core.errors import ConfigError
+from amps.core.tasks.cup import Table
+from amps.engine.storage import Recording, RecordingError, parent_of, read
 from amps.schemas.messages import SESSION_ID, LaneCheckpoint, LaneEpisodeEnd, SessionConfig
-from amps.storage import Recording, RecordingError, parent_of, read
 
 SCHEDULE = "study"
 """Feedback in episodes 0-9, away for 10-14, feedback again in 15-18, the robot alone in 19."""

@@ -5,26 +5,39 @@ from __future__ import annotations
 
 import logging
 import os
+import secrets
 import signal
+import socket
 import sys
 import threading
 from pathlib import Path
 
 import msgspec
 
-from amps.errors import ConfigError
-from amps.nodes import table_of, validate_config
-from amps.schemas.messages import SessionConfig
+from amps.core.errors import ConfigError
+from amps.engine.nodes import table_of
+from amps.engine.storage import RecordingError, read
+from amps.engine.topology import validate_config
 from amps.replay.resume import proven_episodes
+from amps.schemas.messages import SessionConfig
 from amps.services.launcher import Part, restart_from, up
 from amps.services.runtime import die_with_parent, log_for
 from amps.services.web import NEXT_ENV, SURVEY_ENV, TOKEN_ENV
-from amps.storage import RecordingError, read
 from amps.study import survey
-from amps.study.studyfile import StudyFile, write_schema
 from amps.study.protocol import (
-    ALGORITHMS, EPISODES, PAGE, PRACTICE_SUFFIX, Participant, balanced_algorithm, hint, participant_id, scan, simulated_traits, study_config,
+    ALGORITHMS,
+    EPISODES,
+    PAGE,
+    PRACTICE_SUFFIX,
+    Participant,
+    balanced_algorithm,
+    hint,
+    participant_id,
+    scan,
+    simulated_traits,
+    study_config,
 )
+from amps.study.studyfile import StudyFile, write_schema
 
 
 def _folder_state(folder: Path, pid: str | None = None) -> dict[str, Participant]:
@@ -130,8 +143,6 @@ def practice(folder: Path, pid: str, cfg: SessionConfig, episodes: int, router: 
     watched, recorded to P.practice.mcap (never analysed), on a teacher page of a fixed port and
     token, which the study's session then serves again (the page reconnects to it). Returns the
     page flags for the study's session, or None if the practice failed."""
-    import secrets  # lazy: only with a practice
-    import socket  # lazy: as secrets
 
     host = web[web.index("--web-host") + 1] if "--web-host" in web else "127.0.0.1"
     if "--web-port" in web:

@@ -23,12 +23,21 @@ import tempfile
 import threading
 from pathlib import Path
 
+import aiohttp
 from aiohttp import web
 
-from amps.bus import bus_config, clients_only, open_session, raise_open_files, stop_on_signals
-from amps.errors import ConfigError
+from amps.core.errors import ConfigError
+from amps.engine.bus import bus_config, clients_only, open_session, raise_open_files, stop_on_signals
 from amps.schemas.messages import (
-    Click, LaneAction, LaneEpisodeEnd, LaneFeedback, LaneTrueAttention, Pause, SessionEnd, SessionStart, decode,
+    Click,
+    LaneAction,
+    LaneEpisodeEnd,
+    LaneFeedback,
+    LaneTrueAttention,
+    Pause,
+    SessionEnd,
+    SessionStart,
+    decode,
 )
 from amps.services.access import write_keys
 from amps.services.runtime import LAUNCHER_PID, log_for, login_of
@@ -83,7 +92,7 @@ class Board:
         login = login_of(sample.source_info.source_id) if sample.source_info is not None else ""
         with self.lock:
             want = self.logins.get(pid, {}).get(parts[2])
-            if want is not None and login != want:  # another login's: counts for nothing (amps.storage.own_messages)
+            if want is not None and login != want:  # another login's: counts for nothing (amps.engine.storage.own_messages)
                 return
             row, h = self.rows[pid], msg.header
             match msg:
@@ -131,7 +140,6 @@ class Dashboard(AppThread):
         its token, from the invitation); the board shows it when the session's Pause is heard."""
         if not self.allowed(request):
             return web.Response(status=403, text="403\n")
-        import aiohttp  # lazy: only to pass the request on
 
         try:
             body = await request.text()

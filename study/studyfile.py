@@ -16,7 +16,7 @@ from typing import Annotated
 
 import msgspec
 
-from amps.errors import ConfigError
+from amps.core.errors import ConfigError
 from amps.study.protocol import EPISODES, SCHEDULE
 
 SCHEMA_FILE = "study.schema.json"

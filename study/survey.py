@@ -24,11 +24,11 @@ import msgspec
 import numpy as np
 from aiohttp import web
 
-from amps.cup import ACTIONS, Outcomes, Table
-from amps.errors import ConfigError
+from amps.core.errors import ConfigError
+from amps.core.tasks.cup import ACTIONS, Outcomes, Table
+from amps.core.teacher import MIRROR, true_label
 from amps.services.web import MAX_MESSAGE, AppThread
 from amps.study.studyfile import StudyFile
-from amps.teacher import MIRROR, true_label
 
 ANSWERS = ("good", "bad", "neutral")
 SAY = {"north": "push it north", "south": "push it south", "east": "push it east", "west": "push it west",
@@ -169,7 +169,7 @@ def with_answer(survey: Survey, a: Answer) -> Survey:
 
 
 def cells(table: Table) -> list[dict]:
-    """What the page states for each cell: where each action takes the cup (from amps.cup: the
+    """What the page states for each cell: where each action takes the cup (from amps.core.tasks.cup: the
     environment's own rules)."""
     o = Outcomes(table)
     out = []

@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
 from helpers import CHROMIUM, CHROMIUM_ARGS
 
 UNIT_MODULES = {"test_attention", "test_cup", "test_learner", "test_protocol", "test_randomness", "test_schemas",

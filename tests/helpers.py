@@ -11,16 +11,16 @@ import socket
 import subprocess
 import sys
 import threading
-import urllib.error
-import urllib.request
 import time
 import types
+import urllib.error
+import urllib.request
 from pathlib import Path
 
 from mcap.reader import make_reader
 
+from amps.engine.storage import decode_recorded
 from amps.schemas.messages import SessionStart, decode
-from amps.storage import decode_recorded
 from amps.services.launcher import service_pids
 
 
@@ -212,7 +212,7 @@ class Listener:
     def __init__(self, endpoint: str, keys: str | list[str], config: Path | None = None, client: bool = False):
         import zenoh
 
-        from amps.bus import bus_config
+        from amps.engine.bus import bus_config
 
         if config or client:  # a client hears only through the router
             conf = bus_config([endpoint], [], "client", config)

@@ -157,7 +157,7 @@ def watch_main(argv: list[str]) -> None:
 
     import zenoh
 
-    from amps.bus import bus_config
+    from amps.engine.bus import bus_config
     from amps.schemas.messages import decode
 
     endpoint, config, key = argv

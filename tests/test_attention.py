@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from amps.attention import ScheduleError, attended_episodes
+from amps.core.attention.schedules import ScheduleError, attended_episodes
 
 
 def eps(mask):

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import json
 
+from helpers import free_port
+
 from bench.bench_bus import replot
 from bench.bench_nodes import CORES, one_session
 from bench.zenoh_chain import chain
-from helpers import free_port
 
 
 def test_raw_chain_and_step_pattern_run_to_the_end():
@@ -58,6 +59,6 @@ def test_the_ab_bench_links_another_tree_as_the_package(tmp_path):
     for d in ("amps", *SUBPACKAGES):
         shutil.copytree(root / d, tree / d, ignore=shutil.ignore_patterns("__pycache__"))
     pkg = linked_tree(tree, tmp_path / "pkg")
-    out = subprocess.run([sys.executable, "-c", "import amps.cores, amps.schemas.messages; print(amps.cores.__file__)"],
+    out = subprocess.run([sys.executable, "-c", "import amps.engine.cores, amps.schemas.messages; print(amps.engine.cores.__file__)"],
                          capture_output=True, text=True, env={"PYTHONPATH": str(pkg)}, cwd=tmp_path)
     assert out.returncode == 0 and out.stdout.strip() == str(pkg / "amps" / "cores.py"), out.stdout + out.stderr

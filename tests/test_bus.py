@@ -11,14 +11,33 @@ from collections import Counter
 
 import numpy as np
 import pytest
+from helpers import (
+    Lines,
+    Listener,
+    amps,
+    amps_popen,
+    children,
+    free_port,
+    observer,
+    read_messages,
+    standalone_router,
+    stop_all,
+    up,
+    wait_exit,
+)
 from mcap.reader import make_reader
 
-from amps.services.runtime import EXIT_PEER_LEFT
-from amps.simulation import Condition, SimConfig, simulate
-from amps.schemas.messages import LaneAction, LaneCheckpoint, LaneFeedback, LaneEpisodeEnd, ServiceReport, SessionEnd, SessionStart
-from helpers import (
-    Lines, Listener, amps, amps_popen, observer, children, free_port, read_messages, standalone_router, stop_all, up, wait_exit,
+from amps.core.simulation import Condition, SimConfig, simulate
+from amps.schemas.messages import (
+    LaneAction,
+    LaneCheckpoint,
+    LaneEpisodeEnd,
+    LaneFeedback,
+    ServiceReport,
+    SessionEnd,
+    SessionStart,
 )
+from amps.services.runtime import EXIT_PEER_LEFT
 
 EPISODES = 30
 
@@ -272,9 +291,10 @@ def test_bad_flags_one_line_exit_2(args, needle):
 def test_noisy_sensor_swaps_in_by_configuration(tmp_path):
     """Scheduled and noisy sessions: rates from the recording, feedback only when truly attended,
     and the other services ran with the same command lines."""
-    from amps.sensor import SensorConfig
-    from amps.schemas.messages import LaneAttention, LaneTrueAttention
     from test_sensor import markov_sd
+
+    from amps.core.attention.sensor import SensorConfig
+    from amps.schemas.messages import LaneAttention, LaneTrueAttention
 
     fn, fp, latency, flicker = 0.2, 0.05, 2, 5.0
     base = ("--schedule", "half", "--episodes", 300, "--seed", 9)
@@ -358,7 +378,7 @@ def test_router_port_in_use_is_one_line(tmp_path):
 def test_a_confused_oracle_over_the_bus_is_the_in_process_one(tmp_path):
     """--confusion in amps up: the session equals amps experiment's run with the same confusion,
     and verify re-derives the confused teacher."""
-    from amps.teacher import OracleConfig
+    from amps.core.teacher import OracleConfig
 
     summary, rec, _ = up(tmp_path, "--confusion", 0.4, "--episodes", 30, "--seed", 6, session="confused")
     sim = simulate([Condition("amps", "two-sessions")], [0], SimConfig(seed=6, episodes=30, oracle=OracleConfig(confusion=0.4)))

@@ -10,7 +10,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from helpers import Lines, amps, amps_popen, free_port
 
 SAMPLE = Path(__file__).parent / "data" / "sample.mcap"
@@ -93,7 +92,7 @@ def test_replace_takes_comma_joined_settings(tmp_path):
 def test_a_counterfactual_under_another_schedule_is_that_run(tmp_path):
     """--replace schedule: the tracker, the teacher's truth and the oracle's feedback follow the new
     schedule; every source is seeded, so the result is run 0 of that schedule."""
-    from amps.simulation import Condition, SimConfig, simulate
+    from amps.core.simulation import Condition, SimConfig, simulate
 
     out = amps("replay", "verify", SAMPLE, "--replace", "schedule=never", "--json", "new/cf.json", cwd=tmp_path)
     assert out.returncode == 0, out.stderr  # and its folder, under the working directory, is made
@@ -113,7 +112,7 @@ def test_a_counterfactual_shows_what_differs():
 
 
 def test_a_bug_keeps_its_traceback_and_exits_1():
-    code = ("import sys, amps.cli as c, amps.commands.info as r\n"
+    code = ("import sys, amps.cli as c, amps.cli.commands.info as r\n"
             "def boom(args):\n    raise ValueError('a bug, not a user error')\n"
             f"r.cmd_info = boom\nsys.exit(c.main(['info', {str(SAMPLE)!r}]))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
@@ -168,7 +167,7 @@ def test_every_numeric_setting_refuses_nan_infinities_negatives_huge_and_wrong_t
 
     import msgspec
 
-    from amps.errors import ConfigError
+    from amps.core.errors import ConfigError
     from amps.schemas.messages import SessionConfig
     from amps.services.cli import service_parser
     from amps.services.session import session_config
@@ -256,13 +255,14 @@ def test_overwrite_replaces_the_old_chain_whole(tmp_path):
 @pytest.mark.unit
 @pytest.mark.parametrize("rule", range(4), ids=["sensor", "idle", "oracle", "web"])
 def test_every_setting_that_needs_another_is_refused_without_it(rule):
-    """The rules of settings that matter only with another (amps.nodes.NEEDS, data): each of its
+    """The rules of settings that matter only with another (amps.engine.nodes.NEEDS, data): each of its
     settings given away from its default, without what it needs, is one line at the one
     constructor (a flag is never accepted and ignored); with what it needs, it is taken."""
     import msgspec
 
-    from amps.errors import ConfigError
-    from amps.nodes import NEEDS, validate_config
+    from amps.core.errors import ConfigError
+    from amps.engine.nodes import NEEDS
+    from amps.engine.topology import validate_config
     from amps.schemas.messages import SessionConfig
 
     r = NEEDS[rule]

@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 import yaml
 
+from amps.engine.topology import TOPOLOGY
 from amps.schemas.messages import SessionConfig
 from amps.services.launcher import service_command
-from amps.topology import TOPOLOGY
 
 ROOT = Path(__file__).resolve().parent.parent
 BUS_FLAGS = {"--connect", "--listen", "--mode", "--config", "--web-host", "--web-port"}
@@ -58,7 +58,7 @@ def test_compose_runs_the_amps_up_command_line(name):
 
 
 def test_noisy_override_swaps_only_the_attention_service():
-    from amps.nodes import validate_config
+    from amps.engine.topology import validate_config
     from amps.services.cli import service_parser
     from amps.services.session import session_config
 
@@ -76,7 +76,7 @@ def test_the_compose_services_run_authenticated_and_access_controlled(tmp_path):
     compose-keys` makes them, with host paths): the session runs whole."""
     from helpers import amps, amps_popen, free_port, stop_all
 
-    from amps.storage import read
+    from amps.engine.storage import read
 
     port = free_port()
     made = amps("keys", tmp_path / "keys", "--session", "compose", "--router-listen", f"tcp/127.0.0.1:{port}")
@@ -121,7 +121,7 @@ def test_compose_keys_name_the_router_secret_paths(tmp_path):
 
 @pytest.mark.parametrize("name", ["environment", "attention", "teacher", "learner", "recorder"])
 def test_the_web_override_runs_amps_up_teacher_web(name):
-    from amps.nodes import validate_config
+    from amps.engine.topology import validate_config
 
     service = compose_config("docker-compose.web.yml")["services"][name]
     cfg = validate_config(SessionConfig(session="compose", teacher="web", away_pace=False))

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from amps.cup import ACTIONS, Table, push
+from amps.core.tasks.cup import ACTIONS, Table, push
 
 T = Table()
 A = {name: i for i, name in enumerate(ACTIONS)}
@@ -60,7 +60,7 @@ def test_configurable_table_and_bad_cells():
 
 
 def test_gymnasium_env_passes_check_env():
-    env = gymnasium.make("amps.gym:amps/CupTable-v0")
+    env = gymnasium.make("amps.core.tasks.gym:amps/CupTable-v0")
     check_env(env.unwrapped, skip_render_check=True)
     obs, info = env.reset(seed=3)
     assert obs == T.state(np.int64(2), np.int64(1)) and info == {"x": 2, "y": 1}
@@ -69,7 +69,7 @@ def test_gymnasium_env_passes_check_env():
 
 
 def test_gymnasium_env_truncates_after_the_push_cap():
-    env = gymnasium.make("amps.gym:amps/CupTable-v0", max_pushes=4)
+    env = gymnasium.make("amps.core.tasks.gym:amps/CupTable-v0", max_pushes=4)
     env.reset(seed=0)
     outs = [env.step(A[a]) for a in ["north", "south", "north", "south"]]
     assert [o[3] for o in outs] == [False, False, False, True]
@@ -77,7 +77,7 @@ def test_gymnasium_env_truncates_after_the_push_cap():
 
 
 def test_gymnasium_id_is_namespaced_after_import():
-    import amps.gym  # noqa: F401 - registers amps/CupTable-v0
+    import amps.core.tasks.gym  # noqa: F401 - registers amps/CupTable-v0
 
     assert "amps/CupTable-v0" in gymnasium.registry and "CupTable-v0" not in gymnasium.registry
     env = gymnasium.make("amps/CupTable-v0", max_pushes=3)

@@ -10,10 +10,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from amps.replay.steps import steps_of
-from amps.storage import read
 from helpers import amps, free_port
+
+from amps.engine.storage import read
+from amps.replay.steps import steps_of
 
 DATA = Path(__file__).resolve().parent / "data"
 

@@ -7,7 +7,6 @@ from __future__ import annotations
 import re
 
 import pytest
-
 from helpers import Lines, amps, amps_popen, free_port, standalone_router, stop_all
 
 

@@ -14,11 +14,11 @@ import tempfile
 from pathlib import Path
 
 import pytest
-
-from amps.storage import read
 from engine import engine, why_not
 from helpers import Lines, amps, free_port, teach
 from test_ieeemath import _content
+
+from amps.engine.storage import read
 
 ROOT = Path(__file__).resolve().parent.parent
 BASE = "amps-base:bookworm"

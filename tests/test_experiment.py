@@ -7,8 +7,8 @@ import sys
 import numpy as np
 import pytest
 
-from amps.experiment import run_schedules, welch
-from amps.simulation import Condition, SimConfig, simulate
+from amps.core.simulation import Condition, SimConfig, simulate
+from amps.lab.experiment import run_schedules, welch
 
 CFG = SimConfig(seed=11, episodes=40)
 

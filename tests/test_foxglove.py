@@ -12,11 +12,11 @@ from pathlib import Path
 
 import jsonschema
 import pytest
-
-from amps.scene import FOXGLOVE, TOPICS, foxglove_schema
-from amps.schemas.messages import LaneTransition
-from amps.storage import read
 from helpers import amps, free_port
+
+from amps.engine.scene import FOXGLOVE, TOPICS, foxglove_schema
+from amps.engine.storage import read
+from amps.schemas.messages import LaneTransition
 
 DATA = Path(__file__).resolve().parent / "data"
 
@@ -116,7 +116,6 @@ def test_a_played_recording_is_served_live_to_a_foxglove_client():
     import struct
 
     import aiohttp
-
     from helpers import Lines, amps_popen, standalone_router
 
     sample = DATA / "sample.mcap"
@@ -178,7 +177,6 @@ def test_a_live_session_on_a_secured_router_is_drawn_for_a_watcher_that_joins_un
     import struct
 
     import aiohttp
-
     from helpers import Lines, amps_popen
 
     rec = tmp_path / "sec.mcap"

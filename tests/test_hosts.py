@@ -15,13 +15,13 @@ import time
 from pathlib import Path
 
 import pytest
-
-from amps.schemas.messages import LaneCheckpoint
-from amps.storage import read
 from helpers import Lines, amps
 from hosts import PLACES, hosts, why_not
 from test_ieeemath import _content
 from test_security import make_certificates
+
+from amps.engine.storage import read
+from amps.schemas.messages import LaneCheckpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 SESSIONS = [f"h{i}" for i in range(8)]

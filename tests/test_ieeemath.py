@@ -17,11 +17,11 @@ from pathlib import Path
 import msgspec
 import numpy as np
 import pytest
+from helpers import amps, free_port
 
 from amps import ieeemath
-from amps.ieeemath import SIMD_LEVELS, disable_above, simd
-from amps.storage import PLATFORM_RECORD, read
-from helpers import amps, free_port
+from amps.core.ieeemath import SIMD_LEVELS, disable_above, simd
+from amps.engine.storage import PLATFORM_RECORD, read
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = Path(__file__).parent / "data"
@@ -109,12 +109,12 @@ PROBE = r"""
 import hashlib, json, sys
 import numpy as np
 from amps import ieeemath
-from amps.learner import Learner
-from amps.shaping import action_probs, log_confidence
-from amps.simulation import Condition, SimConfig, simulate
-from amps.sensor import SensorConfig
-from amps.teacher import OracleConfig, reaction_times
-from amps.cup import Table
+from amps.core.learner import Learner
+from amps.core.shaping import action_probs, log_confidence
+from amps.core.simulation import Condition, SimConfig, simulate
+from amps.core.attention.sensor import SensorConfig
+from amps.core.teacher import OracleConfig, reaction_times
+from amps.core.tasks.cup import Table
 
 g = np.random.Generator(np.random.PCG64(7))  # integer arithmetic: the same inputs everywhere
 x = g.random(4096)
@@ -267,6 +267,7 @@ def test_a_recording_of_the_old_math_verifies_under_a_named_comparison():
 
 def test_a_divergence_names_both_machines_and_whether_decisions_hold(tmp_path):
     from helpers import rewrite
+
     from amps.schemas.messages import Action
 
     src = NEW_SAMPLES["X86_V3"]
@@ -292,8 +293,8 @@ def test_a_divergence_names_both_machines_and_whether_decisions_hold(tmp_path):
 
 # --- nothing on the decision path calls a CPU-dependent transcendental function ---
 
-DECISION_PATH = ["amps/shaping.py", "amps/learner.py", "amps/teacher.py", "amps/sensor.py", "amps/cup.py", "amps/lanes.py",
-                 "amps/simulation.py", "amps/randomness.py", "amps/attention.py", "amps/nodes.py", "amps/cores.py"]
+DECISION_PATH = ["amps/core/shaping.py", "amps/core/learner.py", "amps/core/teacher.py", "amps/core/attention/sensor.py", "amps/core/tasks/cup.py", "amps/core/lanes.py",
+                 "amps/core/simulation.py", "amps/core/randomness.py", "amps/core/attention/schedules.py", "amps/engine/nodes.py", "amps/engine/cores.py"]
 TRANSCENDENTAL = {"exp", "exp2", "expm1", "log", "log2", "log10", "log1p", "logaddexp", "logaddexp2", "power", "float_power",
                   "sin", "cos", "tan", "tanh", "sinh", "cosh", "arctan", "arctan2", "cbrt", "lgamma", "erf", "pow", "normal",
                   "lognormal", "exponential", "standard_normal", "gamma", "poisson", "NormalDist"}
@@ -318,6 +319,7 @@ def test_the_decision_path_uses_only_ieeemath_for_exp_and_log():
 
 def test_an_old_math_recording_beyond_the_tolerance_diverges_at_that_step(tmp_path):
     from helpers import rewrite
+
     from amps.replay.verify import OLD_MATH_ULPS
     from amps.schemas.messages import Action
 

@@ -12,16 +12,25 @@ import msgspec
 import numpy as np
 import pandas as pd
 import pytest
-
-from amps.cores import conditions_of
-from amps.topology import TOPOLOGY
-from amps.nodes import routes, table_of
-from amps.schemas.messages import (
-    LaneAction, LaneAttention, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition, SessionConfig, SessionEnd,
-    decode, encode,
-)
-from amps.simulation import SimConfig, simulate
 from helpers import amps, read_messages, rewrite, up
+
+from amps.core.simulation import SimConfig, simulate
+from amps.engine.cores import conditions_of
+from amps.engine.nodes import routes, table_of
+from amps.engine.topology import TOPOLOGY
+from amps.schemas.messages import (
+    LaneAction,
+    LaneAttention,
+    LaneCheckpoint,
+    LaneEpisodeEnd,
+    LaneFeedback,
+    LaneObservation,
+    LaneTransition,
+    SessionConfig,
+    SessionEnd,
+    decode,
+    encode,
+)
 
 NOISY = dict(attention="noisy", false_negative=0.2, false_positive=0.1, latency=1, flicker=2.0)
 
@@ -306,7 +315,7 @@ def killed_after(tmp_path, session: str, flags: list, victim: str, after: tuple[
 def test_a_killed_service_of_a_lanes_session_continues_from_the_last_lane_checkpoint(tmp_path, victim):
     """kill -9 mid-session: `amps up` continues every lane from the last lane checkpoint (noisy sensors
     warmed over the chain's true attention), and every lane ends as the uninterrupted run."""
-    from amps.storage import read
+    from amps.engine.storage import read
 
     flags = ["--conditions", "ps/two-sessions,amps/two-sessions", "--runs", 6, "--episodes", 60, "--seed", 8,
              "--checkpoint-every", 5, "--attention", "noisy", "--false-negative", 0.2, "--latency", 1, "--flicker", 2.0]

@@ -11,40 +11,51 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = {"amps": ROOT / "amps", "amps.commands": ROOT / "amps" / "commands", "amps.schemas": ROOT / "schemas", "amps.services": ROOT / "services",
-            "amps.replay": ROOT / "replay", "amps.study": ROOT / "study"}
-FLOORS = [
-    ("core", {"amps", "amps.errors", "amps.ieeemath", "amps.cup", "amps.randomness", "amps.learner", "amps.shaping", "amps.teacher",
-              "amps.attention", "amps.sensor", "amps.lanes", "amps.simulation", "amps.experiment", "amps.sweep",
-              "amps.plots", "amps.stats", "amps.gym", "amps.progress", "amps.flags"}),
-    ("schemas", {"amps.schemas", "amps.schemas.messages"}),
-    ("nodes, storage, bus", {"amps.nodes", "amps.cores", "amps.topology", "amps.storage", "amps.bus", "amps.scene"}),
-    ("services and replay", None),  # every module of amps.services and amps.replay
-    ("study", "amps.study"),  # every module of amps.study
-    ("commands", "amps.commands"),  # every module of amps.commands: one a command of the CLI
-    ("cli", {"amps.cli"}),
-]
-THIRD_PARTY = {"zenoh": {"amps.bus", "amps.services", "amps.replay.play"}, "mcap": {"amps.storage"}}
+HOMES = {"amps": ROOT / "amps", "amps.schemas": ROOT / "schemas", "amps.services": ROOT / "services",
+         "amps.replay": ROOT / "replay", "amps.study": ROOT / "study"}
+"""Where the package's folders are (pyproject.toml maps the four mission folders into `amps`)."""
+FLOORS = {
+    "amps.core": 1,      # the algorithm: the task, the learner, shaping, the oracle, attention, the step loop
+    "amps.lab": 2,       # experiments in process, statistics, figures
+    "amps.schemas": 2,   # the wire: every message
+    "amps.engine": 3,    # the cores, the topology, storage, the bus
+    "amps.services": 4,  # the processes of a session
+    "amps.replay": 4,    # what is done with a recording
+    "amps.study": 5,     # the user study
+    "amps.cli": 6,       # the command line
+}
+"""The folders are the floors (docs/design.md, "Floors"): a module imports its own folder and the
+floors below; two folders of one floor do not import each other. `amps/__init__.py` is the ground."""
+THIRD_PARTY = {"zenoh": {"amps.engine.bus", "amps.services", "amps.replay.play"}, "mcap": {"amps.engine.storage"}}
 """Who may import Zenoh and MCAP (a module, or every module of a package)."""
+STDLIB = set(sys.stdlib_module_names) | {"msgspec"}
 
 
 def modules() -> dict[str, Path]:
+    """Every module of the package by its name, every .py under every home folder."""
     out = {}
-    for pkg, folder in PACKAGES.items():
-        for f in folder.glob("*.py"):
-            out[pkg if f.stem == "__init__" else f"{pkg}.{f.stem}"] = f
+    for pkg, folder in HOMES.items():
+        for f in folder.rglob("*.py"):
+            parts = f.relative_to(folder).with_suffix("").parts
+            if pkg == "amps" and parts[0] in ("schemas", "services", "replay", "study"):
+                continue
+            name = ".".join((pkg, *parts))
+            out[name.removesuffix(".__init__")] = f
     return out
 
 
+def folder(mod: str) -> str:
+    """The floor folder a module is in ("amps" for the package's own __init__)."""
+    for f in FLOORS:
+        if mod == f or mod.startswith(f + "."):
+            return f
+    if mod == "amps":
+        return "amps"
+    raise AssertionError(f"{mod} is in no floor folder: put it in one of {', '.join(FLOORS)} ({__file__})")
+
+
 def floor(mod: str) -> int:
-    for i, (_, names) in enumerate(FLOORS):
-        if names is None and mod.startswith(("amps.services", "amps.replay")):
-            return i
-        if isinstance(names, str) and (mod == names or mod.startswith(names + ".")):
-            return i
-        if names is not None and mod in names:
-            return i
-    raise AssertionError(f"{mod} is on no floor: add it to FLOORS in {__file__}")
+    return FLOORS.get(folder(mod), 0)
 
 
 def imports(path: Path) -> list[tuple[str, int, bool, str]]:
@@ -72,17 +83,26 @@ def project_imports(path: Path, known: set[str]) -> list[tuple[str, int, bool, s
     return [(n, ln, top, text) for n, ln, top, text in imports(path) if n in known]
 
 
-def test_every_module_is_on_a_floor_and_imports_only_downward():
+def test_every_module_is_in_a_floor_folder_and_imports_only_downward():
+    """Every import, inside functions too: a lazy import is an edge like any other."""
     mods = modules()
     bad = []
     for mod, path in mods.items():
         for dep, line, _, _ in project_imports(path, set(mods)):
-            if floor(dep) > floor(mod):
-                bad.append(f"{mod}:{line} imports {dep} ({FLOORS[floor(dep)][0]} is above {FLOORS[floor(mod)][0]})")
-            both = {mod.split(".")[1] if "." in mod else "", dep.split(".")[1] if "." in dep else ""}
-            if both == {"services", "replay"}:
-                bad.append(f"{mod}:{line} imports {dep}: services and replay share a floor and do not import each other")
+            a, b = folder(mod), folder(dep)
+            if a == b or floor(dep) < floor(mod):
+                continue
+            why = "the same floor" if floor(dep) == floor(mod) else "a floor above"
+            bad.append(f"{mod}:{line} imports {dep}: {b} is on {why} ({b} {floor(dep)}, {a} {floor(mod)})")
     assert not bad, "\n".join(bad)
+
+
+def test_the_rule_sees_a_wrong_import():
+    """The rule is not vacuous: the core importing the engine, and services importing replay, are caught."""
+    assert floor("amps.engine.nodes") > floor("amps.core.tasks.cup")
+    assert floor("amps.services.web") == floor("amps.replay.verify") and folder("amps.services.web") != folder("amps.replay.verify")
+    with pytest.raises(AssertionError, match="in no floor folder"):
+        folder("amps.nowhere")
 
 
 def test_zenoh_and_mcap_stay_where_they_belong():
@@ -95,16 +115,25 @@ def test_zenoh_and_mcap_stay_where_they_belong():
     assert not bad, "\n".join(bad)
 
 
-def test_imports_inside_functions_are_commented_lazy_ones():
+def test_imports_inside_functions_are_commented_lazy_ones_with_a_reason():
+    """An import inside a function says why (`# lazy: ...`): an optional extra or a heavy
+    dependency loaded only where it is used, or the CLI's dispatch. The standard library and msgspec
+    load at the top, unless the comment names the start-up it saves, measured (ms)."""
     bad = []
-    for path in modules().values():
-        for _, line, top, text in imports(path):
-            if not top and "lazy" not in text:
-                bad.append(f"{path.relative_to(ROOT)}:{line}: {text.strip()}")
-    assert not bad, "imports inside functions without a `# lazy: why` comment:\n" + "\n".join(sorted(set(bad)))
+    for mod, path in modules().items():
+        for dep, line, top, text in imports(path):
+            if top:
+                continue
+            where = f"{path.relative_to(ROOT)}:{line}: {text.strip()}"
+            if "# lazy:" not in text:
+                bad.append(f"{where} (no `# lazy: why` comment)")
+            elif dep.split(".")[0] in STDLIB and " ms" not in text:
+                bad.append(f"{where} (the standard library and msgspec load at the top; or say the ms it saves)")
+    assert not bad, "\n".join(sorted(set(bad)))
 
 
 def test_no_import_cycles():
+    """Among the module-level imports (those inside functions run after every module has loaded)."""
     mods = modules()
     graph = {m: {d for d, _, top, _ in project_imports(p, set(mods)) if top and d != m} for m, p in mods.items()}
     state: dict[str, int] = {}

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from amps.learner import Learner, LearnerConfig
-from amps.shaping import AMPS, PS, Q, sample
+from amps.core.learner import Learner, LearnerConfig
+from amps.core.shaping import AMPS, PS, Q, sample
 
 
 def test_q_update_terminal_and_bootstrapped():
@@ -38,7 +38,7 @@ def test_feedback_counts_and_seen():
 
 
 def decide(lr, states, attended, u_coin, u_action):
-    """What amps.lanes.Agent.decide does, with the uniforms given."""
+    """What amps.core.lanes.Agent.decide does, with the uniforms given."""
     cand, probs = lr.policy(states, attended, u_coin)
     actions = sample(probs, u_action)
     lr.mark_seen(states, actions, attended)
@@ -61,7 +61,7 @@ def test_amps_unattended_keeps_to_approved_actions():
 
 
 def test_hearing_keeps_the_log_confidence_of_its_counts():
-    from amps.shaping import log_confidence
+    from amps.core.shaping import log_confidence
 
     lr = Learner(np.array([PS, PS]), n_states=2)
     lr.hear(np.array([1, 0]), np.array([4, 2]), np.array([1, -1]), lanes=np.array([1, 0]))

@@ -72,15 +72,15 @@ class Started(Exception):
 def refused(monkeypatch, tmp_path, argv: list[str]) -> tuple[int, str]:
     """Run `amps ARGV` in this process; (exit code, stderr). Anything that starts a session or a
     simulation raises Started instead (the value was accepted)."""
-    import amps.commands.experiment
-    import amps.commands.up
+    import amps.cli.commands.experiment
+    import amps.cli.commands.up
 
     def tripwire(*a, **kw):
         raise Started(" ".join(argv))
 
-    monkeypatch.setattr(amps.commands.up, "up", tripwire)
-    monkeypatch.setattr(amps.commands.experiment, "run_schedules", tripwire)
-    monkeypatch.setattr(amps.commands.experiment, "cmd_sweep", tripwire)
+    monkeypatch.setattr(amps.cli.commands.up, "up", tripwire)
+    monkeypatch.setattr(amps.cli.commands.experiment, "run_schedules", tripwire)
+    monkeypatch.setattr(amps.cli.commands.experiment, "cmd_sweep", tripwire)
     monkeypatch.chdir(tmp_path)
     err = io.StringIO()
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
@@ -148,8 +148,8 @@ configs = st.builds(
 @given(cfg=configs)
 def test_a_config_is_itself_through_every_entry(cfg):
     """Flags -> config -> a service's command line -> config, and the JSON a recording holds: equal."""
-    from amps.errors import ConfigError
-    from amps.nodes import validate_config
+    from amps.core.errors import ConfigError
+    from amps.engine.topology import validate_config
     from amps.services.cli import service_parser
     from amps.services.launcher import service_command
     from amps.services.session import session_config

@@ -8,13 +8,22 @@ from collections import deque
 
 import pytest
 
-from amps.nodes import routes
+from amps.core.simulation import Condition, SimConfig, simulate
+from amps.engine.nodes import routes
+from amps.engine.topology import TOPOLOGY
 from amps.schemas.messages import (
-    Header, LaneAction, LaneCheckpoint, LaneEpisodeEnd, LaneFeedback, LaneObservation, LaneTransition, SessionConfig, SessionEnd,
-    decode, encode,
+    Header,
+    LaneAction,
+    LaneCheckpoint,
+    LaneEpisodeEnd,
+    LaneFeedback,
+    LaneObservation,
+    LaneTransition,
+    SessionConfig,
+    SessionEnd,
+    decode,
+    encode,
 )
-from amps.simulation import Condition, SimConfig, simulate
-from amps.topology import TOPOLOGY
 
 EPISODES = 12
 CFG = SessionConfig(session="p", episodes=EPISODES, seed=3)
@@ -100,7 +109,7 @@ def test_the_sessions_end_heard_before_its_last_transition_ends_the_node_with_th
     last episode's final transition, dropped the end, and waited 10 s for another. Its own end
     heard during its last episode is kept and ends the node with that episode; heard earlier (a
     forged one), it is dropped and ends nothing."""
-    from amps.cores import LearnerNode
+    from amps.engine.cores import LearnerNode
     from amps.schemas.messages import LaneAttention, LaneObservation
 
     cfg = SessionConfig(session="p", episodes=2, seed=3)

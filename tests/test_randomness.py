@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from amps.randomness import BLOCK_EPISODES, Uniforms, block_uniforms
+from amps.core.randomness import BLOCK_EPISODES, Uniforms, block_uniforms
 
 
 def test_same_numbers_every_call_and_independent_of_batch():

@@ -10,12 +10,12 @@ import random
 import signal
 
 import pytest
-
-from amps.nodes import learner_state
-from amps.schemas.messages import LaneCheckpoint, LaneEpisodeEnd, LaneTrueAttention, ServiceReport
-from amps.simulation import Condition, SimConfig, simulate
-from amps.storage import read
 from helpers import Lines, amps, amps_popen, children, free_port, killed, observer, stop_all
+
+from amps.core.simulation import Condition, SimConfig, simulate
+from amps.engine.nodes import learner_state
+from amps.engine.storage import read
+from amps.schemas.messages import LaneCheckpoint, LaneEpisodeEnd, LaneTrueAttention, ServiceReport
 
 EPISODES, SEED = 60, 4
 
@@ -66,8 +66,9 @@ def test_a_noisy_session_continued_twice_warms_its_sensor_over_the_whole_chain(t
     """A noisy sensor has state that outlives an episode. A session continued from a continuation
     (A, then B from A's episode 10, then C from B's episode 12) warms its sensor with the true
     attention of the whole chain, B's and A's before B took over, so C plays as A would have on."""
-    from amps.sensor import SensorConfig
     from helpers import up
+
+    from amps.core.attention.sensor import SensorConfig
 
     seed, sensor = 5, SensorConfig(false_negative=0.45, false_positive=0.45, flicker=20.0, latency=1)
     flags = ["--attention", "noisy", "--false-negative", 0.45, "--false-positive", 0.45, "--flicker", 20.0, "--latency", 1]

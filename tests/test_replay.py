@@ -10,16 +10,23 @@ import msgspec
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import amps, amps_popen, free_port, read_messages, rewrite, standalone_router, stop_all
 from mcap.writer import Writer
 
-from amps.nodes import learner_config_of, learner_state, oracle_of, table_of
-from amps.simulation import Condition, SimConfig, simulate
-from amps.storage import read
-
+from amps.core.simulation import Condition, SimConfig, simulate
+from amps.engine.nodes import learner_config_of, learner_state, oracle_of, table_of
+from amps.engine.storage import read
 from amps.schemas.messages import (
-    SCHEMA_VERSION, Attention, Feedback, LaneAttention, LaneEpisodeEnd, LaneFeedback, LaneTransition, SessionStart, key_expr,
+    SCHEMA_VERSION,
+    Attention,
+    Feedback,
+    LaneAttention,
+    LaneEpisodeEnd,
+    LaneFeedback,
+    LaneTransition,
+    SessionStart,
+    key_expr,
 )
-from helpers import amps, amps_popen, free_port, read_messages, rewrite, standalone_router, stop_all
 
 SAMPLE = Path(__file__).parent / "data" / "sample-math1-x86_v3.mcap"  # amps up --episodes 12 --seed 4 --session sample
 
@@ -224,7 +231,7 @@ def test_counterfactual_through_a_noisy_sensor(tmp_path):
                "--replace", "flicker=2", "--json", tmp_path / "cf.json")
     assert out.returncode == 0, out.stderr
     c = json.loads((tmp_path / "cf.json").read_text())
-    from amps.sensor import SensorConfig
+    from amps.core.attention.sensor import SensorConfig
 
     sim = simulate([Condition("amps", "two-sessions", SensorConfig(0.0, 0.5, 0, 2.0))], [0], SimConfig(seed=4, episodes=12))
     assert c["returns"] == sim.returns[0].tolist()

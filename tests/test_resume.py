@@ -6,17 +6,17 @@ from __future__ import annotations
 import json
 
 import pytest
+from helpers import amps, free_port, read_messages, up
 
+from amps.core.attention.sensor import SensorConfig
+from amps.core.simulation import Condition, SimConfig, simulate
+from amps.core.teacher import OracleConfig
+from amps.engine.storage import read
 from amps.replay.counterfactual import counterfactual
 from amps.replay.resume import resume
 from amps.replay.steps import steps_of
 from amps.replay.verify import verify
 from amps.schemas.messages import LaneEpisodeEnd, SessionStart
-from amps.sensor import SensorConfig
-from amps.simulation import Condition, SimConfig, simulate
-from amps.storage import read
-from amps.teacher import OracleConfig
-from helpers import amps, free_port, read_messages, up
 
 EPISODES = 16
 NOISY = ("--attention", "noisy", "--false-negative", "0.2", "--false-positive", "0.1", "--latency", "1", "--flicker", "3")
@@ -109,7 +109,7 @@ def merge(sources, dst) -> None:
     from mcap.reader import make_reader
     from mcap.writer import Writer
 
-    from amps.storage import FORMAT_VERSION, LIBRARY, PROFILE, VERSION_RECORD
+    from amps.engine.storage import FORMAT_VERSION, LIBRARY, PROFILE, VERSION_RECORD
     from amps.schemas.messages import SCHEMA_VERSION
 
     with open(dst, "wb") as g:
@@ -201,12 +201,12 @@ def test_a_continuation_starts_only_from_a_checkpoint_the_recording_proves(tmp_p
     from pathlib import Path
 
     import msgspec
-
     from helpers import amps, rewrite
+
+    from amps.engine.storage import read
     from amps.replay.resume import proven_episodes
     from amps.schemas.messages import LaneCheckpoint, SessionEnd
     from amps.services.launcher import Part, checkpointed, restart_from
-    from amps.storage import read
 
     sample = Path(__file__).parent / "data" / "sample-schema4-noisy.mcap"  # (its messages as written: today's family)
     forged = tmp_path / "forged.mcap"

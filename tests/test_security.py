@@ -16,14 +16,14 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from helpers import Lines, Listener, amps, amps_popen, children, free_port, stop_all, wait_exit
 
-from amps.bus import bus_config
+from amps.core.simulation import Condition, SimConfig, simulate
+from amps.engine.bus import bus_config
+from amps.engine.storage import read
 from amps.schemas.messages import Header, LaneEpisodeEnd, LaneFeedback, encode
 from amps.services.access import IDENTITIES, publishes, subscribes
-from amps.simulation import Condition, SimConfig, simulate
-from amps.storage import read
 from bench.attack import Intruder, another_login, forged_in
-from helpers import Listener, Lines, amps, amps_popen, children, free_port, stop_all, wait_exit
 
 EPISODES, SEED = 40, 3
 
@@ -397,7 +397,7 @@ def _idle(port: int) -> list:
 def test_a_secured_router_held_by_idle_sockets_still_takes_a_session(tmp_path):
     """500 idle connections held on a shared secured router (`amps keys`, `amps router`): a session
     still joins it and runs whole (Zenoh's limits for links that never finish their handshake:
-    amps.bus.ROUTER_LIMITS; with Zenoh's defaults, 100 pending links, it failed at once)."""
+    amps.engine.bus.ROUTER_LIMITS; with Zenoh's defaults, 100 pending links, it failed at once)."""
     keys, sid, port = tmp_path / "keys", "flood", free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     assert amps("keys", keys, "--session", sid).returncode == 0

@@ -4,10 +4,10 @@ import json
 
 import numpy as np
 import pytest
-
-from amps.sensor import NoisySensor, SensorConfig
-from amps.simulation import Condition, SimConfig, simulate
 from helpers import amps
+
+from amps.core.attention.sensor import NoisySensor, SensorConfig
+from amps.core.simulation import Condition, SimConfig, simulate
 
 
 def run_sensor(cfg: SensorConfig, truth: np.ndarray, seed: int = 0) -> np.ndarray:

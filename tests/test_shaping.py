@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from amps.shaping import AMPS, PS, Q, action_probs, candidate_sets, feedback_confidence, sample
+from amps.core.shaping import AMPS, PS, Q, action_probs, candidate_sets, feedback_confidence, sample
 
 C = 0.9
 

@@ -7,14 +7,14 @@ import json
 from pathlib import Path
 
 import pytest
+from helpers import amps, rewrite
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
+from amps.engine.storage import FORMAT_VERSION, VERSION_RECORD, RecordingError, decode_recorded, read
 from amps.replay.steps import steps_of
 from amps.replay.verify import verify
-from amps.storage import FORMAT_VERSION, VERSION_RECORD, RecordingError, decode_recorded, read
 from amps.schemas.messages import SCHEMA_VERSION
-from helpers import amps, rewrite
 
 DATA = Path(__file__).parent / "data"
 SAMPLE = DATA / "sample.mcap"  # amps up --episodes 12 --seed 4 --session sample (format 1)
@@ -22,7 +22,7 @@ FORMAT0 = DATA / "sample-format0.mcap"  # the same session, recorded before file
 
 
 def test_todays_file_names_its_format_and_schema_version(tmp_path):
-    from amps.storage import RecordingWriter
+    from amps.engine.storage import RecordingWriter
 
     w = RecordingWriter(tmp_path / "new.mcap")
     w.finish()

@@ -12,14 +12,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import Lines, amps, amps_popen, free_port, given_feedback, keep, read_messages, status, teach, until_page
 from scipy import stats
 
-from amps.cup import ACTIONS
+from amps.core.tasks.cup import ACTIONS
 from amps.schemas.messages import LaneEpisodeEnd, LaneTransition
 from amps.study import survey
 from amps.study.analyze import continuation_schedule
 from amps.study.protocol import READINGS, participant_seed, simulated_traits
-from helpers import Lines, amps, amps_popen, free_port, given_feedback, keep, read_messages, status, teach, until_page
 
 RUNS, TO = 4, 40  # small: the pipeline, not the study's numbers (bench/study.py runs those)
 
@@ -65,7 +65,7 @@ def test_simulated_participants_are_recorded_through_the_bus(simulated):
 
 
 def _table():
-    from amps.cup import Table
+    from amps.core.tasks.cup import Table
 
     return Table()
 
@@ -293,8 +293,8 @@ def test_the_survey_in_a_browser(tmp_path, browser, simulated):
 
 
 def checkpoints(path: Path) -> int:
+    from amps.engine.storage import RecordingError, read
     from amps.schemas.messages import LaneCheckpoint
-    from amps.storage import RecordingError, read
 
     try:
         return len(read(path).of(LaneCheckpoint))
@@ -419,10 +419,10 @@ def test_simulated_traits_reproduce_from_the_seed_and_follow_what_the_paper_repo
     feedback probabilities span the paper's 47-88 feedback per 14 watched episodes, a minority is
     confused, a minority has a silent cell on the path; and WATCHED_PUSHES, the divisor, is what
     the study protocol measures."""
-    from amps.cup import Table
-    from amps.simulation import Condition, SimConfig, simulate
+    from amps.core.simulation import Condition, SimConfig, simulate
+    from amps.core.tasks.cup import Table
+    from amps.core.teacher import OracleConfig
     from amps.study.protocol import CONFUSED_SHARE, SILENT_SHARE, WATCHED_PUSHES, path_cells
-    from amps.teacher import OracleConfig
 
     assert simulated_traits(7, 3) == simulated_traits(7, 3) and simulated_traits(7, 3) != simulated_traits(8, 3)
     many = [simulated_traits(1, k) for k in range(400)]
@@ -444,15 +444,15 @@ def test_simulated_traits_reproduce_from_the_seed_and_follow_what_the_paper_repo
 @pytest.mark.unit
 def test_a_silent_cell_gets_no_feedback_and_nothing_else_changes():
     """The oracle's silent cell: never feedback on a push from that cell; elsewhere the same draws."""
-    from amps.cup import Table
-    from amps.lanes import Lane, Oracle
-    from amps.teacher import OracleConfig
+    from amps.core.lanes import Lane, Oracle
+    from amps.core.tasks.cup import Table
+    from amps.core.teacher import OracleConfig
 
     table = Table()
     states = np.arange(table.n_states).repeat(5)
     actions = np.tile(np.arange(5), table.n_states)
     lanes = np.zeros(len(states), dtype=np.int64)
-    from amps.lanes import FLIP, GIVE
+    from amps.core.lanes import FLIP, GIVE
 
     u = np.random.default_rng(0).random((len(states), max(GIVE, FLIP) + 1))
     plain = Oracle(0, table, [Lane("amps", "always", 0, oracle=OracleConfig(feedback_prob=1.0))])
@@ -488,8 +488,9 @@ high = "very high"
 def test_the_study_file_is_validated_and_its_schema_is_the_committed_one(tmp_path):
     """#27 item 3: docs/study.toml is a valid study file, docs/study.schema.json its schema as the
     code makes it (and it validates the file); a bad file or a flag the file sets is one line."""
-    import jsonschema
     import tomllib
+
+    import jsonschema
 
     from amps.study.studyfile import load, schema
 
@@ -518,7 +519,7 @@ def test_a_study_file_asks_consent_first_and_its_questionnaire_after(tmp_path, b
     consent and the ratings, and validates against its schema."""
     import jsonschema
 
-    from amps.storage import read
+    from amps.engine.storage import read
     from amps.study.studyfile import load as load_study
 
     folder, study = tmp_path / "study", tmp_path / "s.toml"
@@ -626,8 +627,8 @@ def test_four_participants_at_once_with_the_experimenters_dashboard(tmp_path, br
     participant's recording says it is incomplete, and the analysis leaves it out."""
     import urllib.request
 
+    from amps.engine.storage import read
     from amps.schemas.messages import Click, LaneFeedback
-    from amps.storage import read
 
     folder, study = tmp_path / "study", tmp_path / "s.toml"
     study.write_text('feedback_window = 4.0\nstep_delay = 0.0\naway_pace = false\n')

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from amps.cup import ACTIONS, Table, push
-from amps.teacher import OracleConfig, feedback_for, true_label
+from amps.core.tasks.cup import ACTIONS, Table, push
+from amps.core.teacher import OracleConfig, feedback_for, true_label
 
 T = Table()
 A = {name: i for i, name in enumerate(ACTIONS)}
@@ -63,7 +63,7 @@ def test_the_web_teacher_core_orders_a_persons_answers():
     """WebTeacherNode: a watched step opens a window once its push has come (no answer until
     `answer()`), an away step is answered 0 at once (or keeps its window with away_wait), no page
     open answers 0; one answer per step, in order."""
-    from amps.cores import WebTeacherNode
+    from amps.engine.cores import WebTeacherNode
     from amps.schemas.messages import Header, LaneAction, LaneObservation, LaneTransition, LaneTrueAttention, SessionConfig
 
     def step(node, e, s, truth):
@@ -101,9 +101,9 @@ def test_a_confused_oracle_judges_the_mirror_image_push():
     east for west), from its own random stream: p = 0 draws exactly what it drew before."""
     import numpy as np
 
-    from amps.cup import ACTIONS, Table
-    from amps.lanes import Lane, Oracle
-    from amps.teacher import MIRROR
+    from amps.core.lanes import Lane, Oracle
+    from amps.core.tasks.cup import ACTIONS, Table
+    from amps.core.teacher import MIRROR
 
     table = Table()
     states = np.arange(table.n_states).repeat(5)

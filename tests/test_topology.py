@@ -1,15 +1,14 @@
-"""One table says per service its cores, inputs, outputs and bus rights (amps.topology): the wiring,
+"""One table says per service its cores, inputs, outputs and bus rights (amps.engine.topology): the wiring,
 the access control and the command lines follow from it, and it is consistent."""
 
 from __future__ import annotations
 
 import pytest
 
-from amps.nodes import SERVICES
+from amps.engine.topology import CRITICAL_PATH, SERVICES, TOPOLOGY
 from amps.schemas.messages import MESSAGE_TYPES, ServiceReport, SessionConfig, SessionEnd, key_expr
 from amps.services.access import ingress_rules, publishes, subscribes
 from amps.services.launcher import service_command
-from amps.topology import CRITICAL_PATH, TOPOLOGY
 
 pytestmark = pytest.mark.unit
 

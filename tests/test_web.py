@@ -6,11 +6,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
-
-from amps.nodes import lane_view
-from amps.schemas.messages import Click, LaneTransition, PageEvent
 from helpers import Lines, amps, amps_popen, free_port, given_feedback, keep, read_messages, status, stop_all, teach
+
+from amps.engine.nodes import lane_view
+from amps.schemas.messages import Click, LaneTransition, PageEvent
 
 ROOT = Path(__file__).resolve().parent.parent
 WINDOW = 4.0  # seconds: long enough that a click the test makes at once is never late on a loaded machine
@@ -192,8 +191,8 @@ def test_while_the_person_is_away_the_robot_keeps_a_watched_steps_pace(tmp_path,
     the push on screen and the window's length, as a pause without buttons: its feedback (0) is
     published no sooner than that after its push; a click during the pause is refused as "away";
     the recording verifies as any other (the pace is timing, not a value)."""
+    from amps.engine.storage import read
     from amps.services.web import ANNOUNCE
-    from amps.storage import read
 
     rec, window = tmp_path / "away.mcap", 3.0
     p = amps_popen("up", "--teacher", "web", "--session", "away", "--router", f"tcp/127.0.0.1:{free_port()}",
@@ -232,8 +231,9 @@ def test_while_the_person_is_away_the_robot_keeps_a_watched_steps_pace(tmp_path,
 def test_watch_a_played_recording_in_the_browser(tmp_path, browser):
     """`amps watch` serves the page without the buttons; `amps replay play` puts a recording on the
     bus and the page shows it: every episode's return, the timeline of true vs perceived attention."""
-    from amps.schemas.messages import LaneEpisodeEnd
     from helpers import standalone_router
+
+    from amps.schemas.messages import LaneEpisodeEnd
 
     sample = ROOT / "tests" / "data" / "sample.mcap"
     returns = [m.ret[0] for _, m, _ in read_messages(sample) if isinstance(m, LaneEpisodeEnd)]
@@ -268,8 +268,8 @@ def test_a_window_opens_whichever_of_the_push_and_its_true_attention_comes_last(
     import asyncio
     import logging
 
-    from amps.cores import WebTeacherNode
-    from amps.nodes import validate_config
+    from amps.engine.cores import WebTeacherNode
+    from amps.engine.topology import validate_config
     from amps.schemas.messages import LaneAction, LaneObservation, LaneTrueAttention, SessionConfig
     from amps.services.web import WebTeacher
 
@@ -317,8 +317,8 @@ def test_the_page_answers_only_its_own_host_and_origin_and_counts_what_it_refuse
 
     import aiohttp
 
-    from amps.cores import WebTeacherNode
-    from amps.nodes import validate_config
+    from amps.engine.cores import WebTeacherNode
+    from amps.engine.topology import validate_config
     from amps.schemas.messages import PageEvent, SessionConfig
     from amps.services.web import MAX_PAGES, WebTeacher
 
