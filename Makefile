@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 AMPS   := $(VENV)/bin/amps
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo demo-web experiment study bench-study bench-lanes test test-fast bench bench-startup bench-bus bench-replay bench-math paper system-deps compose-keys image image-base compose screenshots clean
+.PHONY: demo demo-web experiment study bench-study bench-lanes test test-fast docs bench bench-startup bench-bus bench-replay bench-math paper system-deps compose-keys image image-base compose screenshots clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -79,8 +79,11 @@ system-deps:
 		echo "installing Debian's$$missing"; \
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; fi
 
+# The whole suite on parallel workers (pytest-xdist): the tests of a machine-wide resource (the Docker
+# engine, the network namespaces) each on one worker, the longest tiers first (tests/conftest.py).
+TEST_WORKERS ?= 4
 test: $(STAMP) system-deps
-	$(PY) -m pytest -q --durations=15
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --durations=15
 
 # The fast tier for your own loop (the tests that run in process: `-m unit`); `make test` runs all.
 test-fast: $(STAMP)
@@ -89,6 +92,10 @@ test-fast: $(STAMP)
 # The README's pictures of the web pages (teacher, watcher, survey, study), taken by the browser tests.
 screenshots: $(STAMP) system-deps
 	AMPS_SCREENSHOTS=1 $(PY) -m pytest -q tests/test_web.py tests/test_study.py
+
+# The documentation site (mkdocs-material), built in strict mode into site/: open site/index.html.
+docs: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 $(PY) -m mkdocs build --strict --site-dir site
 
 bench: $(STAMP)
 	$(PY) bench/bench_experiment.py
@@ -107,4 +114,4 @@ bench-math: $(STAMP)
 	$(PY) bench/bench_math.py
 
 clean:
-	rm -rf $(VENV) results .pytest_cache
+	rm -rf $(VENV) results site .pytest_cache

@@ -18,7 +18,7 @@ import types
 
 import numpy as np
 
-from amps import ieeemath, shaping
+from amps.core import ieeemath, shaping
 from amps.core.simulation import SimConfig
 from amps.lab.experiment import PAPER_ALGORITHMS, PAPER_SCHEDULES, run_schedules
 

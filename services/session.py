@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import functools
 import inspect
 import textwrap
 
@@ -34,7 +35,9 @@ def field_docs(*classes: type) -> dict[str, str]:
     return out
 
 
+@functools.cache
 def _docs() -> dict[str, str]:
+    """The settings' docstrings, read once a process (reading the source costs 60 ms a time)."""
     return field_docs(SessionConfig, Table, LearnerConfig, OracleConfig, SensorConfig)
 
 

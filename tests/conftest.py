@@ -13,9 +13,18 @@ UNIT_MODULES = {"test_attention", "test_cup", "test_learner", "test_protocol", "
 the fast tier, `make test-fast`, with the tests marked `unit` one by one elsewhere."""
 
 
+GROUPS = {"image": "docker", "hosts": "namespaces"}
+"""Tiers whose tests share a machine-wide resource (a Docker engine and its bridge; network
+namespaces and their veth pairs): each runs on one worker, in order (`--dist loadgroup`)."""
+FIRST = ("image", "hosts", "browser", "bus", "unit")
+"""The order the tiers start in: the longest first, so that on parallel workers the suite's wall
+time is not one long tier started last."""
+
+
 def pytest_collection_modifyitems(config, items):
     """Every test gets one tier: unit (in process), bus (sessions, services, interpreters of their
     own), browser (headless Chromium), hosts (network namespaces), image (a Docker engine)."""
+    tiers = {}
     for item in items:
         module = item.module.__name__.rsplit(".", 1)[-1]
         if item.get_closest_marker("unit") or module in UNIT_MODULES:
@@ -29,6 +38,10 @@ def pytest_collection_modifyitems(config, items):
         else:
             tier = "bus"
         item.add_marker(getattr(pytest.mark, tier))
+        if tier in GROUPS:
+            item.add_marker(pytest.mark.xdist_group(GROUPS[tier]))
+        tiers[item.nodeid] = tier
+    items.sort(key=lambda item: FIRST.index(tiers[item.nodeid]))  # (a stable sort: each tier in file order)
 
 
 PAGE_TIMEOUT_MS = 600_000
@@ -52,9 +65,9 @@ class Browser:
         return getattr(self._browser, name)
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def browser():
-    """Headless Chromium driven by Playwright, one per test module (pages: see Browser)."""
+    """Headless Chromium driven by Playwright, one per run (per worker; pages: see Browser)."""
     from playwright.sync_api import sync_playwright
 
     assert Path(CHROMIUM).exists(), "chromium is missing: `make test` installs Debian's chromium package"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import json
 import os
@@ -22,6 +23,15 @@ from mcap.reader import make_reader
 from amps.engine.storage import decode_recorded
 from amps.schemas.messages import SessionStart, decode
 from amps.services.launcher import service_pids
+
+
+def run_async(coro, timeout: float = 600):
+    """asyncio.run(coro) on a thread of its own: the test's thread may hold Playwright's loop (the
+    browser is one per run), and asyncio.run refuses a thread with a running loop."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(1) as pool:
+        return pool.submit(asyncio.run, coro).result(timeout)
 
 
 def free_port() -> int:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import jsonschema
 import pytest
-from helpers import amps, free_port
+from helpers import amps, free_port, run_async
 
 from amps.engine.scene import FOXGLOVE, TOPICS, foxglove_schema
 from amps.engine.storage import read
@@ -64,9 +64,10 @@ def test_a_foxglove_export_draws_the_recording(tmp_path, source, lane):
         assert times == sorted(times) and c["messages"], topic
         if kind in FOXGLOVE:
             assert c["schema"] == FOXGLOVE[kind]  # the name Foxglove draws by
-            schema = foxglove_schema(FOXGLOVE[kind])
-            for _, data in c["messages"]:
-                jsonschema.validate(json.loads(data), schema)
+            validator = jsonschema.validators.validator_for(schema := foxglove_schema(FOXGLOVE[kind]))(schema)
+            validator.check_schema(schema)
+            for _, data in c["messages"]:  # (one validator for every message: jsonschema.validate builds one a call)
+                validator.validate(json.loads(data))
     # The cup is drawn, after every push, in the cell the recorded transition says.
     recording = read(rec)
     k = lane or 0
@@ -154,7 +155,7 @@ def test_a_played_recording_is_served_live_to_a_foxglove_client():
                     assert await play.wait() == 0
                     return info, channels, drawn
 
-            info, channels, drawn = asyncio.run(client())
+            info, channels, drawn = run_async(client())
         finally:
             w.terminate()
             w.wait(30)
@@ -173,7 +174,6 @@ def amps_args(*args) -> list[str]:
 def test_a_live_session_on_a_secured_router_is_drawn_for_a_watcher_that_joins_under_way(tmp_path):
     """`amps watch --foxglove` as the observer of a secured `amps up` (its monitor credentials),
     joining after the session started: every step it draws has the cup in the recorded cell."""
-    import asyncio
     import struct
 
     import aiohttp
@@ -211,7 +211,7 @@ def test_a_live_session_on_a_secured_router_is_drawn_for_a_watcher_that_joins_un
                             drawn[(meta["episode"], meta["step"])] = (p["x"] - 0.5, p["y"] - 0.5)
                 return drawn
 
-        drawn = asyncio.run(client())
+        drawn = run_async(client())
         assert up.wait(300) == 0, err.text()[-3000:]
     finally:
         for p in (w, up):

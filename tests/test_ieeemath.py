@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from helpers import amps, free_port
 
-from amps import ieeemath
+from amps.core import ieeemath
 from amps.core.ieeemath import SIMD_LEVELS, disable_above, simd
 from amps.engine.storage import PLATFORM_RECORD, read
 
@@ -108,7 +108,7 @@ def test_special_values():
 PROBE = r"""
 import hashlib, json, sys
 import numpy as np
-from amps import ieeemath
+from amps.core import ieeemath
 from amps.core.learner import Learner
 from amps.core.shaping import action_probs, log_confidence
 from amps.core.simulation import Condition, SimConfig, simulate

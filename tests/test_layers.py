@@ -4,6 +4,7 @@ import name, no import cycles, and no import hidden in a function except the com
 from __future__ import annotations
 
 import ast
+import functools
 import subprocess
 import sys
 from pathlib import Path
@@ -58,8 +59,9 @@ def floor(mod: str) -> int:
     return FLOORS.get(folder(mod), 0)
 
 
+@functools.cache
 def imports(path: Path) -> list[tuple[str, int, bool, str]]:
-    """(imported module, line, at module level, the line's text) of every import in a file."""
+    """(imported module, line, at module level, the line's text) of every import in a file (read once a run)."""
     src = path.read_text()
     lines = src.splitlines()
     tree = ast.parse(src)
@@ -120,7 +122,7 @@ def test_imports_inside_functions_are_commented_lazy_ones_with_a_reason():
     dependency loaded only where it is used, or the CLI's dispatch. The standard library and msgspec
     load at the top, unless the comment names the start-up it saves, measured (ms)."""
     bad = []
-    for mod, path in modules().items():
+    for path in modules().values():
         for dep, line, top, text in imports(path):
             if top:
                 continue

@@ -182,7 +182,7 @@ FAULT = '''
 import os
 fault = os.environ.get("AMPS_FAULT")
 if fault:  # this test's fault, in every process of the session (forked or started anew)
-    from amps import cores as nodes
+    from amps.engine import cores as nodes
 
     if fault == "start":
         def broken(self, *a, **kw):

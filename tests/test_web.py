@@ -3,10 +3,11 @@ against `amps up --teacher web`, and what the page did checked in the MCAP recor
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 
 import pytest
-from helpers import Lines, amps, amps_popen, free_port, given_feedback, keep, read_messages, status, stop_all, teach
+from helpers import Lines, amps, amps_popen, free_port, given_feedback, keep, read_messages, run_async, status, stop_all, teach
 
 from amps.engine.nodes import lane_view
 from amps.schemas.messages import Click, LaneTransition, PageEvent
@@ -298,10 +299,7 @@ def test_a_window_opens_whichever_of_the_push_and_its_true_attention_comes_last(
         assert [(type(a).__name__, a.value) for a in answered] == [("LaneFeedback", [0])]  # the window ran out: silence
         return page.state
 
-    from concurrent.futures import ThreadPoolExecutor
-
-    with ThreadPoolExecutor(1) as pool:  # a loop of its own (Playwright's runs in this thread in this module)
-        state = pool.submit(asyncio.run, run()).result(60)
+    state = run_async(run(), 60)
     assert state["pushes"] == 1 and state["cup"] == [2, 2]  # the push shown once
 
 
@@ -311,7 +309,6 @@ def test_the_page_answers_only_its_own_host_and_origin_and_counts_what_it_refuse
     request naming another Host or Origin is refused even with the token (DNS rebinding, another
     site's page); token-less requests, sockets past the cap and binary frames are counted and
     recorded as a summary (one event of each kind a second at most), never one event each."""
-    import asyncio
     import logging
     import time as clock
 
@@ -325,7 +322,15 @@ def test_the_page_answers_only_its_own_host_and_origin_and_counts_what_it_refuse
     node = WebTeacherNode(validate_config(SessionConfig(session="h", teacher="web")))
     page = WebTeacher(node, "127.0.0.1", 0, None, logging.getLogger("test"))
     published = []
-    page.submit = lambda fn: published.extend(fn()) or []
+    changed = threading.Condition()
+
+    def submit(fn):
+        with changed:
+            published.extend(fn())
+            changed.notify_all()
+        return []
+
+    page.submit = submit
     page.serve()
     base, token = f"http://127.0.0.1:{page.port}/", page.token
 
@@ -362,14 +367,12 @@ def test_the_page_answers_only_its_own_host_and_origin_and_counts_what_it_refuse
                 await ws.close()
         return out
 
-    from concurrent.futures import ThreadPoolExecutor
-
     try:
-        with ThreadPoolExecutor(1) as pool:  # a loop of its own (Playwright's runs in this thread in this module)
-            out = pool.submit(asyncio.run, attack()).result(120)
-        deadline = clock.monotonic() + 30
-        while page.malformed < 21 and clock.monotonic() < deadline:  # the server reads the frames in its own thread
-            clock.sleep(0.01)
+        out = run_async(attack(), 120)
+        # Every socket is closed: the server has read the frames of each before its close, and says
+        # so with the disconnect of the last one (pages=0).
+        with changed:
+            assert changed.wait_for(lambda: any(m.event == "disconnect" and m.pages == 0 for m in published), 60), published
     finally:
         page.stop()
     assert out["ok"] == [200, 200, 200]

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from amps import ieeemath
+from amps.core import ieeemath
 from amps.core.errors import ConfigError
 from amps.core.shaping import candidate_sets, log_confidence, row_max, shaped_probs
 from amps.core.tasks.cup import N_ACTIONS

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from amps import ieeemath
+from amps.core import ieeemath
 from amps.core.errors import ConfigError
 
 ALGORITHMS = ("q", "ps", "amps")

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from amps import ieeemath
+from amps.core import ieeemath
 from amps.core.errors import ConfigError
 from amps.core.tasks.cup import ACTIONS, END, Table
 
