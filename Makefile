@@ -79,11 +79,11 @@ system-deps:
 		echo "installing Debian's$$missing"; \
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; fi
 
-# The whole suite on parallel workers (pytest-xdist): the tests of a machine-wide resource (the Docker
-# engine, the network namespaces) each on one worker, the longest tiers first (tests/conftest.py).
-TEST_WORKERS ?= 4
+# The whole suite on parallel workers (pytest-xdist), a test file to a worker (its fixtures made once): the Docker
+# engine and the network namespaces are each one file, and the longest tiers start first (tests/conftest.py).
+TEST_WORKERS ?= 3
 test: $(STAMP) system-deps
-	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --durations=15
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=15
 
 # The fast tier for your own loop (the tests that run in process: `-m unit`); `make test` runs all.
 test-fast: $(STAMP)

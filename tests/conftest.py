@@ -13,12 +13,11 @@ UNIT_MODULES = {"test_attention", "test_cup", "test_learner", "test_protocol", "
 the fast tier, `make test-fast`, with the tests marked `unit` one by one elsewhere."""
 
 
-GROUPS = {"image": "docker", "hosts": "namespaces"}
-"""Tiers whose tests share a machine-wide resource (a Docker engine and its bridge; network
-namespaces and their veth pairs): each runs on one worker, in order (`--dist loadgroup`)."""
 FIRST = ("image", "hosts", "browser", "bus", "unit")
 """The order the tiers start in: the longest first, so that on parallel workers the suite's wall
-time is not one long tier started last."""
+time is not one long tier started last. `make test` gives a worker a file at a time (`--dist
+loadfile`: a module's fixtures are made once), so the tiers of a machine-wide resource, the Docker
+engine (test_docker.py) and the network namespaces (test_hosts.py), each run on one worker."""
 
 
 def pytest_collection_modifyitems(config, items):
@@ -38,8 +37,6 @@ def pytest_collection_modifyitems(config, items):
         else:
             tier = "bus"
         item.add_marker(getattr(pytest.mark, tier))
-        if tier in GROUPS:
-            item.add_marker(pytest.mark.xdist_group(GROUPS[tier]))
         tiers[item.nodeid] = tier
     items.sort(key=lambda item: FIRST.index(tiers[item.nodeid]))  # (a stable sort: each tier in file order)
 

@@ -61,4 +61,4 @@ def test_the_ab_bench_links_another_tree_as_the_package(tmp_path):
     pkg = linked_tree(tree, tmp_path / "pkg")
     out = subprocess.run([sys.executable, "-c", "import amps.engine.cores, amps.schemas.messages; print(amps.engine.cores.__file__)"],
                          capture_output=True, text=True, env={"PYTHONPATH": str(pkg)}, cwd=tmp_path)
-    assert out.returncode == 0 and out.stdout.strip() == str(pkg / "amps" / "cores.py"), out.stdout + out.stderr
+    assert out.returncode == 0 and out.stdout.strip() == str(pkg / "amps" / "engine" / "cores.py"), out.stdout + out.stderr

@@ -102,7 +102,9 @@ def test_a_recorder_that_falls_behind_loses_nothing(tmp_path):
                    "--record", rec, "--json", js, "--timeout", 100)
     err = Lines(p.stderr)
     with observer(err, port, ["amps/lag/environment/lane_episode_end", "amps/lag/environment/session_end"]) as bus:
-        bus.wait_for(lambda m: isinstance(m, LaneEpisodeEnd) and m.header.episode >= 2)
+        # Frozen near the end: the session then ends within Zenoh's lease (10 s) on any machine, so the
+        # frozen recorder is not taken for a dead one (a lease out is another test's: "left the session").
+        bus.wait_for(lambda m: isinstance(m, LaneEpisodeEnd) and m.header.episode >= 120)
         recorder = children(p.pid)["recorder"]
         os.kill(recorder, signal.SIGSTOP)
         try:  # the session ends meanwhile; the services then wait for the recorder to leave

@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from helpers import Lines, amps, amps_popen, free_port
+from helpers import Lines, amps, amps_here, amps_popen, free_port
 
 SAMPLE = Path(__file__).parent / "data" / "sample.mcap"
 ROOT = Path(__file__).resolve().parent.parent
@@ -77,10 +77,18 @@ ROOT = Path(__file__).resolve().parent.parent
     (["router", "--config", "nosuch.json5"], "nosuch.json5: no such file"),
 ])
 def test_a_flag_that_would_be_ignored_is_one_error_line(args, needle):
-    out = amps(*args, timeout=60, cwd=ROOT)
+    """In this process: the parser and the checks are the command's own (the next test is the same
+    error as a process of its own: exit code 2, one line)."""
+    out = amps_here(*args, cwd=ROOT)
     assert out.returncode == 2, out.stdout + out.stderr
     assert needle in out.stderr and len(out.stderr.strip().splitlines()) == 1, out.stderr
     assert out.stderr.startswith("amps"), out.stderr
+
+
+def test_a_flag_error_is_one_line_and_exit_2_as_a_process_too():
+    for args in (["up", "--router", "foo"], ["replay", "verify", SAMPLE, "--replace", "episodes=50"]):
+        out = amps(*args, timeout=60, cwd=ROOT)
+        assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1 and out.stderr.startswith("amps"), out.stderr
 
 
 def test_replace_takes_comma_joined_settings(tmp_path):

@@ -669,7 +669,7 @@ def test_four_participants_at_once_with_the_experimenters_dashboard(tmp_path, br
         pages["P02"].wait_for_function("() => state.paused && state.phase === 'paused'", timeout=60_000)
         assert "paused the session" in pages["P02"].inner_text("#attention")
         for service in ("environment", "learner", "attention", "teacher"):  # each watchdog's deadline passes, held
-            err.wait_for("[P02] ", f"amps {service}", "paused past --stall-timeout", timeout=120)
+            err.wait_for("[P02] ", f"amps.{service} ", "paused past --stall-timeout", timeout=120)
         assert board()["P02"]["paused"] and p.poll() is None and board()["P02"]["exit"] is None
         assert post("pause", {"participant": "P02", "paused": False}) == {"participant": "P02", "paused": False}
         pages["P02"].wait_for_function("() => !state.paused && state.phase !== 'paused'", timeout=60_000)
