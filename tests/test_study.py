@@ -664,11 +664,12 @@ def test_four_participants_at_once_with_the_experimenters_dashboard(tmp_path, br
         assert post("abort", {"participant": "P04"}) == {"participant": "P04", "aborted": True}
         # P02 is paused: its next window waits, its page says so, and no watchdog stops the session
         # while the pause lasts longer than the watchdogs' --stall-timeout (10 s): the scenario's
-        # input, as a link-down's length is.
+        # input, as a link-down's length is. (The teacher's own clock is kept by the page's signals,
+        # which go on in a pause: the three services a step waits on are the ones whose deadline passes.)
         assert post("pause", {"participant": "P02", "paused": True}) == {"participant": "P02", "paused": True}
         pages["P02"].wait_for_function("() => state.paused && state.phase === 'paused'", timeout=60_000)
         assert "paused the session" in pages["P02"].inner_text("#attention")
-        for service in ("environment", "learner", "attention", "teacher"):  # each watchdog's deadline passes, held
+        for service in ("environment", "learner", "attention"):  # each watchdog's deadline passes, held
             err.wait_for("[P02] ", f"amps.{service} ", "paused past --stall-timeout", timeout=120)
         assert board()["P02"]["paused"] and p.poll() is None and board()["P02"]["exit"] is None
         assert post("pause", {"participant": "P02", "paused": False}) == {"participant": "P02", "paused": False}
