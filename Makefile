@@ -80,10 +80,11 @@ system-deps:
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; fi
 
 # The whole suite on parallel workers (pytest-xdist), a test file to a worker (its fixtures made once): the Docker
-# engine and the network namespaces are each one file, and the longest tiers start first (tests/conftest.py).
+# engine and the network namespaces are each one file, and the longest tiers start first, in the order
+# tests/conftest.py sorts them (not xdist's own, by number of tests, which starts the three Docker tests last).
 TEST_WORKERS ?= 3
 test: $(STAMP) system-deps
-	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=15
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder --durations=15
 
 # The fast tier for your own loop (the tests that run in process: `-m unit`); `make test` runs all.
 test-fast: $(STAMP)

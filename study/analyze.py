@@ -487,8 +487,7 @@ def heatmaps_figure(doc: dict[str, Any], path: Path) -> Path:
     data = figure_data(doc)["5"]
     rows = (("survey", data["survey"]), ("feedback given", data["feedback_given"]))
     fig, axes = plt.subplots(2, len(ACTIONS), figsize=(2.5 * len(ACTIONS) + 1.2, 6.8), dpi=110, squeeze=False)
-    cmap = plt.get_cmap("RdYlGn").copy()
-    cmap.set_bad("0.8")
+    cmap = plt.get_cmap("RdYlGn").with_extremes(bad="0.8")
     im = None
     for i, (name, d) in enumerate(rows):
         score = np.array(d["score"], dtype=float)  # (None: nobody judged) as NaN

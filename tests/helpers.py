@@ -13,6 +13,7 @@ import subprocess
 import sys
 import threading
 import time
+import traceback
 import types
 import urllib.error
 import urllib.request
@@ -40,8 +41,22 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+OFFLINE = {("info",), ("export",), ("keys",), ("experiment",), ("resume",), ("replay", "verify"), ("study", "analyze"),
+           ("study", "readings")}
+"""Commands that read and write files and end (no bus, no server, no signal handler): `amps()` runs them
+in this process (amps_here), which is what they are, without the half second of a fresh interpreter."""
+
+
+def offline(args) -> bool:
+    words = [str(a) for a in args]
+    return (tuple(words[:1]) in OFFLINE or tuple(words[:2]) in OFFLINE) and "--live" not in words
+
+
 def amps(*args: str, timeout: float = 120, **kw) -> subprocess.CompletedProcess:
-    """Run the `amps` command line in a fresh interpreter."""
+    """Run the `amps` command line: an offline command (OFFLINE) in this process, any other (or one
+    given an environment or other arguments of its own) in a fresh interpreter."""
+    if not kw and offline(args):
+        return amps_here(*args)
     return subprocess.run([sys.executable, "-m", "amps.cli", *map(str, args)], capture_output=True, text=True,
                           timeout=timeout, stdin=subprocess.DEVNULL, **kw)
 
@@ -53,7 +68,7 @@ def amps_here(*args, cwd: Path | None = None) -> types.SimpleNamespace:
 
     from amps.cli import main
 
-    out, err, here = io.StringIO(), io.StringIO(), os.getcwd()
+    out, err, here, environ = io.StringIO(), io.StringIO(), os.getcwd(), dict(os.environ)
     try:
         if cwd is not None:
             os.chdir(cwd)
@@ -62,8 +77,13 @@ def amps_here(*args, cwd: Path | None = None) -> types.SimpleNamespace:
                 code = main([str(a) for a in args])
             except SystemExit as e:
                 code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+            except Exception:  # a bug: its traceback and exit 1, as the interpreter's
+                traceback.print_exc()
+                code = 1
     finally:
         os.chdir(here)
+        os.environ.clear()
+        os.environ.update(environ)  # (as a process's: a command's settings end with it)
     return types.SimpleNamespace(returncode=code, stdout=out.getvalue(), stderr=err.getvalue())
 
 

@@ -94,6 +94,17 @@ def test_compose_up_records_the_session_amps_up_records(docker, tmp_path, overri
     assert _content(rec) == _content(local_twin(tmp_path, *flags))
 
 
+def test_the_image_runs_an_experiment_from_its_installed_package(docker):
+    """The image's own install (the Dockerfile's COPY lines and pip command, the only install there
+    is) holds the whole package: an experiment runs in it, from the venv's copy, not the sources'."""
+    where = "import amps.replay, amps.services, amps.study; print(amps.services.__file__)"
+    out = subprocess.run(["docker", "run", "--rm", "--network", "none", "-w", "/tmp", "amps:latest", "sh", "-c",
+                          f"amps experiment --runs 2 --episodes 3 --no-progress && python -c '{where}'"],
+                         env=docker, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and "| amps |" in out.stdout, out.stdout[-2000:] + out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1].startswith("/opt/venv/lib/"), out.stdout
+
+
 def test_compose_web_is_taught_through_the_published_port(docker, tmp_path, browser):
     env = compose_env(docker, tmp_path)
     files = ["-f", "docker-compose.yml", "-f", "docker-compose.web.yml"]

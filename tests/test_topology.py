@@ -3,10 +3,13 @@ the access control and the command lines follow from it, and it is consistent.""
 
 from __future__ import annotations
 
+import collections
+
 import pytest
 
-from amps.engine.topology import CRITICAL_PATH, SERVICES, TOPOLOGY
-from amps.schemas.messages import MESSAGE_TYPES, ServiceReport, SessionConfig, SessionEnd, key_expr
+from amps.engine.nodes import routes
+from amps.engine.topology import CRITICAL_PATH, SERVICES, STEP_SERVICES, TOPOLOGY
+from amps.schemas.messages import MESSAGE_TYPES, ServiceReport, SessionConfig, SessionEnd, decode, encode, key_expr
 from amps.services.access import ingress_rules, publishes, subscribes
 from amps.services.launcher import service_command
 
@@ -22,16 +25,39 @@ def test_every_message_has_one_publisher_and_every_input_one_source():
             assert name not in publishers.get(t, []) or t is SessionEnd, f"{name} consumes its own {t.__name__}"
 
 
-def test_access_control_is_the_table():
-    sid = "t"
-    for name, s in TOPOLOGY.items():
-        put = next(r for r in ingress_rules(sid, name) if r["id"] == f"{sid}.{name}.put")
-        assert sorted(put["key_exprs"]) == sorted(publishes(sid, name))
-        assert set(publishes(sid, name)) == {key_expr(sid, t, name) if t is ServiceReport else key_expr(sid, t)
-                                            for t in s.outputs}
-        sub = next(r for r in ingress_rules(sid, name) if r["id"] == f"{sid}.{name}.sub")
-        want = ["amps/t/**"] if name == "recorder" else sorted({key_expr(sid, t) for t in s.inputs})
-        assert sub["key_exprs"] == subscribes(sid, name) == want
+@pytest.mark.parametrize("cfg", [SessionConfig(session="t", episodes=4, seed=2),
+                                 SessionConfig(session="t", episodes=4, seed=2, attention="noisy", false_negative=0.3, runs=3)],
+                         ids=["one lane", "noisy, three lanes"])
+def test_the_router_lets_each_core_send_what_it_sends_and_hear_what_it_handles(cfg):
+    """The access control (services.access) against the cores themselves, wired in one process
+    through the codec: every message a service's core sends is on a key its rights let it put on,
+    and every message it is given is on a key it may subscribe to. A core that sent on a key the
+    table does not give it would be denied by the router, and its session would stall."""
+    sid = cfg.session
+    nodes = {name: TOPOLOGY[name].core(cfg) for name in STEP_SERVICES}
+    to = routes(nodes.values())
+    sent = {name: set() for name in nodes}
+    heard = {name: set() for name in nodes}
+    queue = collections.deque((name, m) for name, node in nodes.items() for m in node.start())
+    while queue:
+        name, m = queue.popleft()
+        m = decode(encode(m))
+        sent[name].add(type(m))
+        if isinstance(m, SessionEnd):
+            break
+        for node in to.get(type(m), []):
+            other = next(n for n, o in nodes.items() if o is node)
+            heard[other].add(type(m))
+            queue.extend((other, answer) for answer in node.handle(m))
+    else:
+        raise AssertionError("the session did not end")
+    for name in nodes:
+        assert {key_expr(sid, t) for t in sent[name]} <= set(publishes(sid, name)), name
+        assert {key_expr(sid, t) for t in heard[name]} <= set(subscribes(sid, name)), name
+        assert sent[name], f"{name} sent nothing"
+        rules = {r["id"]: r for r in ingress_rules(sid, name)}
+        assert sorted(rules[f"{sid}.{name}.put"]["key_exprs"]) == sorted(publishes(sid, name))
+    assert set().union(*sent.values()) >= {t for t in MESSAGE_TYPES if t.topic[0] in ("environment", "learner")} - {ServiceReport}
 
 
 @pytest.mark.parametrize("cfg, kinds", [
@@ -45,7 +71,7 @@ def test_a_service_runs_the_core_its_kind_and_lanes_say(cfg, kinds):
 
 
 def test_the_table_names_the_services_and_what_each_owns():
-    assert tuple(TOPOLOGY) == SERVICES and CRITICAL_PATH == ("environment", "teacher", "learner")
+    assert CRITICAL_PATH == ("environment", "teacher", "learner") and STEP_SERVICES == SERVICES[:4]
     cfg = SessionConfig(session="x", attention="noisy", false_negative=0.2, teacher="web", feedback_window=3.0)
     for name in TOPOLOGY:  # a service's own settings reach only it
         cmd = service_command(name, cfg)
