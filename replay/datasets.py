@@ -25,7 +25,6 @@ import numpy as np
 
 from amps.core.errors import ConfigError
 from amps.engine.nodes import table_of
-from amps.replay.lanes import LaneSteps
 from amps.replay.steps import Steps
 from amps.schemas.messages import SessionConfig
 
@@ -59,21 +58,12 @@ class Columns:
     """The episodes the recording holds an end of."""
 
 
-def of_steps(s: Steps) -> Columns:
-    """The columns of a one-lane recording's steps."""
-    return Columns(s.episode, s.x, s.y, s.action, s.reward, s.next_x, s.next_y, s.terminated, s.truncated, s.fell,
-                   s.feedback, (s.feedback_source == "web").astype(np.int64), s.reaction_ms, s.truth, s.perceived,
-                   set(s.episode_ends))
-
-
-def of_lane(ls: LaneSteps, lane: int) -> Columns:
-    """The columns of lane `lane` of a many-lane recording (no person: source 0, no reaction time)."""
-    e, t = np.nonzero(ls.action[lane] >= 0)
-    pick = lambda a: a[lane][e, t]  # noqa: E731
-    return Columns(e, pick(ls.x), pick(ls.y), pick(ls.action), pick(ls.reward), pick(ls.next_x), pick(ls.next_y),
-                   pick(ls.terminated), pick(ls.truncated), pick(ls.fell), pick(ls.feedback), np.zeros(len(e), np.int64),
-                   np.full(len(e), -1, np.int64), pick(ls.truth), pick(ls.perceived),
-                   {int(k) for k in np.flatnonzero(~np.isnan(ls.returns[lane]))})
+def of_steps(s: Steps, lane: int = 0) -> Columns:
+    """The columns of one lane of a recording's lane table."""
+    one = s.of_lane(lane)
+    return Columns(one.episode, one.x, one.y, one.action, one.reward, one.next_x, one.next_y, one.terminated, one.truncated,
+                   one.fell, one.feedback, (one.feedback_source == "web").astype(np.int64), one.reaction_ms, one.truth,
+                   one.perceived, {int(e) for e in np.flatnonzero(~np.isnan(s.ends["ret"][lane]))})
 
 
 def episodes(c: Columns, cfg: SessionConfig, lane: int = 0, participant: int = -1, between: tuple[int, int] | None = None) -> list[dict]:

@@ -1,4 +1,4 @@
-"""`amps export`: a recording as pandas tables (Parquet or CSV) and a feedback heat map."""
+"""`amps export`: a recording as pandas tables (Parquet or CSV) and a feedback heat map: one lane or many, one shape."""
 
 from __future__ import annotations
 
@@ -10,16 +10,24 @@ from matplotlib.colors import LinearSegmentedColormap, TwoSlopeNorm
 from matplotlib.patches import Circle, Polygon
 
 from amps.core.tasks.cup import ACTIONS, MOVES
+from amps.engine.cores import conditions_of
 from amps.engine.nodes import table_of
 from amps.lab.plots import _pyplot, save
 from amps.replay.steps import Steps
 
 
 def tables(s: Steps) -> dict[str, pd.DataFrame]:
-    """One row per step, per episode and per feedback given."""
+    """One row per lane-step, per lane-episode and per feedback given (the lane, its condition and
+    run as columns: one lane or many, one shape)."""
     cfg = s.config
+    names = [c.name for c in conditions_of(cfg)]
+
+    def who(lanes: np.ndarray) -> dict:
+        return {"session": cfg.session, "lane": lanes, "condition": pd.Categorical.from_codes(lanes // cfg.runs, names),
+                "run": cfg.run + lanes % cfg.runs}
+
     steps = pd.DataFrame({
-        "session": cfg.session, "run": cfg.run, "episode": s.episode, "step": s.step, "x": s.x, "y": s.y,
+        **who(s.lane), "episode": s.episode, "step": s.step, "x": s.x, "y": s.y,
         "state": table_of(cfg).state(s.x, s.y), "action": pd.Categorical.from_codes(s.action, ACTIONS),
         "perceived_attention": s.perceived, "true_attention": s.truth, "reward": s.reward,
         "next_x": s.next_x, "next_y": s.next_y, "terminated": s.terminated, "truncated": s.truncated,
@@ -28,16 +36,15 @@ def tables(s: Steps) -> dict[str, pd.DataFrame]:
         **{f"p_{a}": s.probs[:, i] for i, a in enumerate(ACTIONS)},
         **{f"candidate_{a}": s.candidates[:, i] for i, a in enumerate(ACTIONS)},
     })
-    eps = sorted(s.episode_ends.items())
+    le, ee = np.nonzero(~np.isnan(s.ends["ret"]))
     episodes = pd.DataFrame({
-        "session": cfg.session, "run": cfg.run, "episode": [e for e, _ in eps], "return": [m.ret[0] for _, m in eps],
-        "steps": [m.steps[0] for _, m in eps], "dropped": [m.dropped[0] for _, m in eps],
-        "truncated": [m.truncated[0] for _, m in eps],
+        **who(le), "episode": ee, "return": s.ends["ret"][le, ee], "steps": s.ends["steps"][le, ee],
+        "dropped": s.ends["dropped"][le, ee] > 0, "truncated": s.ends["truncated"][le, ee] > 0,
     })
-    attended = steps.groupby("episode")["true_attention"].first()
-    episodes["true_attention"] = episodes["episode"].map(attended)
-    feedback = steps.loc[steps["feedback"] != 0, ["session", "run", "episode", "step", "x", "y", "state", "action",
-                                                   "true_attention", "feedback", "feedback_source",
+    attended = steps.groupby(["lane", "episode"])["true_attention"].first()
+    episodes["true_attention"] = [attended.get((lane, e)) for lane, e in zip(le.tolist(), ee.tolist())]
+    feedback = steps.loc[steps["feedback"] != 0, ["session", "lane", "condition", "run", "episode", "step", "x", "y", "state",
+                                                   "action", "true_attention", "feedback", "feedback_source",
                                                    "reaction_ms"]].reset_index(drop=True)
     return {"steps": steps, "episodes": episodes, "feedback": feedback}
 
@@ -86,7 +93,9 @@ def heatmap(s: Steps, path: Path) -> Path:
     ax.set_yticks(range(table.depth))
     ax.set_xlabel("x")
     ax.set_ylabel("y")
-    ax.set_title(f"Net feedback per cell and action\n{s.config.session}: {s.config.algorithm} on {s.config.schedule}", fontsize=9)
+    cfg = s.config
+    what = f"{cfg.algorithm} on {cfg.schedule}" if s.lanes == 1 else f"{s.lanes} lanes ({', '.join(cfg.conditions) or cfg.algorithm})"
+    ax.set_title(f"Net feedback per cell and action\n{cfg.session}: {what}", fontsize=9)
     sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
     fig.colorbar(sm, ax=ax, label="good - bad clicks", shrink=0.8)
     ax.legend(loc="upper left", fontsize=7, bbox_to_anchor=(0, 1.0))

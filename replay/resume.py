@@ -12,60 +12,68 @@ import numpy as np
 from amps.core.attention.schedules import attended_episodes
 from amps.core.simulation import Condition, SimConfig, SimResult, simulate
 from amps.core.teacher import OracleConfig
+from amps.engine.cores import conditions_of
 from amps.engine.nodes import continuation, lane_count, learner_config_of, learner_state, oracle_of, sensor_of, table_of
 from amps.engine.storage import Recording, RecordingError, read_parent
 from amps.lab.plots import COLORS, _pyplot, mean_band, save, shade_attended
-from amps.replay.lanes import lane_steps, verify_lanes
 from amps.replay.verify import proven_checkpoints
 from amps.schemas.messages import LaneCheckpoint, SessionConfig
 
 
 def resume(rec: Recording, from_episode: int, episodes: int, runs: int, schedule: str | None = None,
            seed: int | None = None, session: str | None = None, progress: bool = False,
-           parent: Recording | None = None, proven: bool = False,
-           oracle: OracleConfig | None = None) -> tuple[dict[str, Any], SimResult]:
-    """R simulated continuations of the recorded learner from the start of `from_episode` to `episodes`.
+           parent: Recording | None = None, oracle: OracleConfig | None = None, lane: int = 0) -> tuple[dict[str, Any], SimResult]:
+    """R simulated continuations of lane `lane` of the recorded learner (the one lane of a session of
+    one) from the start of `from_episode` to `episodes`.
 
-    Everything the recording's config says carries over: algorithm, schedule, sensor (brought to
-    its state at `from_episode` with the recorded true attention), oracle, table and learner; the
-    continuations draw the random numbers of runs r, r+1, ..., r+R-1 where r is the recorded run,
-    so continuation 0 on the recorded settings is exactly the rest of the recorded session.
+    Everything the recording's config says of the lane carries over: algorithm, schedule, sensor
+    (brought to its state at `from_episode` with the lane's recorded true attention), oracle, table
+    and learner; the continuations draw the random numbers of runs r, r+1, ..., r+R-1 where r is the
+    lane's run, so continuation 0 on the recorded settings is exactly the rest of the recorded lane.
     `schedule`, `seed` and `oracle` (the continuation's simulated teacher) override the recorded
-    ones; the document names what was overridden."""
+    ones; the document names what was overridden. The checkpoint is the one the whole recording
+    proves (every lane recomputed)."""
     start = rec.session(session)
     cfg = start.config
+    n = lane_count(cfg)
+    if not 0 <= lane < n:
+        raise RecordingError(f"{rec.path}: --lane {lane}: the session has lanes 0..{n - 1}")
     if from_episode < 1:
         raise RecordingError("--from-episode must be at least 1 (episode 0 starts from a fresh learner: use amps experiment)")
     if episodes <= from_episode:
         raise RecordingError(f"--episodes {episodes} must be greater than --from-episode {from_episode}")
-    # (`proven`: the caller proved it on the recording this one is a view of, a lane of many)
-    cp = rec.checkpoint_before(from_episode, cfg.session) if proven else proven_checkpoint(rec, from_episode, cfg.session, parent)
-    overridden = {k: v for k, v in (("schedule", schedule), ("seed", seed)) if v is not None and v != getattr(cfg, k)}
+    cp = proven_checkpoint(rec, from_episode, cfg.session, parent)
+    c = conditions_of(cfg)[lane // cfg.runs]
+    run = cfg.run + lane % cfg.runs
+    overridden = {k: v for k, v in (("schedule", schedule), ("seed", seed)) if v is not None and v != {"schedule": c.schedule,
+                                                                                                          "seed": cfg.seed}[k]}
     if oracle is not None and oracle != oracle_of(cfg):
         overridden["oracle"] = dataclasses.asdict(oracle)
-    schedule = schedule or cfg.schedule
+    schedule = schedule or c.schedule
     sim = SimConfig(seed=cfg.seed if seed is None else seed, episodes=episodes, table=table_of(cfg),
                     oracle=oracle or oracle_of(cfg), learner=learner_config_of(cfg))
-    truth = rec.true_attention(from_episode, cfg.session, parent)  # a noisy sensor's history, up the chain of parents
-    run_ids = range(cfg.run, cfg.run + runs)
-    result = simulate([Condition(cfg.algorithm, schedule, sensor_of(cfg))], run_ids, sim, progress=progress,
-                      learner_state=learner_state(cp), first_episode=from_episode,
-                      warm=lambda tracker: tracker.warm(*truth))
-    recorded = [m.ret[0] for m in rec.episode_ends(cfg.session) if m.header.episode < from_episode]
+    # The lane's true attention (a noisy sensor's history, up the chain of parents), in step order.
+    truth = sorted((m.header.episode, m.header.step, bool(m.attending[m.lanes.index(lane)]))
+                   for m in rec.sensor_history(from_episode, cfg.session, parent) if lane in m.lanes)
+    state = {k: v[lane:lane + 1] for k, v in learner_state(cp, n).items()}
+    run_ids = range(run, run + runs)
+    result = simulate([Condition(c.algorithm, schedule, sensor_of(cfg))], run_ids, sim, progress=progress,
+                      learner_state=state, first_episode=from_episode, warm=lambda tracker: tracker.warm(*zip(*truth)) if truth else None)
+    recorded = [m.ret[m.lanes.index(lane)] for m in rec.episode_ends(cfg.session) if m.header.episode < from_episode and lane in m.lanes]
     auc = result.returns.sum(axis=1)
     unattended = ~result.attended
     doc = {
-        "recording": str(rec.path), "session": cfg.session, "algorithm": cfg.algorithm, "run": cfg.run,
-        "recorded_schedule": cfg.schedule, "schedule": schedule, "seed": sim.seed, "runs": runs,
+        "recording": str(rec.path), "session": cfg.session, "lane": lane, "algorithm": c.algorithm, "run": run,
+        "recorded_schedule": c.schedule, "schedule": schedule, "seed": sim.seed, "runs": runs,
         "run_ids": list(run_ids), "attention": cfg.attention, "sensor": msgspec.to_builtins(sensor_of(cfg)),
         "overridden": overridden,
         "from_episode": from_episode, "episodes": episodes, "recorded_returns": recorded,
-        "recorded_attended": attended_episodes(cfg.schedule, from_episode).tolist(),
+        "recorded_attended": attended_episodes(c.schedule, from_episode).tolist(),
         "attended": result.attended[0].tolist(), "returns": result.returns.tolist(),
         "mean_return": result.returns.mean(axis=0).tolist(),
         "auc_continuation_mean": float(auc.mean()), "auc_continuation_sd": float(auc.std(ddof=1)) if runs > 1 else None,
         "dropped_unattended_mean": float((result.dropped & unattended).sum(axis=1).mean()),
-        "checkpoint": {"episode": cp.header.episode, "tau": cp.tau[0], "next_episode": cp.next_episode},
+        "checkpoint": {"episode": cp.header.episode, "tau": cp.tau[lane], "next_episode": cp.next_episode},
     }
     return doc, result
 
@@ -76,15 +84,9 @@ def proven_episodes(rec: Recording, session: str | None = None, parent: Recordin
     its end. A continuation (resume, crash recovery, the study) starts from one of them only; a
     checkpoint forged or stray on the bus is never one."""
     start = rec.session(session)
-    cfg = start.config
-    if parent is None and cfg.first_episode > 0:
+    if parent is None and start.config.first_episode > 0:
         parent = read_parent(rec, start)
-    if lane_count(cfg) == 1:
-        return proven_checkpoints(rec, cfg.session, parent)
-    v = verify_lanes(lane_steps(rec, cfg.session), parent)
-    upto = v.divergence["episode"] if v.divergence else float("inf")
-    ends = {m.header.episode for m in rec.episode_ends(cfg.session)}
-    return sorted(e for e in rec.checkpoints(cfg.session) if e in ends and e < upto)
+    return proven_checkpoints(rec, start.config.session, parent)
 
 
 def proven_checkpoint(rec: Recording, from_episode: int, session: str | None = None,

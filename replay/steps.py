@@ -1,4 +1,6 @@
-"""A recorded session as per-step arrays, in step order, with what is missing named."""
+"""Every recording as one lane table (docs/design.md, "One recording model"): the recorded
+lane-steps of one session as column arrays in step order (episode, step, lane), one lane or many,
+with what is missing named. verify, export, resume, the study's analysis and the datasets read it."""
 
 from __future__ import annotations
 
@@ -7,6 +9,8 @@ from dataclasses import dataclass, field
 import msgspec
 import numpy as np
 
+from amps.engine.cores import conditions_of
+from amps.engine.nodes import aligned, lane_count
 from amps.engine.storage import PLATFORM_RECORD, Recording
 from amps.schemas.messages import (
     Action,
@@ -27,18 +31,29 @@ PER_STEP = (LaneAction, LaneTransition, LaneFeedback, LaneAttention, LaneTrueAtt
 NAMES = {LaneAction: "Action", LaneTransition: "Transition", LaneAttention: "Attention", LaneTrueAttention: "TrueAttention",
          LaneFeedback: "Feedback", LaneObservation: "Observation"}
 """What a missing message is called for people: its one-run name."""
+KEYED = (LaneAction, LaneTransition, LaneFeedback, LaneTrueAttention)
+"""The messages that say a lane-step was played. Not the perceived attention: the tracker perceives a
+step ahead, also for a lane (or a step) whose episode ends before it comes."""
 
 
 @dataclass
 class Steps:
-    """Column arrays over the K recorded steps of one session (sorted by episode, step)."""
+    """Column arrays over the K recorded lane-steps of one session, sorted by (episode, step, lane):
+    for a session of one lane, its steps."""
 
     start: SessionStart
+    lane: np.ndarray
     episode: np.ndarray
     step: np.ndarray
     x: np.ndarray
     y: np.ndarray
+    """The cup's cell each push started from (the transition's; an older schema's action's)."""
+    obs_x: np.ndarray
+    obs_y: np.ndarray
+    """The cell the step's observation said the cup was in (-1 where the step has none)."""
     action: np.ndarray
+    applied: np.ndarray
+    """The action each transition says the environment applied (the learner's, unless edited)."""
     perceived: np.ndarray
     truth: np.ndarray
     reward: np.ndarray
@@ -51,101 +66,189 @@ class Steps:
     feedback_source: np.ndarray
     """Who gave each feedback: oracle or web (a person)."""
     reaction_ms: np.ndarray
-    """A person's reaction time per feedback (-1: no click, or the oracle)."""
+    """A reaction time per feedback (-1: no click, none stamped, or not recorded)."""
     probs: np.ndarray
+    """(K, 5) action probabilities (NaN where not recorded: many lanes record none)."""
     candidates: np.ndarray
     tau: np.ndarray
     checkpoints: dict[int, LaneCheckpoint]
-    episode_ends: dict[int, LaneEpisodeEnd]
+    ends: dict[str, np.ndarray]
+    """(lanes, episodes) of the recorded episode ends: ret (NaN where none), steps, dropped, truncated (-1 where none)."""
     missing: tuple[int, int, str] | None
-    """A hole: the first (episode, step, type) the recording lacks while later steps are whole."""
+    """A hole: the first (episode, step, type) the recording lacks while later lane-steps are whole."""
     incomplete_from: tuple[int, int] | None
     """Where the recording stops short of the session's end (a cut file, a killed session): the
     first (episode, step) it does not hold whole; None when it holds the session to its end."""
     truncated_file: bool
     """The file itself was cut or corrupt (read up to its last good chunk)."""
+    missing_lane: int = 0
+    """The lane of `missing`."""
     made_on: dict[str, str] = field(default_factory=dict)
     """Where the recording was made (its `platform` metadata; empty for files from before it)."""
+    bad: int = 0
+    """Lane messages left out: arrays that disagree with their lanes, lanes out of range."""
 
     @property
     def config(self) -> SessionConfig:
         return self.start.config
+
+    @property
+    def lanes(self) -> int:
+        return lane_count(self.config)
+
+    @property
+    def episode_ends(self) -> dict[int, list[int]]:
+        """The episodes with a recorded end, and the lanes of each."""
+        le, ee = np.nonzero(~np.isnan(self.ends["ret"]))
+        out: dict[int, list[int]] = {}
+        for lane, e in zip(le.tolist(), ee.tolist()):
+            out.setdefault(e, []).append(lane)
+        return dict(sorted(out.items()))
+
+    def lane_name(self, lane: int) -> str:
+        """A lane for people: `run R` for a session of one lane, `lane L: condition, run R` for many."""
+        cfg = self.config
+        if self.lanes == 1:
+            return f"run {cfg.run}"
+        return f"lane {lane}: {conditions_of(cfg)[lane // cfg.runs].name}, run {cfg.run + lane % cfg.runs}"
+
+    def of_lane(self, lane: int) -> Steps:
+        """The rows of one lane."""
+        keep = self.lane == lane
+        cut = {k: v[keep] for k, v in self.__dict__.items() if isinstance(v, np.ndarray) and v.shape[:1] == self.lane.shape}
+        return Steps(**{**self.__dict__, **cut})
 
     def __len__(self) -> int:
         return len(self.episode)
 
 
 def steps_of(rec: Recording, session: str | None = None) -> Steps:
-    """The per-step table of one session of a recording."""
+    """The lane table of one session of a recording (lane 0 alone for a session of one lane:
+    amps.engine.storage.one_lane_only)."""
     start = rec.session(session)
-    sid, run = start.config.session, start.config.run
-    by: dict[type, dict[tuple[int, int], object]] = {t: {} for t in (*PER_STEP, LaneObservation, LaneCheckpoint, LaneEpisodeEnd)}
-    decided_at: dict[tuple[int, int], tuple[int, int]] = {}
-    """An older schema's action says the cell it was decided from (today's: its transition's cell)."""
-    for e in rec.entries:
-        m = e.msg
-        t = type(m)
-        if t in by and m.header.session == sid and m.header.run == run:  # lane 0's alone (amps.engine.storage.one_lane_only)
-            key = (m.header.episode, m.header.step)
-            if key not in by[t] and e.upgraded and t is LaneAction:
-                old = msgspec.json.decode(e.data, type=Action)
-                decided_at[key] = (old.x, old.y)
-            by[t].setdefault(key, m)
-    # (not the perceived attention: a tracker perceives a step ahead, also one its episode never reaches)
-    keys = sorted(set(by[LaneAction]) | set(by[LaneTransition]) | set(by[LaneFeedback]) | set(by[LaneTrueAttention]))
-    observed = {kk[0] for kk in by[LaneObservation]}
-
-    def lacks(k: tuple[int, int]) -> list[str]:
-        out = [NAMES.get(t, t.__name__) for t in PER_STEP if k not in by[t]]
-        return (["Observation"] if k[1] == 0 and k[0] not in observed else []) + out
-
-    missing = incomplete_from = None
-    complete_keys = []
-    for i, k in enumerate(keys):
-        gap = lacks(k)
-        if gap:
-            # A hole with complete steps after it is a removed message; a gap at the end is where
-            # the recording stops (a cut file, a session killed mid-step).
-            if any(not lacks(later) for later in keys[i + 1:]):
-                missing = (k[0], k[1], gap[0])
-            else:
-                incomplete_from = k
-            break
-        complete_keys.append(k)
     cfg = start.config
-    ended = any(isinstance(m, SessionEnd) and m.header.session == sid for m in rec.of(SessionEnd))
+    sid, run = cfg.session, cfg.run
+    n, e_n, t_n = lane_count(cfg), cfg.episodes, cfg.max_pushes
+    shape = (n, e_n, t_n)
+    a = {k: np.full(shape, v, dtype=d) for k, v, d in (
+        ("action", -1, np.int64), ("candidates", 0, np.int64), ("feedback", 0, np.int64), ("reaction_ms", -1, np.int64),
+        ("perceived", False, bool), ("truth", False, bool), ("x", -1, np.int64), ("y", -1, np.int64),
+        ("obs_x", -1, np.int64), ("obs_y", -1, np.int64), ("reward", np.nan, float), ("next_x", -1, np.int64),
+        ("next_y", -1, np.int64), ("terminated", False, bool), ("truncated", False, bool), ("fell", False, bool),
+        ("tau", np.nan, float), ("source", 0, np.int64), ("applied", -1, np.int64))}
+    probs: np.ndarray | None = None
+    sources = ["oracle"]
+    present = {t: np.zeros(shape, dtype=bool) for t in (*PER_STEP, LaneObservation)}
+    ends = {"ret": np.full((n, e_n), np.nan), **{k: np.full((n, e_n), -1, dtype=np.int64) for k in ("steps", "dropped", "truncated")}}
+    checkpoints: dict[int, LaneCheckpoint] = {}
+    bad = 0
+    for entry in rec.entries:
+        m = entry.msg
+        t = type(m)
+        if t not in present and t is not LaneEpisodeEnd and t is not LaneCheckpoint:
+            continue
+        h = m.header
+        if h.session != sid or h.run != run or not 0 <= h.episode < e_n:
+            continue
+        if t is LaneCheckpoint:
+            checkpoints.setdefault(h.episode, m)
+            continue
+        if not 0 <= h.step < t_n:
+            continue
+        lanes = np.asarray(m.lanes, dtype=np.int64)
+        if not aligned(m) or (len(lanes) and lanes.max() >= n):  # never placed: the lane-steps it claims stay missing
+            bad += 1
+            continue
+        if t is LaneEpisodeEnd:
+            fresh = np.isnan(ends["ret"][lanes, h.episode])
+            ends["ret"][lanes[fresh], h.episode] = np.asarray(m.ret)[fresh]
+            for k in ("steps", "dropped", "truncated"):
+                ends[k][lanes[fresh], h.episode] = np.asarray(getattr(m, k), dtype=np.int64)[fresh]
+            continue
+        fresh = ~present[t][lanes, h.episode, h.step]  # the first recorded of a lane-step is the one taken
+        at = (lanes[fresh], h.episode, h.step)
+        present[t][at] = True
+
+        def put(name: str, values, at=at, fresh=fresh) -> None:
+            a[name][at] = np.asarray(values)[fresh]
+
+        match m:
+            case LaneObservation():
+                put("obs_x", m.x), put("obs_y", m.y)
+            case LaneAttention():
+                put("perceived", m.attending)
+            case LaneTrueAttention():
+                put("truth", m.attending)
+            case LaneAction():
+                put("action", m.action), put("candidates", m.candidates)
+                if m.tau:
+                    put("tau", m.tau)
+                if m.probs:
+                    if probs is None:
+                        probs = np.full((*shape, 5), np.nan)
+                    probs[at] = np.asarray(m.probs, dtype=np.float64)[fresh]
+                if entry.upgraded:  # an older schema's action says the cell it was decided from
+                    old = msgspec.json.decode(entry.data, type=Action)
+                    a["x"][at], a["y"][at] = old.x, old.y
+            case LaneFeedback():
+                put("feedback", m.value)
+                if m.reaction_ms:
+                    put("reaction_ms", m.reaction_ms)
+                if m.source not in sources:
+                    sources.append(m.source)
+                a["source"][at] = sources.index(m.source)
+            case LaneTransition():
+                for f in ("reward", "next_x", "next_y", "terminated", "truncated", "fell"):
+                    put(f, getattr(m, f))
+                put("applied", m.action)
+                keep = a["x"][at] < 0  # (an older schema's action already said the cell)
+                a["x"][at] = np.where(keep, np.asarray(m.x)[fresh], a["x"][at])
+                a["y"][at] = np.where(keep, np.asarray(m.y)[fresh], a["y"][at])
+
+    # The lane-steps the recording says were played, in step order (episode, step, lane).
+    played = np.zeros(shape, dtype=bool)
+    for t in KEYED:
+        played |= present[t]
+    order = lambda arr: arr.transpose(1, 2, 0)  # noqa: E731  (lanes, episodes, steps) -> (episodes, steps, lanes)
+    observed = present[LaneObservation].any(axis=2)  # (lane, episode): the episode's start was observed
+    lacking = np.stack([played & ~present[t] for t in PER_STEP])
+    no_start = played.copy()
+    no_start[:, :, 1:] = False
+    no_start &= ~observed[:, :, None]
+    whole = played & ~lacking.any(axis=0) & ~no_start
+    e_k, t_k, l_k = np.nonzero(order(played))
+    whole_k = order(whole)[e_k, t_k, l_k]
+    gaps = np.flatnonzero(~whole_k)
+    first_gap = int(gaps[0]) if len(gaps) else len(e_k)
+    missing = incomplete_from = None
+    missing_lane = 0
+    if len(gaps):
+        e, t, lane = int(e_k[first_gap]), int(t_k[first_gap]), int(l_k[first_gap])
+        # A hole with whole lane-steps after it is a removed message; a gap at the end is where the
+        # recording stops (a cut file, a session killed mid-step).
+        if whole_k[first_gap:].any():
+            what = "Observation" if no_start[lane, e, t] else next(NAMES[kind] for i, kind in enumerate(PER_STEP) if lacking[i, lane, e, t])
+            missing, missing_lane = (e, t, what), lane
+        else:
+            incomplete_from = (e, t)
+    rows = slice(0, first_gap)
+    lane_k, e_k, t_k = l_k[rows], e_k[rows], t_k[rows]
+    at = (lane_k, e_k, t_k)
+    ended = any(m.header.session == sid for m in rec.of(SessionEnd))
     if missing is None and incomplete_from is None and not ended:
-        if not complete_keys:
+        if not len(e_k):
             incomplete_from = (cfg.first_episode, 0)
         else:
-            e, t = complete_keys[-1]
-            last = by[LaneTransition][(e, t)]
-            incomplete_from = (e + 1, 0) if last.terminated[0] or last.truncated[0] else (e, t + 1)
-    n = len(complete_keys)
-
-    def col(t, f, dtype):  # one lane's value of each complete step
-        return np.array([getattr(by[t][k], f)[0] for k in complete_keys], dtype=dtype).reshape(n)
-
-    acts = [by[LaneAction][k] for k in complete_keys]
-    probs = np.array([a.probs[0] if a.probs else [np.nan] * 5 for a in acts], dtype=np.float64).reshape(n, -1) if n else np.zeros((0, 5))
-    bits = np.array([a.candidates[0] for a in acts], dtype=np.int64)
-    cand = (bits[:, None] >> np.arange(5)) & 1 == 1 if n else np.zeros((0, 5), dtype=bool)
+            e, t, lane = int(e_k[-1]), int(t_k[-1]), int(lane_k[-1])
+            incomplete_from = (e + 1, 0) if a["terminated"][lane, e, t] or a["truncated"][lane, e, t] else (e, t + 1)
+    k = len(e_k)
+    cand = (a["candidates"][at][:, None] >> np.arange(5)) & 1 == 1 if k else np.zeros((0, 5), dtype=bool)
     return Steps(
-        start=start,
-        episode=np.array([k[0] for k in complete_keys], dtype=np.int64), step=np.array([k[1] for k in complete_keys], dtype=np.int64),
-        x=np.array([decided_at.get(k, (by[LaneTransition][k].x[0],))[0] for k in complete_keys], dtype=np.int64).reshape(n),
-        y=np.array([decided_at.get(k, (0, by[LaneTransition][k].y[0]))[1] for k in complete_keys], dtype=np.int64).reshape(n),
-        action=col(LaneAction, "action", np.int64),
-        perceived=col(LaneAttention, "attending", bool), truth=col(LaneTrueAttention, "attending", bool),
-        reward=col(LaneTransition, "reward", np.float64), next_x=col(LaneTransition, "next_x", np.int64),
-        next_y=col(LaneTransition, "next_y", np.int64), terminated=col(LaneTransition, "terminated", bool),
-        truncated=col(LaneTransition, "truncated", bool), fell=col(LaneTransition, "fell", bool),
-        feedback=col(LaneFeedback, "value", np.int64),
-        feedback_source=np.array([by[LaneFeedback][k].source for k in complete_keys], dtype=object).reshape(n),
-        reaction_ms=np.array([(by[LaneFeedback][k].reaction_ms or [-1])[0] for k in complete_keys], dtype=np.int64).reshape(n),
-        probs=probs, candidates=cand,
-        tau=np.array([a.tau[0] if a.tau else np.nan for a in acts], dtype=np.float64).reshape(n),
-        checkpoints={k[0]: v for k, v in by[LaneCheckpoint].items()}, episode_ends={k[0]: v for k, v in by[LaneEpisodeEnd].items()},
-        missing=missing, incomplete_from=incomplete_from, truncated_file=rec.truncated,
-        made_on=rec.metadata.get(PLATFORM_RECORD, {}),
+        start=start, lane=lane_k, episode=e_k, step=t_k,
+        **{f: a[f][at] for f in ("x", "y", "obs_x", "obs_y", "action", "applied", "perceived", "truth", "reward", "next_x", "next_y",
+                                  "terminated", "truncated", "fell", "feedback", "reaction_ms", "tau")},
+        feedback_source=np.array(sources, dtype=object)[a["source"][at]],
+        probs=probs[at] if probs is not None else np.full((k, 5), np.nan), candidates=cand,
+        checkpoints=dict(sorted(checkpoints.items())), ends=ends, missing=missing, missing_lane=missing_lane,
+        incomplete_from=incomplete_from, truncated_file=rec.truncated, made_on=rec.metadata.get(PLATFORM_RECORD, {}), bad=bad,
     )

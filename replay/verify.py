@@ -14,7 +14,8 @@ from amps.core.lanes import COIN, DRAW, Agent, Oracle, Tracker
 from amps.core.learner import Learner
 from amps.core.shaping import algorithm_code, sample
 from amps.core.tasks.cup import Push, push
-from amps.engine.nodes import LANE0, checkpoint_of, lane_of, learner_config_of, learner_state, table_of
+from amps.engine.cores import checkpointed, conditions_of, session_lanes, warm_lanes
+from amps.engine.nodes import checkpoint_of, learner_config_of, learner_state, table_of
 from amps.engine.storage import Recording
 from amps.replay.steps import Steps, steps_of
 
@@ -22,6 +23,9 @@ OLD_MATH_ULPS = 16
 """A recording made with numpy's own exp and log (before amps.core.ieeemath) verifies with its
 decisions exact and its action probabilities within this many units in the last place."""
 DECISIONS = ("action", "action candidates", "feedback")
+DECIDED, LATER = 5, 30
+"""The order of the learner's findings at one lane-step: its decision after the attention it decided
+on and before the push; the rest (checkpoints, the lanes of a step) after everything else."""
 NEVER_PLAYED = "none: the session never played"
 
 
@@ -37,9 +41,12 @@ class Divergence:
     recomputed: str
     where: str = ""
     """Where the recording was made and where it is verified, and whether every decision still matches."""
+    lane: int = 0
+    who: str = ""
+    """The lane for people (Steps.lane_name): `run R` for one lane, `lane L: condition, run R` for many."""
 
     def line(self) -> str:
-        return (f"diverges at (run {self.run}, episode {self.episode}, step {self.step}): {self.what}: "
+        return (f"diverges at ({self.who or f'run {self.run}'}, episode {self.episode}, step {self.step}): {self.what}: "
                 f"recorded {self.recorded}, recomputed {self.recomputed}" + (f"; {self.where}" if self.where else ""))
 
 
@@ -68,6 +75,7 @@ class Verdict:
     """The session's teacher kind: a person's feedback (web) is taken as recorded, not re-derived."""
     comparison: str = ""
     """How the probabilities were compared when not bit for bit (a recording of the old math), for people."""
+    lanes: int = 1
 
     @property
     def identical(self) -> bool:
@@ -85,7 +93,9 @@ class Verdict:
     def line(self) -> str:
         """The verdict of an identical session, for people."""
         exact = "recomputed" if self.comparison else "recomputed bit for bit"
-        what = (f"session {self.session}, {self.steps} steps, {self.actions} actions and {self.checkpoints} checkpoints "
+        many = self.lanes > 1
+        steps = f"{self.lanes} lanes, {self.steps:,} lane-steps, {self.actions:,}" if many else f"{self.steps} steps, {self.actions}"
+        what = (f"session {self.session}, {steps} actions and {self.checkpoints} checkpoints "
                 f"{exact} ({', '.join(self.checked)})")
         if self.teacher == "web":
             what += "; the teacher is a person (web page): their feedback is taken as recorded, not re-derived"
@@ -112,145 +122,219 @@ def _fmt(v) -> str:
     return json.dumps(v)
 
 
-def check_environment(s: Steps) -> list[tuple[int, str, str, str]]:
-    """Transitions recomputed from the recorded cells and actions (batched over steps)."""
+def groups(s: Steps) -> list[slice]:
+    """The rows of each recorded (episode, step), in step order (a lane's rows ascend within it)."""
+    if not len(s):
+        return []
+    cut = np.flatnonzero((np.diff(s.episode) != 0) | (np.diff(s.step) != 0)) + 1
+    bounds = [0, *cut.tolist(), len(s)]
+    return [slice(a, b) for a, b in zip(bounds, bounds[1:])]
+
+
+def chain(s: Steps) -> tuple[np.ndarray, np.ndarray]:
+    """The cup's cell before each lane-step as the recording's own chain says: the start cell at
+    step 0, else the cell its lane's step before ended in. What the learner decided from and the
+    teacher judged; the recorded cell is checked against it."""
     table = table_of(s.config)
-    p = push(table, s.x, s.y, s.action, s.step)
+    by_lane = np.lexsort((s.step, s.episode, s.lane))
+    cx, cy = np.empty_like(s.x), np.empty_like(s.y)
+    cx[by_lane], cy[by_lane] = np.roll(s.next_x[by_lane], 1), np.roll(s.next_y[by_lane], 1)
+    return np.where(s.step == 0, table.start[0], cx), np.where(s.step == 0, table.start[1], cy)
+
+
+def check_environment(s: Steps, cells: tuple[np.ndarray, np.ndarray]) -> list[tuple[int, str, str, str]]:
+    """Each recorded cell the chain's (`cells`), each transition recomputed from its cell and the
+    action it says was applied (batched over lane-steps), and each observation the cell."""
+    table = table_of(s.config)
     out = []
+    cx, cy = cells
+    k = _first((s.x != cx) | (s.y != cy))
+    if k is not None:
+        out.append((k, "cup cell", _fmt([int(s.x[k]), int(s.y[k])]), _fmt([int(cx[k]), int(cy[k])])))
+    p = push(table, s.x, s.y, s.applied, s.step)
     for name, rec, got in (("transition next_x", s.next_x, p.x), ("transition next_y", s.next_y, p.y),
                            ("transition reward", s.reward, p.reward), ("transition terminated", s.terminated, p.terminated),
                            ("transition truncated", s.truncated, p.truncated), ("transition fell", s.fell, p.fell)):
         k = _first(rec != got)
         if k is not None:
             out.append((k, name, _fmt(rec[k]), _fmt(got[k])))
-    # The cell of each step is the start cell (step 0) or the previous step's next cell.
-    prev_x = np.where(s.step == 0, table.start[0], np.roll(s.next_x, 1))
-    prev_y = np.where(s.step == 0, table.start[1], np.roll(s.next_y, 1))
-    k = _first((s.x != prev_x) | (s.y != prev_y))
+    seen = s.obs_x >= 0  # (an older schema observed an episode's start only)
+    k = _first(seen & ((s.obs_x != s.x) | (s.obs_y != s.y)))
     if k is not None:
-        out.append((k, "cup cell", _fmt([int(s.x[k]), int(s.y[k])]), _fmt([int(prev_x[k]), int(prev_y[k])])))
+        out.append((k, "observation", _fmt([int(s.obs_x[k]), int(s.obs_y[k])]), _fmt([int(s.x[k]), int(s.y[k])])))
     return out
 
 
 def check_attention(s: Steps, parent: Recording | None = None) -> list[tuple[int, str, str, str]]:
     """True attention from the schedule; perceived attention from the configured tracker (for a
-    resumed session, its sensor brought to where the parent's was)."""
+    continued session, its sensor brought to where the parent's was), step by step over the lanes."""
     cfg = s.config
-    tracker = Tracker(cfg.seed, cfg.episodes, cfg.max_pushes, [lane_of(cfg)])
+    tracker = Tracker(cfg.seed, cfg.episodes, cfg.max_pushes, session_lanes(cfg))
     if cfg.first_episode > 0 and parent is not None:
-        tracker.warm(*parent.true_attention(cfg.first_episode))
-    truth = tracker.truth_table[0, s.episode]
+        warm_lanes(tracker, parent.sensor_history(cfg.first_episode))
+    truth = tracker.truth_table[s.lane, s.episode]
     out = []
     k = _first(truth != s.truth)
     if k is not None:
         out.append((k, "true attention", _fmt(s.truth[k]), _fmt(truth[k])))
     if tracker.sensor is None:
         perceived = s.truth
-    else:  # the tracker's own per-step perception, run over the recorded truth in step order
-        perceived = np.array([tracker.perceive(int(e), int(t), np.array([x]), LANE0)[0]
-                              for e, t, x in zip(s.episode, s.step, s.truth)], dtype=bool)
+    else:  # the tracker's own perception, run over the recorded truth in step order
+        perceived = np.empty(len(s), dtype=bool)
+        for g in groups(s):
+            perceived[g] = tracker.perceive(int(s.episode[g.start]), int(s.step[g.start]), s.truth[g], s.lane[g])
     k = _first(s.perceived != perceived)
     if k is not None:
         out.append((k, "perceived attention", _fmt(s.perceived[k]), _fmt(perceived[k])))
     return out
 
 
-def check_teacher(s: Steps) -> list[tuple[int, str, str, str]]:
-    """Oracle feedback recomputed from the recorded transitions and true attention."""
+def check_teacher(s: Steps, cells: tuple[np.ndarray, np.ndarray]) -> list[tuple[int, str, str, str]]:
+    """Oracle feedback recomputed from the recorded actions, their cells and true attention."""
     cfg = s.config
-    table = table_of(cfg)
-    oracle = Oracle(cfg.seed, table, [lane_of(cfg)])
-    fb = oracle.replayed(s)
+    oracle = Oracle(cfg.seed, table_of(cfg), session_lanes(cfg))
+    fb = oracle.replayed(s, table_of(cfg).state(*cells))
     out = []
     k = _first(fb != s.feedback)
     if k is not None:
         out.append((k, "feedback", _fmt(s.feedback[k]), _fmt(fb[k])))
     rt = oracle.replayed_reactions(s, s.feedback)  # a simulated participant's, from its own stream
-    k = _first(rt != s.reaction_ms)
+    stamped = s.reaction_ms >= 0 if s.lanes > 1 else np.ones(len(s), dtype=bool)  # (many lanes stamp none)
+    k = _first(stamped & (rt != s.reaction_ms))
     if k is not None:
         out.append((k, "feedback reaction time (ms)", _fmt(s.reaction_ms[k]), _fmt(rt[k])))
     return out
 
 
-def replay_learner(s: Steps, agent: Agent):
-    """Re-drive one learner lane through the recorded steps with the learner's own part of the step
-    (Agent.commit of the recorded action, Agent.learn, Agent.end_episode: what Agent.decide and the
-    learner node do): returns the per-step snapshots it decided from (q, positive, negative, seen
-    rows, tau) and the state after every episode. The decisions themselves are then evaluated for
-    all steps at once (check_learner, with Learner.policy and shaping.sample)."""
-    lr, table = agent.learner, agent.table
+def replay_learner(s: Steps, agent: Agent, cells: tuple[np.ndarray, np.ndarray]):
+    """Re-drive every lane's learner through the recorded lane-steps with the learner's own part of
+    the step (Agent.commit of the recorded action, Agent.learn, Agent.end_episode once no lane's
+    episode goes on: what Agent.decide and the learner node do), a step at a time over its lanes:
+    returns the per-row snapshots it decided from (q, positive, negative, seen rows, tau), the state
+    after every episode, and where the recorded lanes of a step are not the lanes that ran. The
+    decisions themselves are then evaluated for all rows at once (check_learner)."""
+    lr, table, n_lanes = agent.learner, agent.table, s.lanes
     n = len(s)
     q = np.empty((n, 5))
     pos = np.empty((n, 5), dtype=np.int64)
     neg = np.empty((n, 5), dtype=np.int64)
     seen = np.empty((n, 5), dtype=bool)
     tau = np.empty(n)
-    states = table.state(s.x, s.y)
-    after: dict[int, dict[str, np.ndarray]] = {}
+    states = table.state(*cells)
     next_states = table.state(s.next_x, s.next_y)
-    ends = s.terminated | s.truncated
-    for k in range(n):
-        st, sl = states[k], slice(k, k + 1)
-        q[k], pos[k], neg[k], seen[k] = lr.q[0, st], lr.positive[0, st], lr.negative[0, st], lr.seen[0, st]
-        tau[k] = lr.tau[0]
-        agent.commit(states[sl], s.action[sl], s.perceived[sl], LANE0)
-        p = Push(x=s.next_x[sl], y=s.next_y[sl], reward=s.reward[sl], terminated=s.terminated[sl], fell=s.fell[sl],
-                 truncated=s.truncated[sl], state=next_states[sl])
-        agent.learn(states[sl], s.action[sl], p, s.feedback[sl], LANE0)
-        if ends[k]:
+    after: dict[int, dict[str, np.ndarray]] = {}
+    odd: list[tuple[int, str, str, str]] = []
+    ended = s.terminated | s.truncated
+    live, episode = np.arange(n_lanes), None
+    for g in groups(s):
+        e = int(s.episode[g.start])
+        lanes, st = s.lane[g], states[g]
+        if e != episode:  # an episode starts every lane
+            live, episode = np.arange(n_lanes), e
+        if not odd and not np.array_equal(lanes, live):  # a lane-step the session played lacks, or one it never played
+            odd.append((g.start, "the lanes of the step", _fmt(lanes.tolist()), _fmt(live.tolist())))
+        q[g], pos[g], neg[g], seen[g] = lr.q[lanes, st], lr.positive[lanes, st], lr.negative[lanes, st], lr.seen[lanes, st]
+        tau[g] = lr.tau[lanes]
+        agent.commit(st, s.action[g], s.perceived[g], lanes)
+        p = Push(x=s.next_x[g], y=s.next_y[g], reward=s.reward[g], terminated=s.terminated[g], fell=s.fell[g],
+                 truncated=s.truncated[g], state=next_states[g])
+        agent.learn(st, s.action[g], p, s.feedback[g], lanes)
+        live = lanes[~ended[g]]
+        if not len(live):  # no lane's episode goes on
             agent.end_episode()
-            after[int(s.episode[k])] = lr.state_dict()
-    return (q, pos, neg, seen, tau), after
+            after[e] = lr.state_dict()
+            episode = None
+    return (q, pos, neg, seen, tau), after, odd
 
 
 def initial_agent(s: Steps, parent: Recording | None = None) -> Agent:
-    """A fresh learner, or for a resumed session the learner of its parent's checkpoint."""
+    """A fresh learner of every lane, or for a continued session the learner of its parent's checkpoint."""
     cfg = s.config
-    agent = Agent(cfg.seed, table_of(cfg), learner_config_of(cfg), [lane_of(cfg)])
+    agent = Agent(cfg.seed, table_of(cfg), learner_config_of(cfg), session_lanes(cfg))
     if cfg.first_episode > 0:
         if parent is None:
             raise ValueError("a resumed session is verified from its parent recording")
-        agent.learner.load_state_dict(learner_state(parent.checkpoint_before(cfg.first_episode)))
+        agent.learner.load_state_dict(learner_state(parent.checkpoint_before(cfg.first_episode), s.lanes))
     return agent
 
 
-def _checkpoint_difference(cp, state: dict[str, np.ndarray]) -> tuple[str, str, str] | None:
-    """The first field (and index) where a recorded checkpoint differs from the recomputed state."""
+def _checkpoint_difference(cp, state: dict[str, np.ndarray]) -> tuple[str, str, str, int] | None:
+    """The first field (and index) where a recorded checkpoint differs from the recomputed state,
+    and the lane it is of."""
     want = checkpoint_of(cp.header, state, cp.n_states, cp.seed)
+    per_lane = {"q": cp.n_states * 5, "positive": cp.n_states * 5, "negative": cp.n_states * 5, "seen": cp.n_states * 5, "tau": 1}
     for field in ("lanes", "q", "positive", "negative", "seen", "tau", "next_episode"):
         rec, got = getattr(cp, field), getattr(want, field)
         if rec == got:  # plain Python equality: exact, and fast on lists
             continue
         if isinstance(got, list):
             if len(rec) != len(got):
-                return f"checkpoint {field} length", _fmt(len(rec)), _fmt(len(got))
+                return f"checkpoint {field} length", _fmt(len(rec)), _fmt(len(got)), 0
             i = next(i for i, (a, b) in enumerate(zip(rec, got)) if a != b)
-            return f"checkpoint {field}[{i}]", _fmt(rec[i]), _fmt(got[i])
-        return f"checkpoint {field}", _fmt(rec), _fmt(got)
+            return f"checkpoint {field}[{i}]", _fmt(rec[i]), _fmt(got[i]), i // per_lane.get(field, len(got) or 1)
+        return f"checkpoint {field}", _fmt(rec), _fmt(got), 0
     return None
 
 
-def check_learner(s: Steps, parent: Recording | None = None) -> tuple[list[tuple[float, str, str, str]], int, str]:
+def check_episode_ends(s: Steps) -> list[tuple[float, str, str, str]]:
+    """Each recorded episode end (return, steps, dropped, truncated) against its lane-episode's
+    recorded steps, where the recording holds the episode to its last step; and an episode played
+    to its end whose end the recording lacks (of a recording whole to the session's end)."""
+    cfg = s.config
+    ended = s.terminated | s.truncated
+    out: list[tuple[float, str, str, str]] = []
+    if not len(s):
+        return out
+    key = s.lane * cfg.episodes + s.episode
+    size = s.lanes * cfg.episodes
+    last = np.full(size, -1)
+    last[key] = np.arange(len(s))  # (rows ascend: the last row of each lane-episode)
+    whole = np.zeros(size, dtype=bool)
+    whole[key[ended]] = True
+    want = {"ret": np.bincount(key, weights=s.reward, minlength=size), "steps": np.bincount(key, minlength=size),
+            "dropped": np.bincount(key, weights=s.fell, minlength=size) > 0,
+            "truncated": np.bincount(key, weights=s.truncated, minlength=size) > 0}
+    got = {k: v.ravel() for k, v in s.ends.items()}
+    held = ~np.isnan(got["ret"])
+    for k in ("ret", "steps", "dropped", "truncated"):
+        w = want[k].astype(got[k].dtype)
+        bad = np.flatnonzero(whole & held & (got[k] != w))
+        if len(bad):
+            i = min(bad, key=lambda b: last[b])
+            out.append((last[i] + 0.25, f"episode end {'return' if k == 'ret' else k}", _fmt(got[k][i]), _fmt(w[i])))
+    lacking = np.flatnonzero(whole & ~held)
+    if len(lacking) and s.incomplete_from is None:
+        i = min(lacking, key=lambda b: last[b])
+        out.append((last[i] + 0.25, "episode end", "none", f"the end of episode {i % cfg.episodes}"))
+    return out
+
+
+def check_learner(s: Steps, cells: tuple[np.ndarray, np.ndarray], parent: Recording | None = None
+                  ) -> tuple[list[tuple[float, int, str, str, str]], int, str]:
     """Every action (candidates, probabilities, choice, tau) and every checkpoint, bit for bit; and
     how the probabilities compared if not bit for bit (a recording of numpy's own exp and log)."""
     cfg = s.config
     agent = initial_agent(s, parent)
-    (q, pos, neg, seen, tau), after = replay_learner(s, agent)
+    (q, pos, neg, seen, tau), after, odd = replay_learner(s, agent, cells)
+    out = [(k, LATER, *rest) for k, *rest in odd]
     n = len(s)
-    algos = np.full(n, algorithm_code(cfg.algorithm))
-    u = agent.uniforms.gather(s.episode, s.step)
+    algos = np.array([algorithm_code(c.algorithm) for c in conditions_of(cfg)])[s.lane // cfg.runs]
+    u = agent.uniforms.gather(s.episode, s.step, s.lane)
     snap = Learner.of_rows(algos, q, pos, neg, seen, tau, learner_config_of(cfg))
     cand, probs = snap.policy(np.zeros(n, dtype=np.int64), s.perceived, u[:, COIN])
     actions = sample(probs, u[:, DRAW])
-    out: list[tuple[float, str, str, str]] = []
     comparison = ""
-    for name, rec, got in (("action candidates", s.candidates, cand), ("action probabilities", s.probs, probs)):
-        differs = (rec != got).any(axis=1) if n else np.zeros(0, dtype=bool)
+    # (many lanes record no probabilities or tau: what is recorded is compared)
+    has_probs = ~np.isnan(s.probs).any(axis=1) if s.lanes > 1 else np.ones(n, dtype=bool)
+    has_tau = ~np.isnan(s.tau) if s.lanes > 1 else np.ones(n, dtype=bool)
+    for name, rec, got, where in (("action candidates", s.candidates, cand, np.ones(n, dtype=bool)),
+                                  ("action probabilities", s.probs, probs, has_probs)):
+        differs = (rec != got).any(axis=1) & where if n else np.zeros(0, dtype=bool)
         if name == "action probabilities" and differs.any() and not s.made_on:
             # Made before recordings named their math: numpy's own exp and log, whose last bit
             # depends on the CPU. Within the tolerance that is not a divergence; beyond it, the
             # first step beyond it is.
-            far = ulps(rec, got).max(axis=1)
+            far = np.where(where, ulps(rec, got).max(axis=1), 0)
             if far.max() <= OLD_MATH_ULPS:
                 comparison = (f"every decision bit for bit, action probabilities within {OLD_MATH_ULPS} units in the last "
                               f"place (largest {int(far.max())}; {int(differs.sum())} of {n} steps differ): a recording "
@@ -261,85 +345,105 @@ def check_learner(s: Steps, parent: Recording | None = None) -> tuple[list[tuple
             differs = far > OLD_MATH_ULPS
         k = _first(differs) if n else None
         if k is not None:
-            out.append((k, name, _fmt(rec[k]), _fmt(got[k])))
-    for name, rec, got in (("action", s.action, actions), ("action tau", s.tau, tau)):
-        k = _first(rec != got)
+            out.append((k, DECIDED, name, _fmt(rec[k]), _fmt(got[k])))
+    for order, name, rec, got, where in (
+            (DECIDED, "action", s.action, actions, np.ones(n, dtype=bool)), (DECIDED, "action tau", s.tau, tau, has_tau),
+            (LATER, "transition action (the one the environment applied)", s.applied, s.action, np.ones(n, dtype=bool))):
+        k = _first(where & (rec != got))
         if k is not None:
-            out.append((k, name, _fmt(rec[k]), _fmt(got[k])))
-    last_step = {int(e): k for k, e in enumerate(s.episode)}
+            out.append((k, order, name, _fmt(rec[k]), _fmt(got[k])))
+    last_row = {int(e): k for k, e in enumerate(s.episode)}
     checked = 0
     final = max(after, default=None)
     for e, state in sorted(after.items()):
         cp = s.checkpoints.get(e)
-        k = last_step[e] + 0.5
+        k = last_row[e] + 0.5
         if cp is None and e == final and s.incomplete_from is not None:
             break  # the recording stops before the last episode's checkpoint: incomplete, not different
+        if cp is None and not checkpointed(cfg, e):
+            continue
         if cp is None:
-            out.append((k, "checkpoint", "none", f"checkpoint after episode {e}"))
+            out.append((k, LATER, "checkpoint", "none", f"checkpoint after episode {e}"))
             break
         checked += 1
         bad = _checkpoint_difference(cp, state)
         if bad is not None:
-            out.append((k, *bad))
+            out.append((k, LATER, *bad))
             break
     # A checkpoint of an episode the recording never played (a cut file may hold the one of the
     # episode after its last whole step): nothing it could be recomputed from.
     reach = max(after, default=s.config.first_episode - 1) + (1 if s.incomplete_from is not None else 0)
     never = [e for e in sorted(s.checkpoints) if e not in after and e > reach or e < s.config.first_episode]
     if never and len(s):
-        out.append((len(s) - 0.5, "checkpoint", f"one of episode {never[0]}", f"{NEVER_PLAYED} that episode"))
+        out.append((len(s) - 0.5, LATER, "checkpoint", f"one of episode {never[0]}", f"{NEVER_PLAYED} that episode"))
     return out, checked, comparison
 
 
 def verify(s: Steps, parent: Recording | None = None) -> Verdict:
-    """Check a recorded session; the verdict names the first divergence in step order."""
+    """Check a recorded session, one lane or many: every lane re-driven from the recorded inputs,
+    each source re-derived where it is simulated (the environment, the schedule, the noisy sensor,
+    the oracle) and taken as recorded where it is a person's (web feedback, the page's attention).
+    The verdict names the first divergence in step order."""
     cfg = s.config
-    found: list[tuple[float, int, str, str, str]] = []
+    found: list[tuple] = []  # (row, order, what, recorded, recomputed[, lane])
     checked = ["learner", "environment", "attention"]
     if s.missing is not None:
         e, t, what = s.missing
         return Verdict(cfg.session, len(s), 0, 0, checked,
                        Divergence(cfg.run, e, t, f"{what} message", "none (missing from the recording)",
-                                  f"{'an' if what[0] in 'AEIOU' else 'a'} {what}"))
+                                  f"{'an' if what[0] in 'AEIOU' else 'a'} {what}", lane=s.missing_lane,
+                                  who=s.lane_name(s.missing_lane)), lanes=s.lanes)
+    cells = chain(s)
     if cfg.attention == "page":  # perceived from live page signals, true from a person's toggle
         checked[checked.index("attention")] = "attention from the page taken as recorded"
-        attention = []
     else:
-        attention = check_attention(s, parent)
-    for i, (k, *rest) in enumerate(check_environment(s) + attention):
-        found.append((k, i, *rest))
+        found += [(k, i, *rest) for i, (k, *rest) in enumerate(check_attention(s, parent))]
+    # In step order; at one lane-step, what came first in it: the attention the learner decided on,
+    # the decision, the cell and the push, the teacher's feedback, the episode's end, then the rest.
+    found += [(k, 10 + i, *rest) for i, (k, *rest) in enumerate(check_environment(s, cells))]
     if cfg.teacher == "oracle":
         checked.append("teacher (oracle)")
-        found += [(k, 10, *rest) for k, *rest in check_teacher(s)]
-    learner_found, checkpoints, comparison = check_learner(s, parent)
-    found += [(k, 20 + i, *rest) for i, (k, *rest) in enumerate(learner_found)]
+        found += [(k, 20, *rest) for k, *rest in check_teacher(s, cells)]
+    checked.append("episode ends")
+    found += [(k, 25, *rest) for k, *rest in check_episode_ends(s)]
+    learner_found, checkpoints, comparison = check_learner(s, cells, parent)
+    found += [(k, order + i, *rest) for i, (k, order, *rest) in enumerate(learner_found)]
     if not found:
         return Verdict(cfg.session, len(s), len(s), checkpoints, checked, None, s.incomplete_from, recovered(s), cfg.teacher,
-                       comparison)
-    k, _, what, rec, got = min(found, key=lambda f: (f[0], f[1]))
-    i = int(k)
+                       comparison, lanes=s.lanes)
+    k, _, what, rec, got, *lane = min(found, key=lambda f: (f[0], f[1]))
+    i = min(int(k), len(s) - 1)
+    lane = lane[0] if lane else int(s.lane[i])
     where = provenance(s.made_on, not any(f[2] in DECISIONS for f in found))
     return Verdict(cfg.session, len(s), len(s), checkpoints, checked,
-                   Divergence(cfg.run, int(s.episode[i]), int(s.step[i]), what, rec, got, where), s.incomplete_from,
-                   recovered(s), cfg.teacher, comparison)
+                   Divergence(cfg.run, int(s.episode[i]), int(s.step[i]), what, rec, got, where, lane, s.lane_name(lane)),
+                   s.incomplete_from, recovered(s), cfg.teacher, comparison, lanes=s.lanes)
+
+
+def verify_recording(rec: Recording, session: str | None = None, parent: Recording | None = None) -> tuple[Steps, Verdict]:
+    """The lane table of a session of `rec` and its verdict."""
+    s = steps_of(rec, session)
+    return s, verify(s, parent)
 
 
 def proven_checkpoints(rec: Recording, session: str | None = None, parent: Recording | None = None) -> list[int]:
-    """The episodes whose recorded checkpoint a one-lane session's recording proves: recomputed
-    from the recorded inputs bit for bit, before the first divergence, of an episode the recording
-    played to its end. A continuation (resume, crash recovery) starts from one of them only."""
-    s = steps_of(rec, session)
-    v = verify(s, parent)
+    """The episodes whose recorded checkpoint a session's recording proves (one lane or many):
+    recomputed from the recorded inputs bit for bit, before the first divergence, of an episode the
+    recording played to its end for every lane. A continuation (resume, crash recovery, the study)
+    starts from one of them only; a checkpoint forged or stray on the bus is never one."""
+    s, v = verify_recording(rec, session, parent)
     d = v.divergence
     # (a checkpoint of an episode never played is no reason to doubt the ones before it)
     upto = d.episode if d is not None and not d.recomputed.startswith(NEVER_PLAYED) else float("inf")
     played = set(s.episode.tolist())
-    return sorted(e for e in s.checkpoints if e in played and e in s.episode_ends and e < upto)
+    ends = s.episode_ends
+    return sorted(e for e in s.checkpoints if e in played and len(ends.get(e, ())) == s.lanes and e < upto)
 
 
 def recovered(s: Steps) -> str:
     """How much of the session a recording holds, in words."""
     cfg = s.config
-    done = len(s.episode_ends)
+    done = sum(len(lanes) == s.lanes for lanes in s.episode_ends.values())
     file = "a truncated or corrupt file, read up to its last good chunk" if s.truncated_file else "no session end recorded"
-    return f"{file}: {len(s)} whole steps and {done} of {cfg.episodes - cfg.first_episode} episodes recorded"
+    steps = "lane-steps" if s.lanes > 1 else "steps"
+    return f"{file}: {len(s)} whole {steps} and {done} of {cfg.episodes - cfg.first_episode} episodes recorded"

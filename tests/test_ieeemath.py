@@ -210,7 +210,7 @@ def _session(path: Path) -> dict:
                                                 "probs", "candidates", "tau")}
     cols["checkpoints"] = {e: msgspec.to_builtins(msgspec.structs.replace(c, header=msgspec.structs.replace(c.header, stamp_ns=0, seq=0)))
                            for e, c in s.checkpoints.items()}
-    cols["ends"] = {e: (m.ret, m.steps, m.dropped, m.truncated) for e, m in s.episode_ends.items()}
+    cols["ends"] = {k: np.nan_to_num(v, nan=-1.0).tolist() for k, v in s.ends.items()}  # (NaN: no end recorded)
     return cols
 
 

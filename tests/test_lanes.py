@@ -189,13 +189,13 @@ def test_a_lanes_session_over_the_bus_verifies_exports_and_resumes_per_lane(tmp_
     assert "15 lanes (3 conditions x 5 runs)" in out.stdout
 
     v = amps("replay", "verify", rec, "--json", tmp_path / "v.json")
-    assert v.returncode == 0 and f"15 lanes, {res.steps:,} lane-steps and 3 checkpoints recomputed bit for bit" in v.stdout
+    assert v.returncode == 0 and f"15 lanes, {res.steps:,} lane-steps, {res.steps:,} actions and 3 checkpoints recomputed bit for bit" in v.stdout
     info = amps("info", rec)
     assert "15 lanes, 3 conditions x 5 runs" in info.stdout and "ps/two-sessions" in info.stdout
 
     e = amps("export", rec, "--out", tmp_path / "x")
     assert e.returncode == 0, e.stderr
-    steps = pd.read_parquet(tmp_path / "x" / "lane_steps.parquet")
+    steps = pd.read_parquet(tmp_path / "x" / "steps.parquet")
     assert len(steps) == res.steps and set(steps["condition"]) == {"q/two-sessions", "ps/two-sessions", "amps/two-sessions"}
     lane7 = steps[steps["lane"] == 7].sort_values(["episode", "step"])
     assert (lane7["run"] == 2).all() and (lane7["condition"] == "ps/two-sessions").all()
@@ -219,10 +219,10 @@ def test_a_lanes_session_over_the_bus_verifies_exports_and_resumes_per_lane(tmp_
         return transform
 
     for name, kind, at, lane, field, how, said in (
-        ("action", LaneAction, (3, 2), 11, "action", lambda a: (a + 1) % 5, "lane 11 (amps/two-sessions, run 1), episode 3, step 2: action"),
+        ("action", LaneAction, (3, 2), 11, "action", lambda a: (a + 1) % 5, "(lane 11: amps/two-sessions, run 1, episode 3, step 2): action: recorded"),
         ("reward", LaneTransition, (2, 1), 4, "reward", lambda r: r + 5.0,
-         "lane 4 (q/two-sessions, run 4), episode 2, step 1: transition reward"),
-        ("seen", LaneObservation, (2, 2), 9, "x", lambda x: x + 1, "lane 9 (ps/two-sessions, run 4), episode 2, step 2: observation x"),
+         "(lane 4: q/two-sessions, run 4, episode 2, step 1): transition reward: recorded"),
+        ("seen", LaneObservation, (2, 2), 9, "x", lambda x: x + 1, "(lane 9: ps/two-sessions, run 4, episode 2, step 2): observation: recorded"),
     ):
         rewrite(rec, tmp_path / f"{name}.mcap", one_changed(kind, at, lane, field, how))
         v = amps("replay", "verify", tmp_path / f"{name}.mcap")
@@ -239,7 +239,7 @@ def test_a_lanes_session_over_the_bus_verifies_exports_and_resumes_per_lane(tmp_
         r = amps(*cmd[:2], tmp_path / "short.mcap", *cmd[2:]) if cmd[0] == "replay" else amps(cmd[0], tmp_path / "short.mcap", *cmd[1:])
         assert "Traceback" not in r.stderr, r.stderr
     v = amps("replay", "verify", tmp_path / "short.mcap")
-    assert v.returncode == 1 and "episode 1, step 0: the recording lacks its feedback" in v.stdout
+    assert v.returncode == 1 and "episode 1, step 0): Feedback message: recorded none" in v.stdout
 
     # A checkpoint's Q-table changed: named by its episode and the first lane that differs.
     def q(topic, m):
@@ -249,13 +249,13 @@ def test_a_lanes_session_over_the_bus_verifies_exports_and_resumes_per_lane(tmp_
 
     rewrite(rec, tmp_path / "q.mcap", q)
     v = amps("replay", "verify", tmp_path / "q.mcap")
-    assert v.returncode == 1 and "diverges at lane 6 (ps/two-sessions, run 1), episode 19: checkpoint q" in v.stdout, v.stdout
+    assert v.returncode == 1 and "diverges at (lane 6: ps/two-sessions, run 1, episode 19, step" in v.stdout and "): checkpoint q[" in v.stdout, v.stdout
 
     # A file cut short is identical for what it holds, and says where it stops.
     data = rec.read_bytes()
     (tmp_path / "cut.mcap").write_bytes(data[: len(data) // 2])
     v = amps("replay", "verify", tmp_path / "cut.mcap")
-    assert v.returncode == 3 and "identical" in v.stdout and "the recording stops at episode" in v.stdout, v.stdout
+    assert v.returncode == 3 and "identical for what is recorded" in v.stdout and "incomplete from episode" in v.stdout, v.stdout
     r = amps("replay", "verify", rec, "--algorithm", "q")
     assert r.returncode == 2 and "re-drive one lane's learner" in r.stderr
 
@@ -330,7 +330,7 @@ def test_a_killed_service_of_a_lanes_session_continues_from_the_last_lane_checkp
     assert child.session().config.first_episode == restart["continued_from_episode"]
     # The broken part (its last observation has no push) is identical for what it holds.
     v = amps("replay", "verify", tmp_path / "lk.mcap")
-    assert v.returncode == 3 and "cut or killed: identical for what it holds" in v.stdout, v.stdout + v.stderr
+    assert v.returncode == 3 and "identical for what is recorded" in v.stdout and "incomplete from episode" in v.stdout, v.stdout + v.stderr
     v = amps("replay", "verify", restart["recording"])
     assert v.returncode == 0 and "identical" in v.stdout, v.stdout + v.stderr
 

@@ -28,7 +28,7 @@ import numpy as np
 from amps.core.attention.schedules import attended_episodes
 from amps.core.attention.sensor import NoisySensor, SensorConfig
 from amps.core.learner import Decision, Learner, LearnerConfig
-from amps.core.randomness import Uniforms, purpose
+from amps.core.randomness import BLOCK_EPISODES, STREAMS, Uniforms, purpose
 from amps.core.shaping import algorithm_code, sample
 from amps.core.tasks.cup import N_ACTIONS, Outcomes, Push, Table
 from amps.core.teacher import MIRROR, OracleConfig, feedback_for, reaction_times, true_label
@@ -75,9 +75,16 @@ class LaneUniforms:
             self._episode = episode
         return self._data[step].take(lanes, axis=0)
 
-    def gather(self, episodes: np.ndarray, steps: np.ndarray) -> np.ndarray:
-        """Lane 0's uniforms at many (episode, step) pairs, shape (pairs, purposes) (replay)."""
-        return self.uniforms.gather(episodes, steps)[self.row[0]]
+    def gather(self, episodes: np.ndarray, steps: np.ndarray, lanes: np.ndarray) -> np.ndarray:
+        """The uniforms of many (episode, step, lane) triples, shape (triples, purposes) (replay):
+        one generator per block, whatever the order of the triples."""
+        episodes, steps, rows = np.asarray(episodes), np.asarray(steps), self.row[np.asarray(lanes, dtype=np.int64)]
+        blocks, within = np.divmod(episodes, BLOCK_EPISODES)
+        out = np.empty((len(episodes), len(STREAMS[self.uniforms.stream][1])))
+        for b in np.unique(blocks):
+            sel = blocks == b
+            out[sel] = self.uniforms.block(int(b))[rows[sel], within[sel], steps[sel]]
+        return out
 
 
 class Tracker:
@@ -169,18 +176,18 @@ class Oracle:
         return np.where(median > 0, reaction_times(median, self.delay.at(episode, step, lanes)[:, 0]), -1)
 
     def replayed_reactions(self, s, feedback: np.ndarray) -> np.ndarray:
-        """Lane 0's reaction times at recorded steps `s` given their feedback (-1 where none was
-        given, or the teacher has none), as the teacher stamped them: verify."""
-        if self.delay is None or not self.reaction_ms[0] > 0:
+        """The reaction times at recorded lane-steps `s` given their feedback (-1 where none was
+        given, or the lane's teacher has none), as the teacher stamped them: verify."""
+        if self.delay is None:
             return np.full(len(s), -1, dtype=np.int64)
-        rt = reaction_times(self.reaction_ms[0], self.delay.gather(s.episode, s.step)[:, 0])
+        median = self.reaction_ms[s.lane]
+        rt = np.where(median > 0, reaction_times(median, self.delay.gather(s.episode, s.step, s.lane)[:, 0]), -1)
         return np.where(np.asarray(feedback) != 0, rt, -1)
 
-    def replayed(self, s) -> np.ndarray:
-        """Lane 0's feedback recomputed at recorded steps `s` (amps.replay.steps.Steps): verify."""
-        mirror = self.mirror.gather(s.episode, s.step)[:, 0] if self.mirror else None
-        return self.feedback(self.uniforms.gather(s.episode, s.step), self.table.state(s.x, s.y), s.action, s.truth,
-                             np.zeros(len(s), dtype=np.int64), mirror)
+    def replayed(self, s, states: np.ndarray) -> np.ndarray:
+        """The feedback recomputed at recorded lane-steps `s` (amps.replay.steps.Steps) from `states`: verify."""
+        mirror = self.mirror.gather(s.episode, s.step, s.lane)[:, 0] if self.mirror else None
+        return self.feedback(self.uniforms.gather(s.episode, s.step, s.lane), states, s.action, s.truth, s.lane, mirror)
 
 
 class Agent:

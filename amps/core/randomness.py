@@ -62,6 +62,10 @@ class Uniforms:
             self._block = block
         return self._data
 
+    def block(self, block: int) -> np.ndarray:
+        """Uniforms of one block for every run, shape (runs, BLOCK_EPISODES, steps, purposes)."""
+        return self._load(block)
+
     def episode(self, episode: int) -> np.ndarray:
         """Uniforms of one episode for every run, shape (runs, steps, purposes)."""
         block, within = divmod(int(episode), BLOCK_EPISODES)

@@ -1,4 +1,4 @@
-"""`amps export`: a recording as Parquet (or CSV) tables, and for one lane a feedback heat map."""
+"""`amps export`: a recording as Parquet (or CSV) tables and a feedback heat map, a Minari dataset, or a Foxglove file."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from amps.cli.commands.common import given, refuse
 from amps.cli.commands.recordings import read_recording
 from amps.core.errors import ConfigError
 from amps.engine.flags import non_negative_int, output_dir, output_file
+from amps.engine.nodes import lane_count
 from amps.replay.export import write
-from amps.replay.lanes import export_lanes, is_lanes, lane_steps
 from amps.replay.steps import steps_of
 
 
@@ -36,7 +36,7 @@ def add(name: str, p: argparse.ArgumentParser) -> dict[str, argparse.ArgumentPar
 
 
 def cmd_minari(args) -> int:
-    from amps.replay.datasets import episodes, of_lane, of_steps  # lazy: Minari, only here
+    from amps.replay.datasets import episodes, of_steps  # lazy: Minari, only here
     from amps.replay.datasets import write as write_dataset  # lazy: as above
 
     if args.recording.is_dir():  # a study folder: its participants' live episodes, one dataset
@@ -58,16 +58,12 @@ def cmd_minari(args) -> int:
     else:
         rec = read_recording(args.recording)
         cfg = rec.session(args.session).config
-        if is_lanes(rec.session(args.session)):
-            ls = lane_steps(rec, args.session)
-            lanes = [args.lane] if args.lane is not None else range(len(ls.action))
-            if args.lane is not None and args.lane >= len(ls.action):
-                raise ConfigError(f"--lane {args.lane}: the session has lanes 0..{len(ls.action) - 1}")
-            buffers = [b for k in lanes for b in episodes(of_lane(ls, k), cfg, lane=k)]
-        else:
-            if args.lane is not None:
-                raise ConfigError(f"--lane: {args.recording} holds one lane")
-            buffers = episodes(of_steps(steps_of(rec, args.session)), cfg)
+        s = steps_of(rec, args.session)
+        if args.lane is not None and not 0 <= args.lane < s.lanes:
+            raise ConfigError(f"--lane {args.lane}: the session has lanes 0..{s.lanes - 1}" if s.lanes > 1
+                              else f"--lane: {args.recording} holds one lane")
+        lanes = [args.lane] if args.lane is not None else range(s.lanes)
+        buffers = [b for k in lanes for b in episodes(of_steps(s, k), cfg, lane=k)]
         what = f"session {cfg.session} ({cfg.algorithm} on {cfg.schedule}, seed {cfg.seed}, run {cfg.run}) of {args.recording}"
     ds = write_dataset(args.minari, buffers, cfg, f"Episodes of {what}, recorded by amps.", args.minari_root)
     print(f"wrote Minari dataset {args.minari}: {ds.total_episodes} episodes, {ds.total_steps} steps "
@@ -77,10 +73,7 @@ def cmd_minari(args) -> int:
 
 def cmd_export(args) -> int:
     rec = read_recording(args.recording)
-    if is_lanes(rec.session(args.session)):
-        paths = export_lanes(lane_steps(rec, args.session), args.out, csv=args.csv)
-    else:
-        paths = write(steps_of(rec, args.session), args.out, csv=args.csv)
+    paths = write(steps_of(rec, args.session), args.out, csv=args.csv)
     for p in paths:
         print(f"wrote {p}")
     return 0
@@ -90,14 +83,9 @@ def cmd_foxglove(args) -> int:
     from amps.replay.foxglove import export as export_foxglove  # lazy: only this export
 
     rec = read_recording(args.recording)
-    start = rec.session(args.session)
-    if is_lanes(start):
-        lane = args.lane or 0
-        n = len(start.config.conditions or (None,)) * start.config.runs
-        if lane >= n:
-            raise ConfigError(f"--lane {lane}: the session has lanes 0..{n - 1}")
-    elif args.lane is not None:
-        raise ConfigError(f"--lane: {args.recording} holds one lane")
+    n = lane_count(rec.session(args.session).config)
+    if args.lane is not None and not args.lane < n:
+        raise ConfigError(f"--lane {args.lane}: the session has lanes 0..{n - 1}" if n > 1 else f"--lane: {args.recording} holds one lane")
     n = export_foxglove(rec, args.foxglove, args.session, args.lane or 0)
     print(f"wrote {args.foxglove}: {n:,} messages, the recording's and Foxglove's /table, /tf, /scene, /log, /plot/return, "
           "/plot/reward (open it in Foxglove or Lichtblick; layout: docs/foxglove-layout.json)")

@@ -13,11 +13,10 @@ from amps.core.errors import ConfigError
 from amps.core.shaping import ALGORITHMS
 from amps.engine.flags import Parser, add_bus_flags, non_negative_int, output_file, positive_float, seconds, session_id
 from amps.engine.nodes import SENSOR_SETTINGS as SENSOR_FLAGS
+from amps.engine.nodes import lane_count
 from amps.engine.topology import SERVICES
 from amps.replay.counterfactual import counterfactual
-from amps.replay.lanes import is_lanes, lane_steps, verify_lanes
-from amps.replay.steps import steps_of
-from amps.replay.verify import verify
+from amps.replay.verify import verify_recording
 from amps.schemas.messages import LaneObservation, LaneTransition, SessionConfig
 
 PLAY_WAIT = 30.0
@@ -141,7 +140,7 @@ def cmd_verify(args) -> int:
             raise ConfigError("--algorithm and --replace algorithm=...: give the algorithm once")
         changes["algorithm"] = args.algorithm
 
-    if changes and is_lanes(rec.session(args.session)):
+    if changes and lane_count(rec.session(args.session).config) > 1:
         raise ConfigError("--algorithm and --replace re-drive one lane's learner: for many lanes, run the changed "
                           "conditions with amps experiment (or resume a lane with amps resume --lane)")
     if changes:
@@ -154,26 +153,17 @@ def cmd_verify(args) -> int:
               f"first {rec.contested[0]}: which one the session used cannot be told")
         return 1
     t0 = time.perf_counter()
-
-    if is_lanes(rec.session(args.session)):
-        lv = verify_lanes(lane_steps(rec, args.session), parent)
-        dt = time.perf_counter() - t0
-        if args.json:
-            write_json(args.json, {"identical": lv.identical, "lanes": lv.lanes, "steps": lv.steps,
-                                   "checkpoints": lv.checkpoints, "seconds": dt, "divergence": lv.divergence})
-        print(lv.line + (f" (verified in {dt:.3f} s)" if lv.identical else ""))
-        return 1 if not lv.identical else INCOMPLETE if lv.incomplete_from is not None else 0
-    s = steps_of(rec, args.session)
-    v = verify(s, parent)
+    s, v = verify_recording(rec, args.session, parent)
     dt = time.perf_counter() - t0
     if args.json:
         write_json(args.json, {"identical": v.identical, "bit_for_bit": v.bit_for_bit, "comparison": v.comparison,
-                               "made_on": s.made_on, "steps": v.steps, "checkpoints": v.checkpoints,
-                                         "checked": v.checked, "seconds": dt, "complete": v.complete,
-                                         "incomplete_from": v.incomplete_from, "recovered": v.recovered,
-                                         "divergence": v.divergence.__dict__ if v.divergence else None})
+                               "made_on": s.made_on, "lanes": v.lanes, "steps": v.steps, "checkpoints": v.checkpoints,
+                               "checked": v.checked, "seconds": dt, "complete": v.complete,
+                               "incomplete_from": v.incomplete_from, "recovered": v.recovered, "left_out": s.bad,
+                               "divergence": v.divergence.__dict__ if v.divergence else None})
     if v.identical:
-        print(v.line() + f" (verified in {dt:.3f} s)")
+        print(v.line() + (f"; {s.bad} lane messages left out (arrays that disagree with their lanes)" if s.bad else "")
+              + f" (verified in {dt:.3f} s)")
         return 0 if v.complete else INCOMPLETE
     print(f"session {v.session}: {v.divergence.line()}")
     return 1

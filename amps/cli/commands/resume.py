@@ -25,11 +25,10 @@ from amps.engine.flags import (
     seed_arg,
     session_id,
 )
-from amps.engine.nodes import oracle_of
+from amps.engine.nodes import lane_count, oracle_of
 from amps.engine.storage import lineage
 from amps.engine.topology import validate_config
-from amps.replay.lanes import is_lanes, lane_recording
-from amps.replay.resume import live_config, proven_checkpoint, proven_episodes, resume
+from amps.replay.resume import live_config, proven_episodes, resume
 from amps.services.session import add_config_flags
 
 TEACHER_FLAGS = ("feedback_prob", "accuracy", "confusion", "silent_cell")
@@ -73,7 +72,7 @@ def check_resume(p: argparse.ArgumentParser, args) -> None:
 
 def cmd_resume(args) -> int:
     rec = read_recording(args.recording)
-    many = is_lanes(rec.session(args.session))
+    many = lane_count(rec.session(args.session).config) > 1
     if many and args.live:
         raise ConfigError("--live continues a one-lane session; a lane of many resumes in simulation")
     if many != (args.lane is not None):
@@ -81,14 +80,7 @@ def cmd_resume(args) -> int:
     if args.live and args.parent is not None:
         raise ConfigError("--parent goes with a resume in simulation; live, each service finds every recording of the "
                           "chain at the path it names or beside its child")
-    if many:
-        # The lane's view holds its sensor's history over the chain: it needs no parent after this.
-        # Its checkpoint is proven on the whole recording (every lane recomputed) before.
-        parent = parent_of(rec, args.session, args.parent)
-        proven_checkpoint(rec, args.from_episode, args.session, parent)
-        rec, parent = lane_recording(rec, args.lane, args.session, parent), None
-    else:
-        parent = parent_of(rec, args.session, args.parent)
+    parent = parent_of(rec, args.session, args.parent)
     if args.live:
         from amps.services.launcher import up  # lazy: Zenoh, only for bus commands
 
@@ -114,8 +106,8 @@ def cmd_resume(args) -> int:
 
         validate_config(msgspec.structs.replace(start, **changes))
     oracle = OracleConfig(**{**dataclasses.asdict(oracle_of(start)), **changes}) if changes else None
-    doc, _ = resume(rec, args.from_episode, args.episodes, args.runs or 100, args.schedule, args.seed, args.session, proven=many,
-                    progress=not args.no_progress, parent=parent, oracle=oracle)
+    doc, _ = resume(rec, args.from_episode, args.episodes, args.runs or 100, args.schedule, args.seed, args.session,
+                    progress=not args.no_progress, parent=parent, oracle=oracle, lane=args.lane or 0)
     over = "; overridden: " + ", ".join(f"{k} {v}" for k, v in doc["overridden"].items()) if doc["overridden"] else ""
     print(f"resumed {doc['session']} ({doc['algorithm']}, run {doc['run']}, attention {doc['attention']}) at episode "
           f"{doc['from_episode']} from the checkpoint of episode {doc['checkpoint']['episode']} (tau "
