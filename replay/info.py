@@ -40,11 +40,8 @@ def describe(rec: Recording) -> dict[str, Any]:
             "parent_recording": start.parent_recording, "parent_episode": start.parent_episode,
             "versions": start.versions, "config": msgspec.to_builtins(cfg), "logins": start.logins,
             "lanes": lane_count(cfg), "conditions": [c.name for c in conditions_of(cfg)], "runs": cfg.runs,
+            "auc_per_condition": {c.name: float(per[i * cfg.runs:(i + 1) * cfg.runs].mean()) for i, c in enumerate(conditions_of(cfg))},
         })
-        if lane_count(cfg) > 1:  # many lanes: the mean AUC per condition
-            sessions[-1].update(
-                auc_per_condition={c.name: float(per[i * cfg.runs:(i + 1) * cfg.runs].mean())
-                                   for i, c in enumerate(conditions_of(cfg))})
     return {
         "path": str(rec.path), "bytes": rec.total_bytes, "messages": len(rec.entries),
         "format_version": rec.format_version, "schema_version": rec.schema_version,

@@ -97,6 +97,13 @@ class Steps:
         return lane_count(self.config)
 
     @property
+    def detailed(self) -> bool:
+        """Whether the session records every decision's probabilities and tau and the oracle's
+        reaction times (one lane does, for a person's page and the study; many lanes record what
+        they decide, not how): where not, what is recorded is compared."""
+        return self.lanes == 1
+
+    @property
     def episode_ends(self) -> dict[int, list[int]]:
         """The episodes with a recorded end, and the lanes of each."""
         le, ee = np.nonzero(~np.isnan(self.ends["ret"]))

@@ -199,7 +199,7 @@ def check_teacher(s: Steps, cells: tuple[np.ndarray, np.ndarray]) -> list[tuple[
     if k is not None:
         out.append((k, "feedback", _fmt(s.feedback[k]), _fmt(fb[k])))
     rt = oracle.replayed_reactions(s, s.feedback)  # a simulated participant's, from its own stream
-    stamped = s.reaction_ms >= 0 if s.lanes > 1 else np.ones(len(s), dtype=bool)  # (many lanes stamp none)
+    stamped = np.full(len(s), s.detailed) | (s.reaction_ms >= 0)
     k = _first(stamped & (rt != s.reaction_ms))
     if k is not None:
         out.append((k, "feedback reaction time (ms)", _fmt(s.reaction_ms[k]), _fmt(rt[k])))
@@ -324,9 +324,9 @@ def check_learner(s: Steps, cells: tuple[np.ndarray, np.ndarray], parent: Record
     cand, probs = snap.policy(np.zeros(n, dtype=np.int64), s.perceived, u[:, COIN])
     actions = sample(probs, u[:, DRAW])
     comparison = ""
-    # (many lanes record no probabilities or tau: what is recorded is compared)
-    has_probs = ~np.isnan(s.probs).any(axis=1) if s.lanes > 1 else np.ones(n, dtype=bool)
-    has_tau = ~np.isnan(s.tau) if s.lanes > 1 else np.ones(n, dtype=bool)
+    # (many lanes record no probabilities or tau: what is recorded is compared; Steps.detailed)
+    has_probs = np.full(n, s.detailed) | ~np.isnan(s.probs).any(axis=1)
+    has_tau = np.full(n, s.detailed) | ~np.isnan(s.tau)
     for name, rec, got, where in (("action candidates", s.candidates, cand, np.ones(n, dtype=bool)),
                                   ("action probabilities", s.probs, probs, has_probs)):
         differs = (rec != got).any(axis=1) & where if n else np.zeros(0, dtype=bool)

@@ -127,10 +127,9 @@ class Summary:
             case SessionStart() if not self.logins:
                 self.start_ns, self.logins = msg.header.stamp_ns, dict(msg.logins)
             case LaneEpisodeEnd() if msg.header.episode in self.episodes and msg.header.episode not in self.by_episode:
-                many = len(msg.lanes) > 1  # many lanes: the mean return, the cups dropped over the lanes
-                self.by_episode[msg.header.episode] = (float(np.mean(msg.ret)) if many else msg.ret[0], int(sum(msg.dropped)))
-                if many:
-                    self.lane_returns[msg.header.episode] = msg.ret
+                # the mean return over the lanes (one lane: its return), the cups dropped over them
+                self.by_episode[msg.header.episode] = (float(np.mean(msg.ret)), int(sum(msg.dropped)))
+                self.lane_returns[msg.header.episode] = msg.ret
                 if self.bar is not None:
                     self.bar.update(1)
                     self.bar.set_postfix(ret=f"{self.by_episode[msg.header.episode][0]:.0f}", dropped=sum(d for _, d in self.by_episode.values()),

@@ -39,7 +39,13 @@ def test_a_person_teaches_through_the_page(tmp_path, browser):
                 page.wait_for_function("() => state.phase !== 'open' || JSON.stringify(state.window) !== '[0,0]'")
                 page.evaluate("ws.send(JSON.stringify({type: 'click', value: 1, episode: 0, step: 0}))")
                 page.wait_for_function("() => state.last && state.last.reason === 'late'")
-                assert page.inner_text("#status") == "click refused (late)"
+                # The page says so until another window opens after the click (on a loaded machine the
+                # next may open first: then it opens with no word of the last one).
+                phase, window, during, said = page.evaluate(
+                    "[state.phase, JSON.stringify(state.window), JSON.stringify(state.last.during), "
+                    "document.getElementById('status').textContent]")
+                later = phase in ("showing", "open") and window != during
+                assert said == ("" if later else "click refused (late)"), (phase, window, during, said)
                 return None
             if len(drawn) == 3:  # the README's picture: a window open, the countdown running
                 page.screenshot(path=str(tmp_path / "teacher.png"))

@@ -281,9 +281,8 @@ class Recording:
         rec, upto, sid, seen = self, before_episode, session, set()
         while True:
             cfg = rec.session(sid).config
-            lanes = lane_count(cfg) > 1
             out += [m for m in rec.of(LaneTrueAttention)
-                    if m.header.session == cfg.session and (lanes or m.header.run == cfg.run) and m.header.episode < upto]
+                    if m.header.session == cfg.session and m.header.run == cfg.run and m.header.episode < upto]
             if cfg.first_episode == 0 or cfg.attention != "noisy":  # a scheduled tracker has no state to carry
                 return out
             seen.add(rec.path.resolve())

@@ -35,6 +35,16 @@ def add(name: str, p: argparse.ArgumentParser) -> dict[str, argparse.ArgumentPar
     return {"export": ex}
 
 
+def check_lane(args, lanes: int) -> None:
+    """--lane names one of the session's lanes; a session of one has no lane to choose."""
+    if args.lane is None:
+        return
+    if lanes == 1:
+        raise ConfigError(f"--lane: {args.recording} holds one lane")
+    if args.lane >= lanes:
+        raise ConfigError(f"--lane {args.lane}: the session has lanes 0..{lanes - 1}")
+
+
 def cmd_minari(args) -> int:
     from amps.replay.datasets import episodes, of_steps  # lazy: Minari, only here
     from amps.replay.datasets import write as write_dataset  # lazy: as above
@@ -59,9 +69,7 @@ def cmd_minari(args) -> int:
         rec = read_recording(args.recording)
         cfg = rec.session(args.session).config
         s = steps_of(rec, args.session)
-        if args.lane is not None and not 0 <= args.lane < s.lanes:
-            raise ConfigError(f"--lane {args.lane}: the session has lanes 0..{s.lanes - 1}" if s.lanes > 1
-                              else f"--lane: {args.recording} holds one lane")
+        check_lane(args, s.lanes)
         lanes = [args.lane] if args.lane is not None else range(s.lanes)
         buffers = [b for k in lanes for b in episodes(of_steps(s, k), cfg, lane=k)]
         what = f"session {cfg.session} ({cfg.algorithm} on {cfg.schedule}, seed {cfg.seed}, run {cfg.run}) of {args.recording}"
@@ -83,9 +91,7 @@ def cmd_foxglove(args) -> int:
     from amps.replay.foxglove import export as export_foxglove  # lazy: only this export
 
     rec = read_recording(args.recording)
-    n = lane_count(rec.session(args.session).config)
-    if args.lane is not None and not args.lane < n:
-        raise ConfigError(f"--lane {args.lane}: the session has lanes 0..{n - 1}" if n > 1 else f"--lane: {args.recording} holds one lane")
+    check_lane(args, lane_count(rec.session(args.session).config))
     n = export_foxglove(rec, args.foxglove, args.session, args.lane or 0)
     print(f"wrote {args.foxglove}: {n:,} messages, the recording's and Foxglove's /table, /tf, /scene, /log, /plot/return, "
           "/plot/reward (open it in Foxglove or Lichtblick; layout: docs/foxglove-layout.json)")
