@@ -45,7 +45,8 @@ def timed(pythonpath: str | None, rec: Path) -> dict:
     env = dict(os.environ)
     if pythonpath:
         env["PYTHONPATH"] = pythonpath
-    out = subprocess.run([sys.executable, "-c", TIME, str(rec)], check=True, capture_output=True, text=True, env=env, timeout=900)
+    out = subprocess.run([sys.executable, "-c", TIME, str(rec)], check=True, capture_output=True, text=True, env=env, timeout=900,
+                         cwd=rec.parent)  # (not this tree: `python -c` imports from its folder first)
     return json.loads(out.stdout)
 
 

@@ -5,13 +5,14 @@ with what is missing named. verify, export, resume, the study's analysis and the
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from itertools import chain
 
 import msgspec
 import numpy as np
 
 from amps.engine.cores import conditions_of
-from amps.engine.nodes import aligned, lane_count
-from amps.engine.storage import PLATFORM_RECORD, Recording
+from amps.engine.nodes import ARRAYS, OPTIONAL, lane_count
+from amps.engine.storage import PLATFORM_RECORD, Entry, Recording
 from amps.schemas.messages import (
     Action,
     LaneAction,
@@ -129,89 +130,117 @@ class Steps:
         return len(self.episode)
 
 
+FILL = {"x": -1, "y": -1, "action": -1, "candidates": 0, "attending": False, "value": 0, "reaction_ms": -1, "tau": np.nan,
+        "reward": np.nan, "next_x": -1, "next_y": -1, "terminated": False, "truncated": False, "fell": False, "ret": np.nan,
+        "steps": -1, "dropped": -1}
+"""A column's value where the recording holds none."""
+
+
+def _columns(t: type, msgs: list, lanes_n: int) -> tuple[dict[str, np.ndarray], int]:
+    """The messages of one lane type as flat columns, one element per (message, lane): `lane`,
+    `episode`, `step`, `order` (the message's place in the file) and its arrays; a message whose
+    arrays disagree with its lanes, whose lanes do not ascend or name a lane the session lacks is
+    left out (and counted)."""
+    fields, optional = ARRAYS[t], OPTIONAL.get(t, ())
+    nl = [len(m.lanes) for m in msgs]
+    ok = [all(len(getattr(m, f)) == n for f in fields) and all(len(getattr(m, f)) in (0, n) for f in optional)
+          for m, n in zip(msgs, nl)]
+    kept = [i for i, keep in enumerate(ok) if keep]
+    good = [msgs[i] for i in kept]
+    counts = np.array([len(m.lanes) for m in good], dtype=np.int64)
+    owner = np.repeat(np.arange(len(good)), counts)
+    lanes = np.fromiter(chain.from_iterable(m.lanes for m in good), np.int64, int(counts.sum()))
+    wrong = (lanes < 0) | (lanes >= lanes_n)
+    wrong[1:] |= (owner[1:] == owner[:-1]) & (lanes[1:] <= lanes[:-1])  # (the lanes of a message ascend)
+    bad = np.zeros(len(good), dtype=bool)
+    bad[owner[wrong]] = True
+    keep = ~bad[owner]
+    out = {"lane": lanes[keep], "order": np.array(kept, dtype=np.int64)[owner][keep],
+           "episode": np.repeat(np.array([m.header.episode for m in good], dtype=np.int64), counts)[keep],
+           "step": np.repeat(np.array([m.header.step for m in good], dtype=np.int64), counts)[keep]}
+    for f in fields:
+        out[f] = np.array(list(chain.from_iterable(getattr(m, f) for m in good)))[keep] if len(lanes) else np.zeros(0)
+    for f in optional:
+        if f == "probs":
+            rows = list(chain.from_iterable(m.probs or [[np.nan] * 5] * n for m, n in zip(good, counts.tolist())))
+            out[f] = np.array(rows, dtype=np.float64).reshape(-1, 5)[keep]
+        else:
+            out[f] = np.array(list(chain.from_iterable(getattr(m, f) or [FILL[f]] * n for m, n in zip(good, counts.tolist()))),
+                              dtype=np.float64 if f == "tau" else np.int64)[keep]
+    return out, len(msgs) - len(good) + int(bad.sum())
+
+
 def steps_of(rec: Recording, session: str | None = None) -> Steps:
     """The lane table of one session of a recording (lane 0 alone for a session of one lane:
-    amps.engine.storage.one_lane_only)."""
+    amps.engine.storage.one_lane_only). The first recorded message of a lane-step is the one taken."""
     start = rec.session(session)
     cfg = start.config
     sid, run = cfg.session, cfg.run
     n, e_n, t_n = lane_count(cfg), cfg.episodes, cfg.max_pushes
     shape = (n, e_n, t_n)
-    a = {k: np.full(shape, v, dtype=d) for k, v, d in (
-        ("action", -1, np.int64), ("candidates", 0, np.int64), ("feedback", 0, np.int64), ("reaction_ms", -1, np.int64),
-        ("perceived", False, bool), ("truth", False, bool), ("x", -1, np.int64), ("y", -1, np.int64),
-        ("obs_x", -1, np.int64), ("obs_y", -1, np.int64), ("reward", np.nan, float), ("next_x", -1, np.int64),
-        ("next_y", -1, np.int64), ("terminated", False, bool), ("truncated", False, bool), ("fell", False, bool),
-        ("tau", np.nan, float), ("source", 0, np.int64), ("applied", -1, np.int64))}
-    probs: np.ndarray | None = None
-    sources = ["oracle"]
-    present = {t: np.zeros(shape, dtype=bool) for t in (*PER_STEP, LaneObservation)}
-    ends = {"ret": np.full((n, e_n), np.nan), **{k: np.full((n, e_n), -1, dtype=np.int64) for k in ("steps", "dropped", "truncated")}}
+    by: dict[type, list] = {t: [] for t in (*PER_STEP, LaneObservation, LaneEpisodeEnd)}
+    decided: list[tuple[Entry, object]] = []
+    """An older schema's action says the cell it was decided from (today's: its transition's cell)."""
     checkpoints: dict[int, LaneCheckpoint] = {}
-    bad = 0
     for entry in rec.entries:
         m = entry.msg
         t = type(m)
-        if t not in present and t is not LaneEpisodeEnd and t is not LaneCheckpoint:
+        if t not in by and t is not LaneCheckpoint:
             continue
         h = m.header
         if h.session != sid or h.run != run or not 0 <= h.episode < e_n:
             continue
         if t is LaneCheckpoint:
             checkpoints.setdefault(h.episode, m)
+        elif 0 <= h.step < t_n:
+            by[t].append(m)
+            if entry.upgraded and t is LaneAction:
+                decided.append((entry, m))
+    a = {k: np.full(shape, FILL[f], dtype=d) for k, f, d in (
+        ("action", "action", np.int64), ("candidates", "candidates", np.int64), ("feedback", "value", np.int64),
+        ("reaction_ms", "reaction_ms", np.int64), ("perceived", "attending", bool), ("truth", "attending", bool),
+        ("x", "x", np.int64), ("y", "y", np.int64), ("obs_x", "x", np.int64), ("obs_y", "y", np.int64), ("reward", "reward", float),
+        ("next_x", "next_x", np.int64), ("next_y", "next_y", np.int64), ("terminated", "terminated", bool),
+        ("truncated", "truncated", bool), ("fell", "fell", bool), ("tau", "tau", float), ("source", "x", np.int64),
+        ("applied", "action", np.int64))}
+    a["source"][:] = 0
+    probs: np.ndarray | None = None
+    present = {t: np.zeros(shape, dtype=bool) for t in (*PER_STEP, LaneObservation)}
+    ends = {k: np.full((n, e_n), FILL[k], dtype=float if k == "ret" else np.int64) for k in ("ret", "steps", "dropped", "truncated")}
+    sources = ["oracle"]
+    bad = 0
+    into = {LaneObservation: {"x": "obs_x", "y": "obs_y"}, LaneAttention: {"attending": "perceived"},
+            LaneTrueAttention: {"attending": "truth"}, LaneAction: {"action": "action", "candidates": "candidates", "tau": "tau"},
+            LaneFeedback: {"value": "feedback", "reaction_ms": "reaction_ms"},
+            LaneTransition: {"x": "x", "y": "y", "action": "applied", "reward": "reward", "next_x": "next_x", "next_y": "next_y",
+                             "terminated": "terminated", "truncated": "truncated", "fell": "fell"}}
+    for t, msgs in by.items():
+        if not msgs:
             continue
-        if not 0 <= h.step < t_n:
-            continue
-        lanes = np.asarray(m.lanes, dtype=np.int64)
-        if not aligned(m) or (len(lanes) and lanes.max() >= n):  # never placed: the lane-steps it claims stay missing
-            bad += 1
-            continue
+        c, left_out = _columns(t, msgs, n)
+        bad += left_out
         if t is LaneEpisodeEnd:
-            fresh = np.isnan(ends["ret"][lanes, h.episode])
-            ends["ret"][lanes[fresh], h.episode] = np.asarray(m.ret)[fresh]
-            for k in ("steps", "dropped", "truncated"):
-                ends[k][lanes[fresh], h.episode] = np.asarray(getattr(m, k), dtype=np.int64)[fresh]
+            flat, first = np.unique(c["lane"] * e_n + c["episode"], return_index=True)  # (the first of each)
+            for k in ends:
+                ends[k].flat[flat] = c[k][first]
             continue
-        fresh = ~present[t][lanes, h.episode, h.step]  # the first recorded of a lane-step is the one taken
-        at = (lanes[fresh], h.episode, h.step)
-        present[t][at] = True
-
-        def put(name: str, values, at=at, fresh=fresh) -> None:
-            a[name][at] = np.asarray(values)[fresh]
-
-        match m:
-            case LaneObservation():
-                put("obs_x", m.x), put("obs_y", m.y)
-            case LaneAttention():
-                put("perceived", m.attending)
-            case LaneTrueAttention():
-                put("truth", m.attending)
-            case LaneAction():
-                put("action", m.action), put("candidates", m.candidates)
-                if m.tau:
-                    put("tau", m.tau)
-                if m.probs:
-                    if probs is None:
-                        probs = np.full((*shape, 5), np.nan)
-                    probs[at] = np.asarray(m.probs, dtype=np.float64)[fresh]
-                if entry.upgraded:  # an older schema's action says the cell it was decided from
-                    old = msgspec.json.decode(entry.data, type=Action)
-                    a["x"][at], a["y"][at] = old.x, old.y
-            case LaneFeedback():
-                put("feedback", m.value)
-                if m.reaction_ms:
-                    put("reaction_ms", m.reaction_ms)
-                if m.source not in sources:
-                    sources.append(m.source)
-                a["source"][at] = sources.index(m.source)
-            case LaneTransition():
-                for f in ("reward", "next_x", "next_y", "terminated", "truncated", "fell"):
-                    put(f, getattr(m, f))
-                put("applied", m.action)
-                keep = a["x"][at] < 0  # (an older schema's action already said the cell)
-                a["x"][at] = np.where(keep, np.asarray(m.x)[fresh], a["x"][at])
-                a["y"][at] = np.where(keep, np.asarray(m.y)[fresh], a["y"][at])
-
+        flat, first = np.unique((c["lane"] * e_n + c["episode"]) * t_n + c["step"], return_index=True)
+        present[t].flat[flat] = True
+        for f, name in into.get(t, {}).items():
+            a[name].flat[flat] = c[f][first]
+        if t is LaneAction and "probs" in c and not np.isnan(c["probs"][first]).all():
+            probs = np.full((n * e_n * t_n, 5), np.nan)
+            probs[flat] = c["probs"][first]
+            probs = probs.reshape(*shape, 5)
+        if t is LaneFeedback:
+            names = [m.source for m in msgs]
+            sources += [x for x in dict.fromkeys(names) if x not in sources]
+            code = {x: i for i, x in enumerate(sources)}
+            per = np.array([code[m.source] for m in msgs], dtype=np.int64)
+            a["source"].flat[flat] = per[c["order"][first]]
+    for entry, m in reversed(decided):  # an older schema's action: the cell it was decided from (the first one's)
+        old = msgspec.json.decode(entry.data, type=Action)
+        a["x"][0, m.header.episode, m.header.step], a["y"][0, m.header.episode, m.header.step] = old.x, old.y
     # The lane-steps the recording says were played, in step order (episode, step, lane).
     played = np.zeros(shape, dtype=bool)
     for t in KEYED:

@@ -231,7 +231,7 @@ def replay_learner(s: Steps, agent: Agent, cells: tuple[np.ndarray, np.ndarray])
         lanes, st = s.lane[g], states[g]
         if e != episode:  # an episode starts every lane
             live, episode = np.arange(n_lanes), e
-        if not odd and not np.array_equal(lanes, live):  # a lane-step the session played lacks, or one it never played
+        if not odd and (len(lanes) != len(live) or (lanes != live).any()):  # a lane-step played lacks, or one never played
             odd.append((g.start, "the lanes of the step", _fmt(lanes.tolist()), _fmt(live.tolist())))
         q[g], pos[g], neg[g], seen[g] = lr.q[lanes, st], lr.positive[lanes, st], lr.negative[lanes, st], lr.seen[lanes, st]
         tau[g] = lr.tau[lanes]

@@ -30,6 +30,7 @@ from amps.schemas.messages import (
     LaneAction,
     LaneAttention,
     LaneCheckpoint,
+    LaneEpisodeEnd,
     LaneFeedback,
     LaneObservation,
     LaneTransition,
@@ -206,10 +207,12 @@ def ignored_settings(cfg: SessionConfig) -> list[tuple[list[str], str]]:
     return out
 
 
-_ARRAYS = {LaneObservation: ("x", "y"), LaneAttention: ("attending",), LaneTrueAttention: ("attending",),
-           LaneAction: ("action", "candidates"), LaneFeedback: ("value",),
-           LaneTransition: ("x", "y", "action", "reward", "next_x", "next_y", "terminated", "truncated", "fell")}
-_OPTIONAL = {LaneFeedback: ("reaction_ms",), LaneAction: ("probs", "tau")}
+ARRAYS = {LaneObservation: ("x", "y"), LaneAttention: ("attending",), LaneTrueAttention: ("attending",),
+          LaneAction: ("action", "candidates"), LaneFeedback: ("value",),
+          LaneTransition: ("x", "y", "action", "reward", "next_x", "next_y", "terminated", "truncated", "fell"),
+          LaneEpisodeEnd: ("ret", "steps", "dropped", "truncated")}
+"""The arrays of each lane message: one value per listed lane."""
+OPTIONAL = {LaneFeedback: ("reaction_ms",), LaneAction: ("probs", "tau")}
 """Arrays a lane message may leave empty (none for any lane)."""
 
 
@@ -217,8 +220,8 @@ def aligned(msg: Message) -> bool:
     """Every array of a lane step message has one value per listed lane, and the lanes ascend."""
     lanes = msg.lanes
     n = len(lanes)
-    return (all(len(getattr(msg, f)) == n for f in _ARRAYS.get(type(msg), ()))
-            and all(len(getattr(msg, f)) in (0, n) for f in _OPTIONAL.get(type(msg), ()))
+    return (all(len(getattr(msg, f)) == n for f in ARRAYS.get(type(msg), ()))
+            and all(len(getattr(msg, f)) in (0, n) for f in OPTIONAL.get(type(msg), ()))
             and all(map(operator.lt, lanes, lanes[1:])))
 
 
