@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from itertools import chain
+from operator import attrgetter
 
 import msgspec
 import numpy as np
@@ -142,10 +143,13 @@ def _columns(t: type, msgs: list, lanes_n: int) -> tuple[dict[str, np.ndarray], 
     arrays disagree with its lanes, whose lanes do not ascend or name a lane the session lacks is
     left out (and counted)."""
     fields, optional = ARRAYS[t], OPTIONAL.get(t, ())
-    nl = [len(m.lanes) for m in msgs]
-    ok = [all(len(getattr(m, f)) == n for f in fields) and all(len(getattr(m, f)) in (0, n) for f in optional)
-          for m, n in zip(msgs, nl)]
-    kept = [i for i, keep in enumerate(ok) if keep]
+    size = len(msgs)
+    nl = np.fromiter(map(len, map(attrgetter("lanes"), msgs)), np.int64, size)
+    ok = np.ones(size, dtype=bool)
+    for f in (*fields, *optional):
+        lengths = np.fromiter(map(len, map(attrgetter(f), msgs)), np.int64, size)
+        ok &= (lengths == nl) | ((lengths == 0) & (f in optional))
+    kept = np.flatnonzero(ok).tolist()
     good = [msgs[i] for i in kept]
     counts = np.array([len(m.lanes) for m in good], dtype=np.int64)
     owner = np.repeat(np.arange(len(good)), counts)

@@ -213,7 +213,7 @@ def replay_learner(s: Steps, agent: Agent, cells: tuple[np.ndarray, np.ndarray])
     returns the per-row snapshots it decided from (q, positive, negative, seen rows, tau), the state
     after every episode, and where the recorded lanes of a step are not the lanes that ran. The
     decisions themselves are then evaluated for all rows at once (check_learner)."""
-    lr, table, n_lanes = agent.learner, agent.table, s.lanes
+    lr, table = agent.learner, agent.table
     n = len(s)
     q = np.empty((n, 5))
     pos = np.empty((n, 5), dtype=np.int64)
@@ -223,28 +223,53 @@ def replay_learner(s: Steps, agent: Agent, cells: tuple[np.ndarray, np.ndarray])
     states = table.state(*cells)
     next_states = table.state(s.next_x, s.next_y)
     after: dict[int, dict[str, np.ndarray]] = {}
-    odd: list[tuple[int, str, str, str]] = []
-    ended = s.terminated | s.truncated
-    live, episode = np.arange(n_lanes), None
+    ended = (s.terminated | s.truncated).tolist()
     for g in groups(s):
-        e = int(s.episode[g.start])
         lanes, st = s.lane[g], states[g]
-        if e != episode:  # an episode starts every lane
-            live, episode = np.arange(n_lanes), e
-        if not odd and (len(lanes) != len(live) or (lanes != live).any()):  # a lane-step played lacks, or one never played
-            odd.append((g.start, "the lanes of the step", _fmt(lanes.tolist()), _fmt(live.tolist())))
         q[g], pos[g], neg[g], seen[g] = lr.q[lanes, st], lr.positive[lanes, st], lr.negative[lanes, st], lr.seen[lanes, st]
         tau[g] = lr.tau[lanes]
         agent.commit(st, s.action[g], s.perceived[g], lanes)
         p = Push(x=s.next_x[g], y=s.next_y[g], reward=s.reward[g], terminated=s.terminated[g], fell=s.fell[g],
                  truncated=s.truncated[g], state=next_states[g])
         agent.learn(st, s.action[g], p, s.feedback[g], lanes)
-        live = lanes[~ended[g]]
-        if not len(live):  # no lane's episode goes on
+        if all(ended[g]):  # no lane's episode goes on
             agent.end_episode()
-            after[e] = lr.state_dict()
-            episode = None
-    return (q, pos, neg, seen, tau), after, odd
+            after[int(s.episode[g.start])] = lr.state_dict()
+    return (q, pos, neg, seen, tau), after
+
+
+def check_lanes_of_steps(s: Steps) -> list[tuple[int, str, str, str]]:
+    """Each recorded (episode, step) holds exactly the lanes that ran in it: every lane at an
+    episode's first step, then those whose step before did not end their episode (the recording's
+    last step may stop short: where it stops, Steps says)."""
+    cfg = s.config
+    if not len(s):
+        return []
+    pos = np.full((s.lanes, cfg.episodes, cfg.max_pushes + 1), -1)
+    pos[s.lane, s.episode, s.step] = np.arange(len(s))
+    ended = s.terminated | s.truncated
+    before = pos[s.lane, s.episode, np.maximum(s.step - 1, 0)]
+    never = (s.step > 0) & ((before < 0) | ended[np.maximum(before, 0)])  # a lane-step after its lane's episode ended
+    after = pos[s.lane, s.episode, s.step + 1]
+    if s.incomplete_from is not None:  # what comes from where the recording stops is not there to check
+        ie, it = s.incomplete_from
+        excused = (s.episode > ie) | ((s.episode == ie) & (s.step + 1 >= it))
+    else:
+        excused = np.zeros(len(s), dtype=bool)
+    out = []
+    k = _first(never)
+    if k is not None:
+        out.append((k, "a lane-step after its lane's episode ended", "recorded", "none"))
+    start = s.step == 0
+    counts = np.bincount(s.episode[start], minlength=cfg.episodes)
+    short = np.flatnonzero((counts > 0) & (counts < s.lanes))
+    if len(short):
+        k = int(np.flatnonzero(start & (s.episode == short[0]))[0])
+        out.append((k, "the lanes at the episode's start", str(int(counts[short[0]])), str(s.lanes)))
+    k = _first(~ended & (after < 0) & ~excused)
+    if k is not None:
+        out.append((k, "the lane's next step", "none", f"step {int(s.step[k]) + 1}"))
+    return out
 
 
 def initial_agent(s: Steps, parent: Recording | None = None) -> Agent:
@@ -315,8 +340,8 @@ def check_learner(s: Steps, cells: tuple[np.ndarray, np.ndarray], parent: Record
     how the probabilities compared if not bit for bit (a recording of numpy's own exp and log)."""
     cfg = s.config
     agent = initial_agent(s, parent)
-    (q, pos, neg, seen, tau), after, odd = replay_learner(s, agent, cells)
-    out = [(k, LATER, *rest) for k, *rest in odd]
+    (q, pos, neg, seen, tau), after = replay_learner(s, agent, cells)
+    out = [(k, LATER, *rest) for k, *rest in check_lanes_of_steps(s)]
     n = len(s)
     algos = np.array([algorithm_code(c.algorithm) for c in conditions_of(cfg)])[s.lane // cfg.runs]
     u = agent.uniforms.gather(s.episode, s.step, s.lane)
