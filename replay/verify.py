@@ -224,10 +224,12 @@ def replay_learner(s: Steps, agent: Agent, cells: tuple[np.ndarray, np.ndarray])
     next_states = table.state(s.next_x, s.next_y)
     after: dict[int, dict[str, np.ndarray]] = {}
     ended = (s.terminated | s.truncated).tolist()
+    starts: dict[int, np.ndarray] = {}  # tau changes only where an episode ends: each episode's, at its start
     for g in groups(s):
         lanes, st = s.lane[g], states[g]
-        q[g], pos[g], neg[g], seen[g] = lr.q[lanes, st], lr.positive[lanes, st], lr.negative[lanes, st], lr.seen[lanes, st]
-        tau[g] = lr.tau[lanes]
+        q[g], pos[g], neg[g], seen[g] = lr.table_rows(st, lanes)
+        if int(s.episode[g.start]) not in starts:
+            starts[int(s.episode[g.start])] = lr.tau.copy()
         agent.commit(st, s.action[g], s.perceived[g], lanes)
         p = Push(x=s.next_x[g], y=s.next_y[g], reward=s.reward[g], terminated=s.terminated[g], fell=s.fell[g],
                  truncated=s.truncated[g], state=next_states[g])
@@ -235,6 +237,9 @@ def replay_learner(s: Steps, agent: Agent, cells: tuple[np.ndarray, np.ndarray])
         if all(ended[g]):  # no lane's episode goes on
             agent.end_episode()
             after[int(s.episode[g.start])] = lr.state_dict()
+    if n:
+        episodes = sorted(starts)
+        tau[:] = np.stack([starts[e] for e in episodes])[np.searchsorted(episodes, s.episode), s.lane]
     return (q, pos, neg, seen, tau), after
 
 

@@ -133,6 +133,12 @@ class Learner:
         watched = np.flatnonzero(attended)
         self._flat("seen")[self._rows(states, lanes)[watched], actions[watched]] = True
 
+    def table_rows(self, states: np.ndarray, lanes=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Copies of the (q, positive, negative, seen) rows of the given lanes in `states`: what a
+        decision reads (replay keeps them per recorded step)."""
+        rows = self._rows(states, lanes)
+        return tuple(self._flat(k).take(rows, axis=0) for k in ("q", "positive", "negative", "seen"))
+
     @classmethod
     def of_rows(cls, algorithms, q, positive, negative, seen, tau, config: "LearnerConfig") -> "Learner":
         """A learner whose lane k has one state holding the given rows: evaluates `policy` for many
