@@ -153,7 +153,7 @@ def _columns(t: type, msgs: list, lanes_n: int) -> tuple[dict[str, np.ndarray], 
     good = [msgs[i] for i in kept]
     counts = np.array([len(m.lanes) for m in good], dtype=np.int64)
     owner = np.repeat(np.arange(len(good)), counts)
-    lanes = np.fromiter(chain.from_iterable(m.lanes for m in good), np.int64, int(counts.sum()))
+    lanes = np.fromiter(chain.from_iterable(map(attrgetter("lanes"), good)), np.int64, int(counts.sum()))
     wrong = (lanes < 0) | (lanes >= lanes_n)
     wrong[1:] |= (owner[1:] == owner[:-1]) & (lanes[1:] <= lanes[:-1])  # (the lanes of a message ascend)
     bad = np.zeros(len(good), dtype=bool)
@@ -163,7 +163,7 @@ def _columns(t: type, msgs: list, lanes_n: int) -> tuple[dict[str, np.ndarray], 
            "episode": np.repeat(np.array([m.header.episode for m in good], dtype=np.int64), counts)[keep],
            "step": np.repeat(np.array([m.header.step for m in good], dtype=np.int64), counts)[keep]}
     for f in fields:
-        out[f] = np.array(list(chain.from_iterable(getattr(m, f) for m in good)))[keep] if len(lanes) else np.zeros(0)
+        out[f] = np.array(list(chain.from_iterable(map(attrgetter(f), good))))[keep] if len(lanes) else np.zeros(0)
     for f in optional:
         if f == "probs":
             rows = list(chain.from_iterable(m.probs or [[np.nan] * 5] * n for m, n in zip(good, counts.tolist())))

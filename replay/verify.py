@@ -225,18 +225,21 @@ def replay_learner(s: Steps, agent: Agent, cells: tuple[np.ndarray, np.ndarray])
     after: dict[int, dict[str, np.ndarray]] = {}
     ended = (s.terminated | s.truncated).tolist()
     starts: dict[int, np.ndarray] = {}  # tau changes only where an episode ends: each episode's, at its start
+    tq, tp, tn, ts = lr.tables()
+    rows = lr.row_index(states, s.lane)
     for g in groups(s):
-        lanes, st = s.lane[g], states[g]
-        q[g], pos[g], neg[g], seen[g] = lr.table_rows(st, lanes)
-        if int(s.episode[g.start]) not in starts:
-            starts[int(s.episode[g.start])] = lr.tau.copy()
+        lanes, st, r = s.lane[g], states[g], rows[g]
+        q[g], pos[g], neg[g], seen[g] = tq.take(r, axis=0), tp.take(r, axis=0), tn.take(r, axis=0), ts.take(r, axis=0)
+        e = s.episode[g.start]
+        if e not in starts:
+            starts[e] = lr.tau.copy()
         agent.commit(st, s.action[g], s.perceived[g], lanes)
         p = Push(x=s.next_x[g], y=s.next_y[g], reward=s.reward[g], terminated=s.terminated[g], fell=s.fell[g],
                  truncated=s.truncated[g], state=next_states[g])
         agent.learn(st, s.action[g], p, s.feedback[g], lanes)
         if all(ended[g]):  # no lane's episode goes on
             agent.end_episode()
-            after[int(s.episode[g.start])] = lr.state_dict()
+            after[int(e)] = lr.state_dict()
     if n:
         episodes = sorted(starts)
         tau[:] = np.stack([starts[e] for e in episodes])[np.searchsorted(episodes, s.episode), s.lane]

@@ -133,11 +133,14 @@ class Learner:
         watched = np.flatnonzero(attended)
         self._flat("seen")[self._rows(states, lanes)[watched], actions[watched]] = True
 
-    def table_rows(self, states: np.ndarray, lanes=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Copies of the (q, positive, negative, seen) rows of the given lanes in `states`: what a
-        decision reads (replay keeps them per recorded step)."""
-        rows = self._rows(states, lanes)
-        return tuple(self._flat(k).take(rows, axis=0) for k in ("q", "positive", "negative", "seen"))
+    def row_index(self, states: np.ndarray, lanes) -> np.ndarray:
+        """The row of each (lane, state) in `tables()`."""
+        return self._rows(states, lanes)
+
+    def tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(q, positive, negative, seen) as (lanes x states, actions) views, written in place by every
+        update: what a decision reads, row by row (replay keeps the rows it read per recorded step)."""
+        return tuple(self._flat(k) for k in ("q", "positive", "negative", "seen"))
 
     @classmethod
     def of_rows(cls, algorithms, q, positive, negative, seen, tau, config: "LearnerConfig") -> "Learner":
