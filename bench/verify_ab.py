@@ -23,21 +23,22 @@ TIME = """
 import json, sys, time
 from amps.engine.storage import read
 import amps.replay.verify as v
-t0 = time.perf_counter()
 rec = read(sys.argv[1])
-t1 = time.perf_counter()
-if hasattr(v, "verify_recording"):
-    ok = v.verify_recording(rec)[1].identical
-else:  # before one recording model: one verifier per lane count
-    from amps.engine.nodes import lane_count
-    if lane_count(rec.session().config) > 1:
-        from amps.replay.lanes import lane_steps, verify_lanes
-        ok = verify_lanes(lane_steps(rec)).identical
-    else:
-        from amps.replay.steps import steps_of
-        ok = v.verify(steps_of(rec)).identical
-t2 = time.perf_counter()
-print(json.dumps({"ok": ok, "read": t1 - t0, "verify": t2 - t1, "module": v.__file__}))
+times = []
+for _ in range(3):  # as bench_replay.py measures: in one process, the file read; the median
+    t1 = time.perf_counter()
+    if hasattr(v, "verify_recording"):
+        ok = v.verify_recording(rec)[1].identical
+    else:  # before one recording model: one verifier per lane count
+        from amps.engine.nodes import lane_count
+        if lane_count(rec.session().config) > 1:
+            from amps.replay.lanes import lane_steps, verify_lanes
+            ok = verify_lanes(lane_steps(rec)).identical
+        else:
+            from amps.replay.steps import steps_of
+            ok = v.verify(steps_of(rec)).identical
+    times.append(time.perf_counter() - t1)
+print(json.dumps({"ok": ok, "verify": sorted(times)[1], "module": v.__file__}))
 """
 
 
@@ -79,7 +80,8 @@ def main() -> None:
                         assert (str(d) in r["module"]) == (side == "base"), r["module"]  # each side ran its own code
                         times[side].append(r["verify"])
                 b, t = statistics.median(times["base"]), statistics.median(times["this"])
-                print(f"{what}: verify (file read) median of {args.pairs}: base {b:.3f} s, this {t:.3f} s, ratio {t / b:.2f}")
+                print(f"{what}: verify (the file read; each process's median of 3) median of {args.pairs} processes: "
+                      f"base {b:.3f} s, this {t:.3f} s, ratio {t / b:.2f}")
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(d / "base")], cwd=ROOT, capture_output=True)
 
