@@ -12,7 +12,7 @@ import numpy as np
 from amps.core.attention.schedules import attended_episodes
 from amps.core.simulation import Condition, SimConfig, SimResult, simulate
 from amps.core.teacher import OracleConfig
-from amps.engine.cores import conditions_of
+from amps.engine.cores import conditions_of, warm_lanes
 from amps.engine.nodes import continuation, lane_count, learner_config_of, learner_state, oracle_of, sensor_of, table_of
 from amps.engine.storage import Recording, RecordingError, read_parent
 from amps.lab.plots import COLORS, _pyplot, mean_band, save, shade_attended
@@ -52,13 +52,11 @@ def resume(rec: Recording, from_episode: int, episodes: int, runs: int, schedule
     schedule = schedule or c.schedule
     sim = SimConfig(seed=cfg.seed if seed is None else seed, episodes=episodes, table=table_of(cfg),
                     oracle=oracle or oracle_of(cfg), learner=learner_config_of(cfg))
-    # The lane's true attention (a noisy sensor's history, up the chain of parents), in step order.
-    truth = sorted((m.header.episode, m.header.step, bool(m.attending[m.lanes.index(lane)]))
-                   for m in rec.sensor_history(from_episode, cfg.session, parent) if lane in m.lanes)
+    history = rec.sensor_history(from_episode, cfg.session, parent)  # a noisy sensor's, up the chain of parents
     state = {k: v[lane:lane + 1] for k, v in learner_state(cp, n).items()}
     run_ids = range(run, run + runs)
     result = simulate([Condition(c.algorithm, schedule, sensor_of(cfg))], run_ids, sim, progress=progress,
-                      learner_state=state, first_episode=from_episode, warm=lambda tracker: tracker.warm(*zip(*truth)) if truth else None)
+                      learner_state=state, first_episode=from_episode, warm=lambda tracker: warm_lanes(tracker, history, lane))
     recorded = [m.ret[m.lanes.index(lane)] for m in rec.episode_ends(cfg.session) if m.header.episode < from_episode and lane in m.lanes]
     auc = result.returns.sum(axis=1)
     unattended = ~result.attended

@@ -13,6 +13,7 @@ import pytest
 from helpers import Lines, amps, amps_popen, children, free_port, killed, observer, stop_all
 
 from amps.core.simulation import Condition, SimConfig, simulate
+from amps.engine.cores import warm_lanes
 from amps.engine.nodes import learner_state
 from amps.engine.storage import read
 from amps.schemas.messages import LaneCheckpoint, LaneEpisodeEnd, LaneTrueAttention, ServiceReport
@@ -88,8 +89,7 @@ def test_a_noisy_session_continued_twice_warms_its_sensor_over_the_whole_chain(t
     b = read(parts["b"])
     alone = [m for m in b.of(LaneTrueAttention) if m.header.episode < 12]
     state = learner_state(b.checkpoint_before(12))
-    parent_only = simulate(cond, [0], sim, learner_state=state, first_episode=12, warm=lambda tracker: tracker.warm(
-        [m.header.episode for m in alone], [m.header.step for m in alone], [m.attending[0] for m in alone]))
+    parent_only = simulate(cond, [0], sim, learner_state=state, first_episode=12, warm=lambda tracker: warm_lanes(tracker, alone))
     assert parent_only.returns[0].tolist() != c["returns"]
     v = amps("replay", "verify", parts["c"])
     assert v.returncode == 0 and "identical" in v.stdout, v.stdout + v.stderr

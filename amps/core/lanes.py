@@ -118,15 +118,6 @@ class Tracker:
         if self.sensor is not None:
             self.sensor.advance(lanes, state)
 
-    def warm(self, episodes: Sequence[int], steps: Sequence[int], truth: Sequence[bool]) -> None:
-        """Bring a sensor to its state after the recorded steps (episode, step, true attention), in
-        step order: a resumed session perceives as the uninterrupted one would have."""
-        if self.sensor is None:
-            return
-        every = np.arange(len(self.sensor.fn))
-        for e, t, x in zip(episodes, steps, truth):
-            self.perceive(int(e), int(t), np.full(len(every), bool(x)), every)
-
 
 class Oracle:
     """The simulated teacher of every lane: labels each push and, while truly attending, gives

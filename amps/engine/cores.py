@@ -88,14 +88,18 @@ WHAT = {LaneAction: "the learner's action", LaneObservation: "the environment's 
 """What a core waits for, for people (the watchdog says it)."""
 
 
-def warm_lanes(tracker: Tracker, truths: Iterable[LaneTrueAttention]) -> None:
+def warm_lanes(tracker: Tracker, truths: Iterable[LaneTrueAttention], lane: int | None = None) -> None:
     """Bring every lane's sensor to its state after the recorded true attention (in step order): a
-    continued session perceives as the uninterrupted one would have."""
+    continued session perceives as the uninterrupted one would have. `lane`: the history of that
+    recorded lane alone, for every lane of the tracker (the runs of a continuation of one lane)."""
     if tracker.sensor is None:
         return
+    every = np.arange(len(tracker.sensor.fn))
     for m in sorted(truths, key=lambda m: (m.header.episode, m.header.step)):
-        lanes = np.asarray(m.lanes, dtype=np.int64)
-        tracker.perceive(m.header.episode, m.header.step, np.asarray(m.attending), lanes)
+        if lane is None:
+            tracker.perceive(m.header.episode, m.header.step, np.asarray(m.attending), np.asarray(m.lanes, dtype=np.int64))
+        elif lane in m.lanes:
+            tracker.perceive(m.header.episode, m.header.step, np.full(len(every), bool(m.attending[m.lanes.index(lane)])), every)
 
 
 class LaneNode(Node):

@@ -262,14 +262,6 @@ class Recording:
             raise RecordingError(no_checkpoint(self.path, episode, sorted(cps), start.config))
         return cps[episode - 1]
 
-    def true_attention(self, before_episode: int, session: str | None = None,
-                       parent: Recording | None = None) -> tuple[list[int], list[int], list[bool]]:
-        """(episodes, steps, attending) of the true attention a session's sensor perceived before
-        `before_episode`, in step order: what a resumed attention tracker is warmed with (Tracker.warm).
-        Over the whole chain for a continued session with a noisy sensor (sensor_history)."""
-        keyed = sorted((m.header.episode, m.header.step, m.attending[0]) for m in self.sensor_history(before_episode, session, parent))
-        return [k[0] for k in keyed], [k[1] for k in keyed], [k[2] for k in keyed]
-
     def sensor_history(self, before_episode: int, session: str | None = None,
                        parent: Recording | None = None) -> list[LaneTrueAttention]:
         """The true attention messages (one lane's, or every lane's) of a session before

@@ -92,7 +92,7 @@ def cmd_resume(args) -> int:
         if same:
             which = "the recording it resumes" if same[0] == chain[0] else "a recording of the chain it continues"
             raise ConfigError(f"--record {record} is {which}: give the new session another file")
-        rec.true_attention(args.from_episode, args.session)  # the sensor's history is whole, before any service starts
+        rec.sensor_history(args.from_episode, args.session)  # the sensor's history is whole, before any service starts
         record.parent.mkdir(parents=True, exist_ok=True)
         start = rec.session(args.session).config
         over = [f"{k} {getattr(cfg, k)}" for k in ("schedule", "seed", *TEACHER_FLAGS) if getattr(cfg, k) != getattr(start, k)]
