@@ -13,7 +13,6 @@ from pathlib import Path
 from amps.core.attention.schedules import ScheduleError, validate_schedule
 from amps.core.errors import ConfigError
 from amps.core.shaping import ALGORITHMS
-from amps.schemas.messages import validate_session_id
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 """Where a standalone router listens unless told (`amps router`): a port other hosts can be told."""
@@ -34,6 +33,8 @@ _UNIX = re.compile(r"^unixsock-stream/\S+$")
 def session_id(text: str) -> str:
     """An argparse type for a session id."""
     try:
+        from amps.schemas.messages import validate_session_id  # lazy: the wire's messages, 26 ms that `amps --help` need not pay
+
         return validate_session_id(text)
     except ConfigError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
