@@ -76,7 +76,7 @@ def render(doc: dict[str, Any]) -> str:
     for s in doc["sessions"]:
         fb = s["feedback"]
         if s["lanes"] > 1:
-            lines.append(f"session {s['session']}: {s['lanes']} lanes, {len(s['conditions'])} conditions x {s['runs']} runs "
+            lines.append(f"session {s['session']}: {s['lanes']} lanes, {len(s['conditions'])} condition{'s' * (len(s['conditions']) != 1)} x {s['runs']} runs "
                          f"(from run {s['run']}), seed {s['seed']}, attention {s['attention']}")
             lines.append("  mean AUC per condition: " + ", ".join(f"{k} {v:.1f}" for k, v in s["auc_per_condition"].items()))
             lines.append(f"  episodes {s['episodes_recorded']} of {s['episodes_configured']}, lane-steps {s['steps']:,}, "

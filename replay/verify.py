@@ -474,8 +474,11 @@ def proven_checkpoints(rec: Recording, session: str | None = None, parent: Recor
 
 
 def recovered(s: Steps) -> str:
-    """How much of the session a recording holds, in words."""
+    """How much of the session a recording holds, in words, when it holds less than the session
+    ("" when it holds it to its end)."""
     cfg = s.config
+    if s.incomplete_from is None and s.missing is None:
+        return ""
     done = sum(len(lanes) == s.lanes for lanes in s.episode_ends.values())
     file = "a truncated or corrupt file, read up to its last good chunk" if s.truncated_file else "no session end recorded"
     steps = "lane-steps" if s.lanes > 1 else "steps"

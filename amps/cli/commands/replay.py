@@ -156,10 +156,10 @@ def cmd_verify(args) -> int:
     s, v = verify_recording(rec, args.session, parent)
     dt = time.perf_counter() - t0
     if args.json:
-        write_json(args.json, {"identical": v.identical, "bit_for_bit": v.bit_for_bit, "comparison": v.comparison,
+        write_json(args.json, {"identical": v.identical, "bit_for_bit": v.bit_for_bit, "comparison": v.comparison or None,
                                "made_on": s.made_on, "lanes": v.lanes, "steps": v.steps, "checkpoints": v.checkpoints,
                                "checked": v.checked, "seconds": dt, "complete": v.complete,
-                               "incomplete_from": v.incomplete_from, "recovered": v.recovered, "left_out": s.bad,
+                               "incomplete_from": v.incomplete_from, "recovered": v.recovered or None, "left_out": s.bad,
                                "divergence": v.divergence.__dict__ if v.divergence else None})
     if v.identical:
         print(v.line() + (f"; {s.bad} lane messages left out (arrays that disagree with their lanes)" if s.bad else "")
