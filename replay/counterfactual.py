@@ -10,10 +10,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import msgspec
+import numpy as np
 
 from amps.core.errors import ConfigError
 from amps.engine.cores import AttentionNode, EnvironmentNode, LearnerNode, TeacherNode, warm_lanes
-from amps.engine.nodes import ORACLE_FIELDS, SENSOR_FIELDS, routes
+from amps.engine.nodes import ORACLE_FIELDS, SENSOR_FIELDS, lane_count, routes
 from amps.engine.storage import Recording
 from amps.engine.topology import validate_config
 from amps.schemas.messages import (
@@ -41,6 +42,10 @@ class Counterfactual:
     """Steps (before the trajectory changed) where candidates or probabilities differ."""
     diverged_at: tuple[int, int] | None = None
     """(episode, step) of the first different action; None if every action was the same."""
+    diverged_lanes: list[int] = field(default_factory=list)
+    """The lanes whose action differed there (the session continues in simulation for every lane:
+    the lanes that would not have differed go on as recorded, their sources being the simulated ones)."""
+    lanes: int = 1
     configured_episodes: int = 0
     """Episodes the session was configured to play (from its first episode)."""
     recorded_returns: list[float] = field(default_factory=list)
@@ -55,7 +60,7 @@ class Counterfactual:
         a complete recording; a cut one holds fewer than the counterfactual plays)."""
         n = len(self.recorded_returns)
         return {
-            "changes": self.changes, "diverged_at": self.diverged_at,
+            "changes": self.changes, "lanes": self.lanes, "diverged_at": self.diverged_at, "diverged_lanes": self.diverged_lanes,
             "decisions_differ": len(self.decisions_differ), "first_decisions_differ": self.decisions_differ[:20],
             "compared_episodes": n, "configured_episodes": self.configured_episodes,
             "recorded_auc": sum(self.recorded_returns), "auc": sum(self.returns[:n]),
@@ -77,6 +82,10 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
     for the recorded ones (the same, as it is deterministic; an older file has fewer observations)."""
     start = rec.session(session)
     cfg0: SessionConfig = start.config
+    named = sorted({"algorithm", "schedule"} & set(changes))
+    if cfg0.conditions and named:  # (they would change nothing: a condition names its own)
+        raise ConfigError(f"{' and '.join(named)}: the session's conditions ({', '.join(cfg0.conditions)}) name each lane's "
+                          "algorithm and schedule; a counterfactual of them is amps experiment's")
     cfg = validate_config(msgspec.structs.replace(cfg0, **changes))
     new_schedule = cfg.schedule != cfg0.schedule
     if cfg0.teacher != "oracle" and (new_schedule or any(getattr(cfg, f) != getattr(cfg0, f) for f in ORACLE_FIELDS)):
@@ -89,12 +98,13 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
         replaced.add(LaneTrueAttention)
     if new_schedule or any(getattr(cfg, f) != getattr(cfg0, f) for f in ORACLE_FIELDS):
         replaced.add(LaneFeedback)
-    out = Counterfactual(changes=changes)
+    out = Counterfactual(changes=changes, lanes=lane_count(cfg0))
     mine = [e.msg for e in rec.entries
             if type(e.msg) in _RANK and e.msg.header.session == cfg0.session and e.msg.header.run == cfg0.run]
     # Under the recorded schedule a replaced tracker sees the recorded true attention (a person's, a
     # sensor's: whatever ran); under another schedule, that schedule's.
-    truth = {} if new_schedule else {(m.header.episode, m.header.step): m.attending[0] for m in mine if isinstance(m, LaneTrueAttention)}
+    truth = {} if new_schedule else {(m.header.episode, m.header.step): dict(zip(m.lanes, m.attending))
+                                     for m in mine if isinstance(m, LaneTrueAttention)}
     env, teacher, learner = EnvironmentNode(cfg), TeacherNode(cfg), LearnerNode(cfg)  # the simulated teacher
     att = AttentionNode(cfg, recorded_truth=truth)
     if cfg.first_episode > 0:
@@ -105,8 +115,8 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
     mine.sort(key=lambda m: (m.header.episode, m.header.step, _RANK[type(m)]))
     ends = rec.episode_ends(cfg0.session)
     out.configured_episodes = cfg0.episodes - cfg0.first_episode
-    out.recorded_returns = [m.ret[0] for m in ends]
-    out.recorded_drops = [m.dropped[0] for m in ends]
+    out.recorded_returns = [mean_return(m) for m in ends]
+    out.recorded_drops = [int(sum(m.dropped)) for m in ends]
     to = routes((env, att, teacher, learner))
     pending: list[LaneAction] = []  # the new learner's actions, compared with the recorded ones
     held: list[Message] = []
@@ -141,12 +151,14 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
         if mine_action is None:
             break  # the new learner is waiting for an input the recording lacks
         if mine_action.candidates != msg.candidates or mine_action.probs != msg.probs:
-            out.decisions_differ.append({"episode": key[0], "step": key[1], "recorded": _decision(msg),
-                                         "counterfactual": _decision(mine_action)})
+            out.decisions_differ += [{"episode": key[0], "step": key[1], "lane": lane, "recorded": _decision(msg, i),
+                                      "counterfactual": _decision(mine_action, i)} for i, lane in enumerate(msg.lanes)
+                                     if _decision(msg, i) != _decision(mine_action, i)]
         if mine_action.action != msg.action:
             out.diverged_at = key
-            out.returns = [m.ret[0] for m in ends if m.header.episode < key[0]]
-            out.drops = [m.dropped[0] for m in ends if m.header.episode < key[0]]
+            out.diverged_lanes = [lane for lane, a, b in zip(msg.lanes, msg.action, mine_action.action) if a != b]
+            out.returns = [mean_return(m) for m in ends if m.header.episode < key[0]]
+            out.drops = [int(sum(m.dropped)) for m in ends if m.header.episode < key[0]]
             _simulate_from([*held, mine_action], to, out)
             return out
         deliver(msg, to[LaneAction])  # the environment and the teacher take the recorded action
@@ -154,10 +166,16 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
     return out
 
 
-def _decision(a: LaneAction) -> dict:
-    """One lane's decision, for people: its candidate actions (indices), probabilities and push."""
-    return {"candidates": [i for i in range(5) if a.candidates[0] >> i & 1], "probs": a.probs[0] if a.probs else None,
-            "action": a.action[0]}
+def mean_return(m: LaneEpisodeEnd) -> float:
+    """An episode's return over its lanes (of one lane, its return), as `amps up` reports it."""
+    return float(np.mean(m.ret))
+
+
+def _decision(a: LaneAction, i: int = 0) -> dict:
+    """The decision of the `i`th lane of an action message, for people: its candidate actions
+    (indices), probabilities and push."""
+    return {"candidates": [k for k in range(5) if a.candidates[i] >> k & 1], "probs": a.probs[i] if a.probs else None,
+            "action": a.action[i]}
 
 
 def _simulate_from(first: list[Message], to, out: Counterfactual) -> None:
@@ -167,8 +185,8 @@ def _simulate_from(first: list[Message], to, out: Counterfactual) -> None:
     while queue:
         msg = queue.popleft()
         if isinstance(msg, LaneEpisodeEnd):
-            out.returns.append(msg.ret[0])
-            out.drops.append(msg.dropped[0])
+            out.returns.append(mean_return(msg))
+            out.drops.append(int(sum(msg.dropped)))
             continue
         if isinstance(msg, SessionEnd):
             break

@@ -16,7 +16,7 @@ from helpers import amps, read_messages, rewrite, up
 
 from amps.core.simulation import SimConfig, simulate
 from amps.engine.cores import conditions_of
-from amps.engine.nodes import routes, table_of
+from amps.engine.nodes import learner_config_of, routes, table_of
 from amps.engine.topology import TOPOLOGY
 from amps.schemas.messages import (
     LaneAction,
@@ -256,8 +256,19 @@ def test_a_lanes_session_over_the_bus_verifies_exports_and_resumes_per_lane(tmp_
     (tmp_path / "cut.mcap").write_bytes(data[: len(data) // 2])
     v = amps("replay", "verify", tmp_path / "cut.mcap")
     assert v.returncode == 3 and "identical for what is recorded" in v.stdout and "incomplete from episode" in v.stdout, v.stdout
-    r = amps("replay", "verify", rec, "--algorithm", "q")
-    assert r.returncode == 2 and "re-drive one lane's learner" in r.stderr
+    # A counterfactual re-drives every lane: the lanes' sources are simulated, so the changed
+    # session is the in-process run of the changed config, lane for lane (here its mean per episode).
+    r = amps("replay", "verify", rec, "--replace", "confidence=0.6,unseen_prob=0.5", "--json", tmp_path / "cf.json")
+    assert r.returncode == 0 and "15 lanes (the mean return over them)" in r.stdout, r.stdout + r.stderr
+    cf = json.loads((tmp_path / "cf.json").read_text())
+    changed = msgspec.structs.replace(cfg, confidence=0.6, unseen_prob=0.5)
+    again = simulate(conditions_of(changed), range(5), SimConfig(seed=4, episodes=25, table=table_of(changed),
+                                                                 learner=learner_config_of(changed)))
+    assert cf["recorded_returns"] == res.returns.mean(axis=0).tolist() and cf["returns"] == again.returns.mean(axis=0).tolist()
+    first = min(zip(*np.nonzero(again.actions != res.actions)), key=lambda k: (k[1], k[2], k[0]))
+    assert cf["diverged_at"] == [int(first[1]), int(first[2])] and int(first[0]) in cf["diverged_lanes"], (cf["diverged_at"], first)
+    r = amps("replay", "verify", rec, "--algorithm", "q")  # the conditions name the algorithms: it would change nothing
+    assert r.returncode == 2 and "algorithm: the session's conditions (q/two-sessions" in r.stderr, r.stderr
 
 
 def test_one_condition_of_one_run_is_the_one_lane_session(tmp_path):
@@ -356,3 +367,18 @@ def test_a_noisy_lanes_session_killed_twice_warms_its_sensors_over_the_whole_cha
     r = amps("resume", last, "--lane", 2, "--from-episode", 45, "--episodes", 50, "--runs", 1, "--json", tmp_path / "r.json")
     assert r.returncode == 0, r.stderr
     assert json.loads((tmp_path / "r.json").read_text())["returns"][0] == clean.returns[2, 45:].tolist()
+
+
+def test_a_noisy_lanes_counterfactual_is_the_changed_sensors_run(tmp_path):
+    """--replace of the sensor on a noisy many-lane recording: every lane's tracker perceives the
+    recorded true attention through the changed sensor; the session is the in-process run of the
+    changed config, lane for lane."""
+    _, rec, _ = up(tmp_path, "--runs", 3, "--episodes", 15, "--seed", 2, "--attention", "noisy", "--false-negative", 0.2,
+                   "--latency", 1, session="cfn")
+    r = amps("replay", "verify", rec, "--replace", "false_negative=0.4,flicker=3.0", "--json", tmp_path / "cf.json")
+    assert r.returncode == 0 and "3 lanes (the mean return over them)" in r.stdout, r.stdout + r.stderr
+    cf = json.loads((tmp_path / "cf.json").read_text())
+    cfg = msgspec.structs.replace(SessionConfig(session="cfn", runs=3, episodes=15, seed=2, attention="noisy", false_negative=0.2,
+                                                latency=1), false_negative=0.4, flicker=3.0)
+    run = simulate(conditions_of(cfg), range(3), SimConfig(seed=2, episodes=15, table=table_of(cfg), learner=learner_config_of(cfg)))
+    assert cf["lanes"] == 3 and cf["returns"] == run.returns.mean(axis=0).tolist() and cf["diverged_at"] is not None

@@ -253,7 +253,7 @@ class AttentionNode(LaneNode):
     the episode before (one for the next episode, forged or stray, sent while this one runs, would
     otherwise end it here and stall the session)."""
 
-    def __init__(self, cfg: SessionConfig, recorded_truth: dict[tuple[int, int], bool] | None = None):
+    def __init__(self, cfg: SessionConfig, recorded_truth: dict[tuple[int, int], dict[int, bool]] | None = None):
         super().__init__(cfg)
         self.tracker = Tracker(cfg.seed, cfg.episodes, cfg.max_pushes, self.lanes)
         self.observed: list[int] | None = None
@@ -263,7 +263,7 @@ class AttentionNode(LaneNode):
         self.held: list[LaneObservation] = []
         """The next episode's first observation, come before the push that ends this episode."""
         self.recorded_truth = recorded_truth or {}
-        """Replay of one lane: the true attention a recording holds per (episode, step), used where it has one."""
+        """Replay: the true attention a recording holds per (episode, step) and lane, used where it has one."""
         self.cursor = (cfg.first_episode, 0)
         self.ahead: tuple[np.ndarray, object] | None = None
         """(lanes, their sensors' state after the step at the cursor): perceived ahead, not advanced yet."""
@@ -273,9 +273,11 @@ class AttentionNode(LaneNode):
 
     def truth(self, e: int, t: int, lanes: np.ndarray) -> np.ndarray:
         """The true attention of the running `lanes` at step (e, t)."""
+        scheduled = self.tracker.truth(e)[lanes]
         if (e, t) in self.recorded_truth:
-            return np.array([self.recorded_truth[(e, t)]])
-        return self.tracker.truth(e)[lanes]
+            recorded = self.recorded_truth[(e, t)]
+            return np.array([recorded.get(int(lane), s) for lane, s in zip(lanes, scheduled)], dtype=bool)
+        return scheduled
 
     def on(self, msg: Message) -> list[Message]:
         key = (msg.header.episode, msg.header.step)
@@ -354,7 +356,7 @@ class PageAttentionNode(AttentionNode):
 
     inputs = (LaneObservation, LaneTransition, PageSignal)
 
-    def __init__(self, cfg: SessionConfig, recorded_truth: dict[tuple[int, int], bool] | None = None):
+    def __init__(self, cfg: SessionConfig, recorded_truth: dict[tuple[int, int], dict[int, bool]] | None = None):
         super().__init__(cfg, recorded_truth)
         self.signal: PageSignal | None = None
 

@@ -13,7 +13,6 @@ from amps.core.errors import ConfigError
 from amps.core.shaping import ALGORITHMS
 from amps.engine.flags import Parser, add_bus_flags, non_negative_int, output_file, positive_float, seconds, session_id
 from amps.engine.nodes import SENSOR_SETTINGS as SENSOR_FLAGS
-from amps.engine.nodes import lane_count
 from amps.engine.topology import SERVICES
 from amps.replay.counterfactual import counterfactual
 from amps.replay.verify import verify_recording
@@ -140,9 +139,6 @@ def cmd_verify(args) -> int:
             raise ConfigError("--algorithm and --replace algorithm=...: give the algorithm once")
         changes["algorithm"] = args.algorithm
 
-    if changes and lane_count(rec.session(args.session).config) > 1:
-        raise ConfigError("--algorithm and --replace re-drive one lane's learner: for many lanes, run the changed "
-                          "conditions with amps experiment (or resume a lane with amps resume --lane)")
     if changes:
         return counterfactual_report(rec, changes, args.session, parent, args.json)
     if rec.contested:  # which of two messages the session used cannot be told: nothing to compare against
@@ -171,12 +167,16 @@ def cmd_verify(args) -> int:
 
 def counterfactual_report(rec, changes: dict, session: str | None, parent, json_path: Path | None) -> int:
     c = counterfactual(rec, changes, session, parent).summary()
-    where = "never" if c["diverged_at"] is None else f"at episode {c['diverged_at'][0]}, step {c['diverged_at'][1]}"
+    many = c["lanes"] > 1
+    where = "never" if c["diverged_at"] is None else f"at episode {c['diverged_at'][0]}, step {c['diverged_at'][1]}" + (
+        f" (lane{'s' * (len(c['diverged_lanes']) > 1)} {', '.join(map(str, c['diverged_lanes']))})" if many else "")
     print(f"counterfactual {', '.join(f'{k}={v}' for k, v in changes.items())}: {c['decisions_differ']} decisions "
           f"differ before the trajectory changes; the trajectory changes {where}")
     for d in c["first_decisions_differ"][:10]:
-        print(f"  episode {d['episode']} step {d['step']}: {difference(d['recorded'], d['counterfactual'])}")
-    print(f"  over {c['compared_episodes']} episodes: AUC recorded {c['recorded_auc']:.1f} -> counterfactual "
+        lane = f" lane {d['lane']}" if many else ""
+        print(f"  episode {d['episode']} step {d['step']}{lane}: {difference(d['recorded'], d['counterfactual'])}")
+    over = f" and {c['lanes']} lanes (the mean return over them)" if many else ""
+    print(f"  over {c['compared_episodes']} episodes{over}: AUC recorded {c['recorded_auc']:.1f} -> counterfactual "
           f"{c['auc']:.1f}; cups dropped {c['recorded_dropped']} -> {c['dropped']} (continued with the oracle after the change)"
           + (f"; the recording ends after episode {c['compared_episodes'] - 1}, so both cover episodes "
              f"0..{c['compared_episodes'] - 1}" if c["compared_episodes"] < c["configured_episodes"] else ""))
