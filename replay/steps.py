@@ -163,7 +163,8 @@ def _columns(t: type, msgs: list, lanes_n: int) -> tuple[dict[str, np.ndarray], 
            "episode": np.repeat(np.array([m.header.episode for m in good], dtype=np.int64), counts)[keep],
            "step": np.repeat(np.array([m.header.step for m in good], dtype=np.int64), counts)[keep]}
     for f in fields:
-        out[f] = np.array(list(chain.from_iterable(map(attrgetter(f), good))))[keep] if len(lanes) else np.zeros(0)
+        kind = bool if isinstance(FILL[f], bool) else float if f in ("reward", "ret") else np.int64
+        out[f] = np.fromiter(chain.from_iterable(map(attrgetter(f), good)), kind, len(lanes))[keep]
     for f in optional:
         if f == "probs":
             rows = list(chain.from_iterable(m.probs or [[np.nan] * 5] * n for m, n in zip(good, counts.tolist())))

@@ -747,15 +747,16 @@ def finish(parts: list[Part], json_path: Path | None) -> int:
                       "recording": str(n.record)} for p, n in zip(parts, parts[1:])],
         "commands": {n: service_command(n, cfg, last.record) for n in names},
     }
+    # Per lane its AUC, per condition the mean over its runs; `returns` and `auc` are the mean over
+    # the lanes (of one lane, its own).
     lanes = lane_count(cfg)
-    if lanes > 1:  # per condition: the mean over its runs of the lanes' AUC
-        per = np.array([lane_returns[e] for e in sorted(lane_returns)]).T.sum(axis=1)
-        doc["lanes"] = lanes
-        doc["conditions"] = {c.name: float(per[i * cfg.runs:(i + 1) * cfg.runs].mean()) for i, c in enumerate(conditions_of(cfg))}
-        doc["lane_auc"] = per.tolist()
-        doc.update(auc=None, returns=None)  # per lane and condition above, not one run's
-        if len(doc["conditions"]) > 1:  # one condition of many runs keeps its algorithm and schedule
-            doc.update(algorithm=None, schedule=None)
+    per = np.array([lane_returns[e] for e in sorted(lane_returns)]).reshape(-1, lanes).T.sum(axis=1)
+    doc["lanes"] = lanes
+    doc["conditions"] = {c.name: float(per[i * cfg.runs:(i + 1) * cfg.runs].mean()) for i, c in enumerate(conditions_of(cfg))}
+    doc["lane_auc"] = per.tolist()
+    if len(doc["conditions"]) > 1:  # one condition of many runs keeps its algorithm and schedule
+        doc.update(algorithm=None, schedule=None)
+    if lanes > 1:
         k = len(doc["conditions"])
         print(f"session {cfg.session}: {lanes} lanes ({k} condition{'s' * (k != 1)} x {cfg.runs} runs), seed {cfg.seed}")
         print(f"  episodes {len(returns)}, cups dropped {dropped} over the lanes; mean AUC per condition: "

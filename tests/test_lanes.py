@@ -356,10 +356,11 @@ def test_a_noisy_lanes_session_killed_twice_warms_its_sensors_over_the_whole_cha
     # The second kill at the first continuation's first checkpoint: a short middle part.
     summary = killed_after(tmp_path, "k2", flags, "attention", after=(9, 14))
     assert len(summary["restarts"]) == 2, summary["restarts"]
-    assert (summary["algorithm"], summary["schedule"], summary["auc"]) == ("amps", "two-sessions", None)  # one condition
+    assert (summary["algorithm"], summary["schedule"]) == ("amps", "two-sessions")  # one condition
     cfg = SessionConfig(session="k2", runs=8, episodes=50, seed=3, attention="noisy", false_negative=0.45,
                         false_positive=0.45, latency=1, flicker=100.0)
     clean = simulate(conditions_of(cfg), range(8), SimConfig(seed=3, episodes=50))
+    assert summary["returns"] == clean.returns.mean(axis=0).tolist() and summary["auc"] == sum(summary["returns"])  # over the lanes
     assert summary["lane_auc"] == clean.returns.sum(axis=1).tolist()
     last = summary["restarts"][-1]["recording"]
     v = amps("replay", "verify", last)
