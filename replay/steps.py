@@ -89,6 +89,15 @@ class Steps:
     """Where the recording was made (its `platform` metadata; empty for files from before it)."""
     bad: int = 0
     """Lane messages left out: arrays that disagree with their lanes, lanes out of range."""
+    ended_with: SessionEnd | None = None
+    """The session's recorded end (its episodes and steps, checked against the rows)."""
+    recorder: dict[str, str] = field(default_factory=dict)
+    """The recorder's report (metadata `recorder`): messages, complete, ..."""
+    metadata_config: SessionConfig | None = None
+    """The config the file's metadata says (`session_start`), where it names this session."""
+    stamp_disorder: tuple[str, int, int] | None = None
+    """The first (service, seq, previous seq) whose publish stamp is earlier than the one before it
+    from the same publisher: a publisher's clock runs forward."""
 
     @property
     def config(self) -> SessionConfig:
@@ -275,7 +284,8 @@ def steps_of(rec: Recording, session: str | None = None) -> Steps:
     rows = slice(0, first_gap)
     lane_k, e_k, t_k = l_k[rows], e_k[rows], t_k[rows]
     at = (lane_k, e_k, t_k)
-    ended = any(m.header.session == sid for m in rec.of(SessionEnd))
+    ends_of = [m for m in rec.of(SessionEnd) if m.header.session == sid]
+    ended = bool(ends_of)
     if missing is None and incomplete_from is None and not ended:
         if not len(e_k):
             incomplete_from = (cfg.first_episode, 0)
@@ -292,4 +302,32 @@ def steps_of(rec: Recording, session: str | None = None) -> Steps:
         probs=probs[at] if probs is not None else np.full((k, 5), np.nan), candidates=cand,
         checkpoints=dict(sorted(checkpoints.items())), ends=ends, missing=missing, missing_lane=missing_lane,
         incomplete_from=incomplete_from, truncated_file=rec.truncated, made_on=rec.metadata.get(PLATFORM_RECORD, {}), bad=bad,
+        ended_with=ends_of[0] if ends_of else None, recorder=dict(rec.metadata.get("recorder", {})),
+        metadata_config=_metadata_config(rec, sid), stamp_disorder=_stamp_disorder(rec, sid),
     )
+
+
+def _metadata_config(rec: Recording, sid: str) -> SessionConfig | None:
+    """The config of the file's `session_start` metadata, if it is this session's (a file of several
+    keeps the last one's)."""
+    text = rec.metadata.get("session_start", {}).get("config")
+    if not text:
+        return None
+    try:
+        cfg = msgspec.json.decode(text.encode(), type=SessionConfig)
+    except (msgspec.DecodeError, msgspec.ValidationError):
+        return SessionConfig(session="")  # unreadable: not the session's (verify names it)
+    return cfg if cfg.session == sid else None
+
+
+def _stamp_disorder(rec: Recording, sid: str) -> tuple[str, int, int] | None:
+    """The first publisher of the session whose stamps go back in its sequence order."""
+    last: dict[str, tuple[int, int]] = {}
+    for e in sorted((e for e in rec.entries if e.msg.header.session == sid),
+                    key=lambda e: (e.topic.split("/")[2], e.msg.header.seq)):
+        who, h = e.topic.split("/")[2], e.msg.header
+        before = last.get(who)
+        if before is not None and h.stamp_ns < before[1]:
+            return who, h.seq, before[0]
+        last[who] = (h.seq, h.stamp_ns)
+    return None

@@ -342,6 +342,33 @@ def check_episode_ends(s: Steps) -> list[tuple[float, str, str, str]]:
     return out
 
 
+def check_session(s: Steps) -> list[tuple[float, str, str, str]]:
+    """What the file says of the session besides its steps, against them: each feedback's source
+    the session's teacher, the session's end (its episodes and steps) the rows it ends, the
+    recorder's report, the metadata's config the session start's, each publisher's stamps in order."""
+    cfg = s.config
+    out: list[tuple[float, str, str, str]] = []
+    k = _first(s.feedback_source != cfg.teacher)
+    if k is not None:
+        out.append((k, "feedback source (the session's teacher)", _fmt(s.feedback_source[k]), _fmt(cfg.teacher)))
+    end = len(s) - 0.1 if len(s) else 0  # (after the last step)
+    m = s.ended_with
+    if m is not None and s.incomplete_from is None:
+        if m.steps != len(s):
+            out.append((end, "session end steps", _fmt(m.steps), _fmt(len(s))))
+        elif m.episodes != cfg.episodes:
+            out.append((end, "session end episodes", _fmt(m.episodes), _fmt(cfg.episodes)))
+    if s.recorder.get("complete") == "false" and s.incomplete_from is None and s.missing is None:
+        out.append((end, "the recorder's report", "incomplete", "every message of the session recorded (complete)"))
+    if s.metadata_config is not None and s.metadata_config != cfg:
+        differs = [f for f in cfg.__struct_fields__ if getattr(s.metadata_config, f) != getattr(cfg, f)]
+        out.append((end, f"metadata config ({', '.join(differs)})", "the file's metadata", "the session start's"))
+    if s.stamp_disorder is not None:
+        who, seq, before = s.stamp_disorder
+        out.append((end, f"{who}'s stamps (seq {seq} earlier than seq {before})", "out of order", "in order"))
+    return out
+
+
 def check_learner(s: Steps, cells: tuple[np.ndarray, np.ndarray], parent: Recording | None = None
                   ) -> tuple[list[tuple[float, int, str, str, str]], int, str]:
     """Every action (candidates, probabilities, choice, tau) and every checkpoint, bit for bit; and
@@ -441,6 +468,8 @@ def verify(s: Steps, parent: Recording | None = None) -> Verdict:
     found += [(k, 25, *rest) for k, *rest in check_episode_ends(s)]
     learner_found, checkpoints, comparison = check_learner(s, cells, parent)
     found += [(k, order + i, *rest) for i, (k, order, *rest) in enumerate(learner_found)]
+    checked.append("the session's end, the recorder's report, the metadata and the stamps")
+    found += [(k, 40 + i, *rest) for i, (k, *rest) in enumerate(check_session(s))]
     if not found:
         return Verdict(cfg.session, len(s), len(s), checkpoints, checked, None, s.incomplete_from, recovered(s), cfg.teacher,
                        comparison, lanes=s.lanes)

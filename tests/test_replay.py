@@ -350,3 +350,57 @@ def test_verify_exit_code_says_what_was_checked(tmp_path):
     assert v.returncode == 3 and v.stdout.startswith("identical for what is recorded: session sample, 0 steps"), v.stdout + v.stderr
     whole = amps("replay", "verify", SAMPLE)
     assert whole.returncode == 0 and whole.stdout.startswith("identical: ")
+
+
+def _meta(path: Path) -> dict[str, dict[str, str]]:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+
+
+@pytest.mark.parametrize("what, named", [
+    ("episode return", "episode end return: recorded"),
+    ("episode steps", "episode end steps: recorded"),
+    ("episode dropped", "episode end dropped: recorded"),
+    ("observation", "observation: recorded"),
+    ("feedback source", "feedback source (the session's teacher): recorded \"web\", recomputed \"oracle\""),
+    ("session end steps", "session end steps: recorded"),
+    ("recorder", "the recorder's report: recorded incomplete"),
+    ("metadata config", "metadata config (seed)"),
+    ("stamps", "stamps (seq"),
+])
+def test_verify_names_every_field_a_result_is_read_from(tmp_path, what, named):
+    """#34 item 1 (begun): the fields info, the exports and the analysis read, each edited alone in
+    the sample, are named by verify (exit 1), not called identical."""
+    from amps.schemas.messages import EpisodeEnd, Observation, SessionEnd
+
+    meta = _meta(SAMPLE)
+
+    def transform(topic, m):
+        if what == "episode return" and isinstance(m, EpisodeEnd) and m.header.episode == 3:
+            return msgspec.structs.replace(m, ret=m.ret + 10)
+        if what == "episode steps" and isinstance(m, EpisodeEnd) and m.header.episode == 3:
+            return msgspec.structs.replace(m, steps=m.steps + 1)
+        if what == "episode dropped" and isinstance(m, EpisodeEnd) and m.header.episode == 3:
+            return msgspec.structs.replace(m, dropped=not m.dropped)
+        if what == "observation" and isinstance(m, Observation) and m.header.episode == 3:
+            return msgspec.structs.replace(m, x=m.x + 1)
+        if what == "feedback source" and isinstance(m, Feedback) and m.header.episode == 3 and m.header.step == 0:
+            return msgspec.structs.replace(m, source="web")
+        if what == "session end steps" and isinstance(m, SessionEnd):
+            return msgspec.structs.replace(m, steps=m.steps + 5)
+        if what == "stamps" and isinstance(m, Feedback) and m.header.episode == 5 and m.header.step == 0:
+            return msgspec.structs.replace(m, header=msgspec.structs.replace(m.header, stamp_ns=1))
+        return m
+
+    metadata = {}
+    if what == "recorder":
+        metadata = {"recorder": {**meta["recorder"], "complete": "false"}}
+    if what == "metadata config":
+        cfg = json.loads(meta["session_start"]["config"])
+        metadata = {"session_start": {**meta["session_start"], "config": json.dumps({**cfg, "seed": cfg["seed"] + 1})}}
+    edited = tmp_path / "edited.mcap"
+    rewrite(SAMPLE, edited, transform, metadata=metadata)
+    out = amps("replay", "verify", edited)
+    assert out.returncode == 1 and named in out.stdout, (out.returncode, out.stdout, out.stderr)
