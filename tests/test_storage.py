@@ -138,6 +138,11 @@ def test_a_sequence_number_recorded_twice_with_other_content_is_contested(tmp_pa
     assert "contested" in out.stdout and rec.contested[0] in out.stdout, out.stdout
     doc = json.loads(amps("info", forged, "--json").stdout)
     assert doc["contested"] == rec.contested
+    for export in (["--out", tmp_path / "x"], ["--foxglove", tmp_path / "f.mcap"], ["--minari", "amps/contested-v0",
+                                                                                    "--minari-root", tmp_path / "m"]):
+        out = amps("export", forged, *export)  # (no copy is taken: none is exported)
+        assert out.returncode == 2 and "contested" in out.stderr and "Traceback" not in out.stderr, (export, out.stderr)
+        assert not (tmp_path / "x").exists() and not (tmp_path / "f.mcap").exists()
     dup = tmp_path / "duplicates.mcap"
     _rewritten(SAMPLE, dup, lambda channel, m, msg: [m.data] if isinstance(msg, EpisodeEnd) else [])
     assert amps("replay", "verify", dup).returncode == 0 and not read(dup).contested

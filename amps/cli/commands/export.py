@@ -35,6 +35,15 @@ def add(name: str, p: argparse.ArgumentParser) -> dict[str, argparse.ArgumentPar
     return {"export": ex}
 
 
+def uncontested(rec):
+    """The recording, unless a sequence number is recorded twice with other content: which copy the
+    session used cannot be told, so no export takes one (verify fails on it too)."""
+    if rec.contested:
+        raise ConfigError(f"{rec.path}: contested: {len(rec.contested)} sequence number(s) recorded twice with different "
+                          f"content, first {rec.contested[0]}: which copy the session used cannot be told, so none is exported")
+    return rec
+
+
 def check_lane(args, lanes: int) -> None:
     """--lane names one of the session's lanes; a session of one has no lane to choose."""
     if args.lane is None:
@@ -66,7 +75,7 @@ def cmd_minari(args) -> int:
         if cfg is None:
             raise ConfigError(f"{args.recording}: no participant's recording whole: nothing to export")
     else:
-        rec = read_recording(args.recording)
+        rec = uncontested(read_recording(args.recording))
         cfg = rec.session(args.session).config
         s = steps_of(rec, args.session)
         check_lane(args, s.lanes)
@@ -80,7 +89,7 @@ def cmd_minari(args) -> int:
 
 
 def cmd_export(args) -> int:
-    rec = read_recording(args.recording)
+    rec = uncontested(read_recording(args.recording))
     paths = write(steps_of(rec, args.session), args.out, csv=args.csv)
     for p in paths:
         print(f"wrote {p}")
@@ -90,7 +99,7 @@ def cmd_export(args) -> int:
 def cmd_foxglove(args) -> int:
     from amps.replay.foxglove import export as export_foxglove  # lazy: only this export
 
-    rec = read_recording(args.recording)
+    rec = uncontested(read_recording(args.recording))
     check_lane(args, lane_count(rec.session(args.session).config))
     n = export_foxglove(rec, args.foxglove, args.session, args.lane or 0)
     print(f"wrote {args.foxglove}: {n:,} messages, the recording's and Foxglove's /table, /tf, /scene, /log, /plot/return, "
