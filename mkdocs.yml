@@ -25,6 +25,7 @@ nav:
       - Be the teacher: web-teacher.md
       - The study: study.md
       - Recordings: recordings.md
+      - What verify checks: verification.md
       - Many runs in one session: lanes.md
       - Noisy attention: noisy-attention.md
   - Reference:

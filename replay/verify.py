@@ -18,6 +18,7 @@ from amps.engine.cores import checkpointed, conditions_of, session_lanes, warm_l
 from amps.engine.nodes import checkpoint_of, learner_config_of, learner_state, table_of
 from amps.engine.storage import Recording
 from amps.replay.steps import Steps, steps_of
+from amps.schemas.messages import SessionConfig
 
 OLD_MATH_ULPS = 16
 """A recording made with numpy's own exp and log (before amps.core.ieeemath) verifies with its
@@ -291,12 +292,13 @@ def initial_agent(s: Steps, parent: Recording | None = None) -> Agent:
     return agent
 
 
-def _checkpoint_difference(cp, state: dict[str, np.ndarray]) -> tuple[str, str, str, int] | None:
-    """The first field (and index) where a recorded checkpoint differs from the recomputed state,
-    and the lane it is of."""
-    want = checkpoint_of(cp.header, state, cp.n_states, cp.seed)
-    per_lane = {"q": cp.n_states * 5, "positive": cp.n_states * 5, "negative": cp.n_states * 5, "seen": cp.n_states * 5, "tau": 1}
-    for field in ("lanes", "q", "positive", "negative", "seen", "tau", "next_episode"):
+def _checkpoint_difference(cp, state: dict[str, np.ndarray], cfg: SessionConfig) -> tuple[str, str, str, int] | None:
+    """The first field (and index) where a recorded checkpoint differs from the recomputed state
+    (and the session's table and seed), and the lane it is of."""
+    n_states = table_of(cfg).n_states
+    want = checkpoint_of(cp.header, state, n_states, cfg.seed)
+    per_lane = {"q": n_states * 5, "positive": n_states * 5, "negative": n_states * 5, "seen": n_states * 5, "tau": 1}
+    for field in ("n_states", "seed", "lanes", "q", "positive", "negative", "seen", "tau", "next_episode"):
         rec, got = getattr(cp, field), getattr(want, field)
         if rec == got:  # plain Python equality: exact, and fast on lists
             continue
@@ -426,7 +428,7 @@ def check_learner(s: Steps, cells: tuple[np.ndarray, np.ndarray], parent: Record
             out.append((k, LATER, "checkpoint", "none", f"checkpoint after episode {e}"))
             break
         checked += 1
-        bad = _checkpoint_difference(cp, state)
+        bad = _checkpoint_difference(cp, state, cfg)
         if bad is not None:
             out.append((k, LATER, *bad))
             break

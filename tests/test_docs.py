@@ -25,7 +25,7 @@ def test_the_site_builds_in_strict_mode_with_the_generated_flag_reference(tmp_pa
     for name in ("experiment", "up", "replay verify", "study serve", "service learner"):
         assert f"amps {name}" in flags, name
     for page in ("experiments", "system", "deploying", "web-teacher", "study", "recordings", "lanes", "noisy-attention",
-                 "design", "testing", "benchmarks"):
+                 "design", "testing", "benchmarks", "verification"):
         assert (site / page / "index.html").is_file(), page
 
 
@@ -64,3 +64,18 @@ def test_the_readme_is_short_and_its_file_map_is_true():
     assert not missing, missing
     for f in re.findall(r"\b([a-z_]+\.py)\b", tree):  # every file it names is where the map says, somewhere
         assert list(ROOT.glob(f"**/{f}")), f
+
+
+def test_the_verification_table_names_every_field_of_every_message():
+    """docs/verification.md says, for every field of every bus message (and of the header), whether
+    verify re-derives it, cross-checks it, takes it as recorded or leaves it (and why): a field
+    added to a message and not listed there fails this."""
+    from amps.schemas.messages import MESSAGE_TYPES, Header
+
+    rows = re.findall(r"^\| ([^|]+?) \| ([^|]+?) \| ([^|]+?) \|$", (ROOT / "docs" / "verification.md").read_text(), re.M)
+    said = {(m, f): how for m, f, how in rows if m != "message" and not m.startswith("---")}
+    want = {("(every message)", f"header.{f}") for f in Header.__struct_fields__}
+    want |= {(t.__name__, f) for t in MESSAGE_TYPES for f in t.__struct_fields__ if f != "header"}
+    assert set(said) == want, (sorted(want - set(said)), sorted(set(said) - want))
+    kinds = ("re-derived", "cross-checked", "as recorded", "not checked")
+    assert all(how.startswith(kinds) for how in said.values()), [k for k, how in said.items() if not how.startswith(kinds)]

@@ -369,11 +369,12 @@ def _meta(path: Path) -> dict[str, dict[str, str]]:
     ("recorder", "the recorder's report: recorded incomplete"),
     ("metadata config", "metadata config (seed)"),
     ("stamps", "stamps (seq"),
+    ("checkpoint seed", "checkpoint seed: recorded 5, recomputed 4"),
 ])
 def test_verify_names_every_field_a_result_is_read_from(tmp_path, what, named):
     """#34 item 1 (begun): the fields info, the exports and the analysis read, each edited alone in
     the sample, are named by verify (exit 1), not called identical."""
-    from amps.schemas.messages import EpisodeEnd, Observation, SessionEnd
+    from amps.schemas.messages import Checkpoint, EpisodeEnd, Observation, SessionEnd
 
     meta = _meta(SAMPLE)
 
@@ -390,6 +391,8 @@ def test_verify_names_every_field_a_result_is_read_from(tmp_path, what, named):
             return msgspec.structs.replace(m, source="web")
         if what == "session end steps" and isinstance(m, SessionEnd):
             return msgspec.structs.replace(m, steps=m.steps + 5)
+        if what == "checkpoint seed" and isinstance(m, Checkpoint) and m.header.episode == 4:
+            return msgspec.structs.replace(m, seed=m.seed + 1)
         if what == "stamps" and isinstance(m, Feedback) and m.header.episode == 5 and m.header.step == 0:
             return msgspec.structs.replace(m, header=msgspec.structs.replace(m.header, stamp_ns=1))
         return m
