@@ -151,9 +151,11 @@ def counterfactual(rec: Recording, changes: dict[str, Any], session: str | None 
         if mine_action is None:
             break  # the new learner is waiting for an input the recording lacks
         if mine_action.candidates != msg.candidates or mine_action.probs != msg.probs:
-            out.decisions_differ += [{"episode": key[0], "step": key[1], "lane": lane, "recorded": _decision(msg, i),
-                                      "counterfactual": _decision(mine_action, i)} for i, lane in enumerate(msg.lanes)
-                                     if _decision(msg, i) != _decision(mine_action, i)]
+            for i, lane in enumerate(msg.lanes):
+                recorded, mine = _decision(msg, i), _decision(mine_action, i)
+                if recorded != mine:
+                    out.decisions_differ.append({"episode": key[0], "step": key[1], "lane": lane, "recorded": recorded,
+                                                 "counterfactual": mine})
         if mine_action.action != msg.action:
             out.diverged_at = key
             out.diverged_lanes = [lane for lane, a, b in zip(msg.lanes, msg.action, mine_action.action) if a != b]

@@ -45,8 +45,8 @@ def resume(rec: Recording, from_episode: int, episodes: int, runs: int, schedule
     cp = proven_checkpoint(rec, from_episode, cfg.session, parent)
     c = conditions_of(cfg)[lane // cfg.runs]
     run = cfg.run + lane % cfg.runs
-    overridden = {k: v for k, v in (("schedule", schedule), ("seed", seed)) if v is not None and v != {"schedule": c.schedule,
-                                                                                                          "seed": cfg.seed}[k]}
+    recorded_as = {"schedule": c.schedule, "seed": cfg.seed}
+    overridden = {k: v for k, v in (("schedule", schedule), ("seed", seed)) if v is not None and v != recorded_as[k]}
     if oracle is not None and oracle != oracle_of(cfg):
         overridden["oracle"] = dataclasses.asdict(oracle)
     schedule = schedule or c.schedule

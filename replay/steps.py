@@ -215,9 +215,8 @@ def steps_of(rec: Recording, session: str | None = None) -> Steps:
         ("reaction_ms", "reaction_ms", np.int64), ("perceived", "attending", bool), ("truth", "attending", bool),
         ("x", "x", np.int64), ("y", "y", np.int64), ("obs_x", "x", np.int64), ("obs_y", "y", np.int64), ("reward", "reward", float),
         ("next_x", "next_x", np.int64), ("next_y", "next_y", np.int64), ("terminated", "terminated", bool),
-        ("truncated", "truncated", bool), ("fell", "fell", bool), ("tau", "tau", float), ("source", "x", np.int64),
-        ("applied", "action", np.int64))}
-    a["source"][:] = 0
+        ("truncated", "truncated", bool), ("fell", "fell", bool), ("tau", "tau", float), ("applied", "action", np.int64))}
+    a["source"] = np.zeros(shape, dtype=np.int64)  # the feedback's source, an index into `sources`
     probs: np.ndarray | None = None
     present = {t: np.zeros(shape, dtype=bool) for t in (*PER_STEP, LaneObservation)}
     ends = {k: np.full((n, e_n), FILL[k], dtype=float if k == "ret" else np.int64) for k in ("ret", "steps", "dropped", "truncated")}

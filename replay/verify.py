@@ -137,10 +137,19 @@ def chain(s: Steps) -> tuple[np.ndarray, np.ndarray]:
     step 0, else the cell its lane's step before ended in. What the learner decided from and the
     teacher judged; the recorded cell is checked against it."""
     table = table_of(s.config)
-    by_lane = np.lexsort((s.step, s.episode, s.lane))
-    cx, cy = np.empty_like(s.x), np.empty_like(s.y)
-    cx[by_lane], cy[by_lane] = np.roll(s.next_x[by_lane], 1), np.roll(s.next_y[by_lane], 1)
+    before = previous_rows(s)
+    cx = np.where(before >= 0, s.next_x[before], s.x)  # (a step whose step before is not recorded: check_lanes_of_steps)
+    cy = np.where(before >= 0, s.next_y[before], s.y)
     return np.where(s.step == 0, table.start[0], cx), np.where(s.step == 0, table.start[1], cy)
+
+
+def previous_rows(s: Steps) -> np.ndarray:
+    """The row of each lane-step's step before in its lane (-1 at an episode's first step, or where
+    the recording holds none)."""
+    cfg = s.config
+    pos = np.full((s.lanes, cfg.episodes, cfg.max_pushes), -1)
+    pos[s.lane, s.episode, s.step] = np.arange(len(s))
+    return np.where(s.step > 0, pos[s.lane, s.episode, np.maximum(s.step - 1, 0)], -1)
 
 
 def check_environment(s: Steps, cells: tuple[np.ndarray, np.ndarray]) -> list[tuple[int, str, str, str]]:
@@ -211,9 +220,9 @@ def replay_learner(s: Steps, agent: Agent, cells: tuple[np.ndarray, np.ndarray])
     """Re-drive every lane's learner through the recorded lane-steps with the learner's own part of
     the step (Agent.commit of the recorded action, Agent.learn, Agent.end_episode once no lane's
     episode goes on: what Agent.decide and the learner node do), a step at a time over its lanes:
-    returns the per-row snapshots it decided from (q, positive, negative, seen rows, tau), the state
-    after every episode, and where the recorded lanes of a step are not the lanes that ran. The
-    decisions themselves are then evaluated for all rows at once (check_learner)."""
+    returns the per-row snapshots it decided from (q, positive, negative, seen rows, tau) and the
+    state after every episode. The decisions themselves are then evaluated for all rows at once
+    (check_learner); whether a step holds the lanes that ran is check_lanes_of_steps'."""
     lr, table = agent.learner, agent.table
     n = len(s)
     q = np.empty((n, 5))
@@ -254,19 +263,20 @@ def check_lanes_of_steps(s: Steps) -> list[tuple[int, str, str, str]]:
     cfg = s.config
     if not len(s):
         return []
-    pos = np.full((s.lanes, cfg.episodes, cfg.max_pushes + 1), -1)
-    pos[s.lane, s.episode, s.step] = np.arange(len(s))
     ended = s.terminated | s.truncated
-    before = pos[s.lane, s.episode, np.maximum(s.step - 1, 0)]
-    never = (s.step > 0) & ((before < 0) | ended[np.maximum(before, 0)])  # a lane-step after its lane's episode ended
-    after = pos[s.lane, s.episode, s.step + 1]
+    before = previous_rows(s)
+    has_next = np.zeros(len(s), dtype=bool)
+    has_next[before[before >= 0]] = True
     if s.incomplete_from is not None:  # what comes from where the recording stops is not there to check
         ie, it = s.incomplete_from
         excused = (s.episode > ie) | ((s.episode == ie) & (s.step + 1 >= it))
     else:
         excused = np.zeros(len(s), dtype=bool)
     out = []
-    k = _first(never)
+    k = _first((s.step > 0) & (before < 0))
+    if k is not None:
+        out.append((k, "a lane-step whose step before is not recorded", "recorded", "none"))
+    k = _first((before >= 0) & ended[np.maximum(before, 0)])
     if k is not None:
         out.append((k, "a lane-step after its lane's episode ended", "recorded", "none"))
     start = s.step == 0
@@ -275,7 +285,7 @@ def check_lanes_of_steps(s: Steps) -> list[tuple[int, str, str, str]]:
     if len(short):
         k = int(np.flatnonzero(start & (s.episode == short[0]))[0])
         out.append((k, "the lanes at the episode's start", str(int(counts[short[0]])), str(s.lanes)))
-    k = _first(~ended & (after < 0) & ~excused)
+    k = _first(~ended & ~has_next & ~excused)
     if k is not None:
         out.append((k, "the lane's next step", "none", f"step {int(s.step[k]) + 1}"))
     return out
